@@ -1,0 +1,32 @@
+SHELL=/bin/bash
+LINT_PATHS=sb3_qtopt/ excavation_env/ tests/ benchmarks/ docs/conf.py setup.py _sb3_qtopt_autoload.py
+
+# The default suite (slow tests excluded, see setup.cfg); `make pytest-slow` runs the long ones.
+pytest:
+	python -m pytest
+
+pytest-slow:
+	python -m pytest -m slow
+
+type:
+	mypy ${LINT_PATHS}
+
+lint:
+	ruff check ${LINT_PATHS}
+	ruff format --check ${LINT_PATHS}
+
+format:
+	ruff check --select I --fix ${LINT_PATHS}
+	ruff format ${LINT_PATHS}
+
+check-codestyle: lint
+
+commit-checks: format type lint
+
+doc:
+	sphinx-build -W --keep-going -b html docs docs/_build/html
+
+clean:
+	rm -rf build dist docs/_build *.egg-info .pytest_cache .mypy_cache .ruff_cache
+
+.PHONY: pytest pytest-slow type lint format check-codestyle commit-checks doc clean

@@ -1,0 +1,129 @@
+"""The RL Zoo commands of the README, end to end, in subprocesses (short runs).
+
+They run outside the repository (``cwd=tmp_path``) so that the *installed* package, its start-up hook
+and its hyperparameter files are what the Zoo sees, exactly as for a user after ``pip install .``.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+pytestmark = pytest.mark.zoo
+
+ENV = "Excavation-v0"
+# Small but real settings: the full Excavation-v0 defaults (250k buffer, batch 256) are for long runs.
+SMALL = ["learning_starts:40", "batch_size:8", "buffer_size:1000", "cem_samples:16", "cem_elites:4"]
+SMALL_ACTOR_CRITIC = ["learning_starts:40", "batch_size:8", "buffer_size:1000"]
+
+
+def zoo(tool: str, *args: str, cwd: Path, timeout: int = 600) -> subprocess.CompletedProcess:
+    env = {**os.environ, "MPLBACKEND": "Agg", "SDL_VIDEODRIVER": "dummy"}
+    result = subprocess.run(
+        [sys.executable, "-m", f"rl_zoo3.{tool}", *args],
+        cwd=cwd,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        check=False,
+    )
+    assert result.returncode == 0, f"rl_zoo3.{tool} {' '.join(args)} failed:\n{result.stdout[-3000:]}\n{result.stderr[-5000:]}"
+    return result
+
+
+def load_config(run_dir: Path) -> dict:
+    # config.yml is a list of [key, value] pairs (an OrderedDict dumped by the Zoo)
+    with open(run_dir / ENV / "config.yml") as file:
+        return dict(yaml.unsafe_load(file))
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """One QtOpt training run with every train flag of the README; later tests reuse its logs."""
+    cwd = tmp_path_factory.mktemp("zoo")
+    zoo(
+        "train",
+        *("--algo", "qtopt", "--env", ENV, "-n", "240", "--seed", "3", "-f", "logs"),
+        *("--eval-freq", "120", "--eval-episodes", "2", "--save-freq", "120", "-P", "-tb", "tb"),
+        *("-params", *SMALL),
+        cwd=cwd,
+    )
+    return cwd
+
+
+def test_train_qtopt_writes_model_checkpoints_evaluations_and_tensorboard(trained: Path) -> None:
+    run_dir = trained / "logs" / "qtopt" / f"{ENV}_1"
+    assert (run_dir / f"{ENV}.zip").is_file()
+    assert (run_dir / "rl_model_120_steps.zip").is_file()
+    evaluations = np.load(run_dir / "evaluations.npz")
+    assert list(evaluations["timesteps"]) == [120, 240]
+    assert evaluations["results"].shape == (2, 2)
+    assert any((trained / "tb").rglob("events.out.tfevents.*"))
+    config = load_config(run_dir)
+    # -params override the package's qtopt.yml; the rest comes from it.
+    assert config["batch_size"] == 8 and config["cem_samples"] == 16
+    assert config["action_selection"] == "maxmin" and config["critic_regularizer"] == "cat"
+    with open(run_dir / ENV / "args.yml") as file:
+        assert dict(yaml.unsafe_load(file))["seed"] == 3
+
+
+def test_enjoy_runs_the_trained_agent(trained: Path) -> None:
+    result = zoo("enjoy", "--algo", "qtopt", "--env", ENV, "-f", "logs", "-n", "60", "--no-render", cwd=trained)
+    assert "Episode Reward" in result.stdout or "Atari Episode Score" in result.stdout
+
+
+def test_record_video_writes_a_video(trained: Path) -> None:
+    zoo("record_video", "--algo", "qtopt", "--env", ENV, "-f", "logs", "-n", "30", "-o", "videos", cwd=trained)
+    videos = list((trained / "videos").rglob("*.mp4"))
+    assert videos and videos[0].stat().st_size > 1000
+
+
+def test_plots_read_the_logs(trained: Path) -> None:
+    zoo("plots.plot_train", "-a", "qtopt", "-e", ENV, "-f", "logs/", cwd=trained)
+    zoo("plots.all_plots", "-a", "qtopt", "-e", ENV, "-f", "logs/", "--no-display", "-o", "all", cwd=trained)
+    assert (trained / "all.pkl").is_file()
+
+
+@pytest.mark.parametrize("algo", ["td3", "sac"])
+def test_stock_baselines_use_the_package_hyperparameters(algo: str, tmp_path: Path) -> None:
+    zoo("train", "--algo", algo, "--env", ENV, "-n", "60", "-f", "logs", "-params", *SMALL_ACTOR_CRITIC, cwd=tmp_path)
+    config = load_config(tmp_path / "logs" / algo / f"{ENV}_1")
+    with open(Path(__file__).parents[1] / "hyperparams" / "qtopt.yml") as file:
+        qtopt = yaml.safe_load(file)[ENV]
+    # The same critic as QtOpt (NatureCNN features + qf layers) and the shared training settings.
+    assert "qf=[256, 256]" in config["policy_kwargs"] and "[256, 256]" in qtopt["policy_kwargs"]
+    assert config["policy"] == qtopt["policy"] == "CnnPolicy"
+    for key in ("learning_rate", "gamma", "tau", "train_freq", "gradient_steps"):
+        assert config[key] == qtopt[key], key
+
+
+def test_conf_file_replaces_the_package_hyperparameters(tmp_path: Path) -> None:
+    conf = tmp_path / "my.yml"
+    conf.write_text(f"{ENV}:\n  policy: CnnPolicy\n  learning_starts: 30\n  buffer_size: 500\n  cem_samples: 8\n  cem_elites: 2\n")
+    zoo("train", "--algo", "qtopt", "--env", ENV, "-n", "50", "-f", "logs", "--conf-file", str(conf), cwd=tmp_path)
+    config = load_config(tmp_path / "logs" / "qtopt" / f"{ENV}_1")
+    assert config["cem_samples"] == 8 and "critic_regularizer" not in config
+
+
+def test_optimize_with_the_qtopt_sampler(tmp_path: Path) -> None:
+    result = zoo(
+        "train",
+        *("--algo", "qtopt", "--env", ENV, "-optimize", "--n-trials", "1", "-n", "80", "--n-evaluations", "1"),
+        *("--eval-episodes", "1", "--sampler", "random", "--pruner", "none", "-f", "logs", "--seed", "1"),
+        *("-params", "learning_starts:30", "buffer_size:500"),
+        cwd=tmp_path,
+    )
+    assert "Number of finished trials: 1" in result.stdout
+    assert "cem_output" in result.stdout and "action_selection" in result.stdout
+
+
+def test_qtopt_on_pendulum(tmp_path: Path) -> None:
+    zoo("train", "--algo", "qtopt", "--env", "Pendulum-v1", "-n", "300", "-f", "logs", "-params", "learning_starts:100", cwd=tmp_path)
+    assert (tmp_path / "logs" / "qtopt" / "Pendulum-v1_1" / "Pendulum-v1.zip").is_file()
