@@ -6,6 +6,13 @@
 Excavation-v0:
   n_timesteps: !!float 250000
   policy: 'CnnPolicy'
+  # The paper's evaluation (Section V-B): every 5,000 steps, 10 episodes without exploration; also
+  # task progress, success and the Q estimate of 20 fixed initial states (Fig. 11), in task_eval.csv.
+  callback:
+    - sb3_qtopt.experiments.callbacks.TaskEvalCallback:
+        eval_freq: 5000
+        n_eval_episodes: 10
+        n_q_states: 20
   buffer_size: 250000
   learning_starts: 5000
   batch_size: 256

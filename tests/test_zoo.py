@@ -7,6 +7,7 @@ and its hyperparameter files are what the Zoo sees, exactly as for a user after 
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -106,7 +107,10 @@ def test_stock_baselines_use_the_package_hyperparameters(algo: str, tmp_path: Pa
 
 def test_conf_file_replaces_the_package_hyperparameters(tmp_path: Path) -> None:
     conf = tmp_path / "my.yml"
-    conf.write_text(f"{ENV}:\n  policy: CnnPolicy\n  learning_starts: 30\n  buffer_size: 500\n  cem_samples: 8\n  cem_elites: 2\n")
+    conf.write_text(
+        f"{ENV}:\n  n_timesteps: 1000\n  policy: CnnPolicy\n  learning_starts: 30\n  buffer_size: 500\n"
+        "  batch_size: 8\n  cem_samples: 8\n  cem_elites: 2\n"
+    )
     zoo("train", "--algo", "qtopt", "--env", ENV, "-n", "50", "-f", "logs", "--conf-file", str(conf), cwd=tmp_path)
     config = load_config(tmp_path / "logs" / "qtopt" / f"{ENV}_1")
     assert config["cem_samples"] == 8 and "critic_regularizer" not in config
@@ -120,7 +124,7 @@ def test_optimize_with_the_qtopt_sampler(tmp_path: Path) -> None:
         *("-params", "learning_starts:30", "buffer_size:500"),
         cwd=tmp_path,
     )
-    assert "Number of finished trials: 1" in result.stdout
+    assert re.search(r"Number of finished trials:\s+1\b", result.stdout)
     assert "cem_output" in result.stdout and "action_selection" in result.stdout
 
 

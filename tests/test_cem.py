@@ -1,0 +1,119 @@
+import pytest
+import torch as th
+
+from sb3_qtopt.cem import CrossEntropyMethod, cem_maximize
+
+
+def bimodal(x: th.Tensor) -> th.Tensor:
+    """Two narrow peaks on [-1, 1]: global max 1.0 at -0.6, local max 0.8 at +0.6."""
+    x = x[..., 0]
+    return th.exp(-((x + 0.6) ** 2) / 0.02) + 0.8 * th.exp(-((x - 0.6) ** 2) / 0.02)
+
+
+LOW, HIGH = th.tensor([-1.0]), th.tensor([1.0])
+
+
+def test_best_finds_global_max_of_bimodal_function():
+    gen = th.Generator().manual_seed(0)
+    res = cem_maximize(
+        bimodal, LOW, HIGH, n_states=500, n_samples=64, n_elites=5, n_iterations=2, output="best", generator=gen
+    )
+    # the global maximum is 1.0 at -0.6; the other mode only reaches 0.8
+    found_global = (res.actions[:, 0] + 0.6).abs() < 0.1
+    assert found_global.float().mean() > 0.95
+    assert res.scores.mean() > 0.97
+    # returned scores are the scores of the returned actions
+    th.testing.assert_close(res.scores, bimodal(res.actions.unsqueeze(1)).squeeze(1))
+
+
+def test_mean_lands_between_modes_where_best_does_not():
+    gen = th.Generator().manual_seed(0)
+    best = cem_maximize(bimodal, LOW, HIGH, 500, 64, 5, 1, output="best", generator=gen)
+    gen = th.Generator().manual_seed(0)
+    mean = cem_maximize(bimodal, LOW, HIGH, 500, 64, 5, 1, output="mean", generator=gen)
+    between_mean = (mean.actions[:, 0].abs() < 0.45).float().mean()
+    between_best = (best.actions[:, 0].abs() < 0.45).float().mean()
+    # the elites split between both modes for many states: their mean falls into the valley
+    assert between_mean > 0.2
+    assert between_best == 0.0
+    assert mean.scores.mean() < best.scores.mean() - 0.1
+    th.testing.assert_close(mean.scores, bimodal(mean.actions.unsqueeze(1)).squeeze(1))
+
+
+def test_batched_independent_states_and_multidim():
+    n_states, dim = 64, 3
+    centers = th.rand(n_states, dim) * 1.6 - 0.8
+
+    def score(c: th.Tensor) -> th.Tensor:
+        return -((c - centers.unsqueeze(1)) ** 2).sum(-1)
+
+    res = cem_maximize(score, -th.ones(dim), th.ones(dim), n_states, 256, 10, 4, generator=th.Generator().manual_seed(1))
+    assert res.actions.shape == (n_states, dim) and res.scores.shape == (n_states,)
+    assert (res.actions - centers).abs().max() < 0.15
+
+
+def test_samples_clipped_to_bounds_and_calls_batched():
+    low, high = th.tensor([-0.5, 0.0]), th.tensor([0.5, 2.0])
+    calls = []
+
+    def score(c: th.Tensor) -> th.Tensor:
+        calls.append(c.clone())
+        return c.sum(-1)  # maximum at the upper corner
+
+    res = cem_maximize(
+        score, low, high, 7, n_samples=20, n_elites=3, n_iterations=3, output="best", init_std=th.tensor([5.0, 5.0])
+    )
+    assert len(calls) == 3  # one call per iteration, all states and samples at once
+    for c in calls:
+        assert c.shape == (7, 20, 2)
+        assert (c >= low).all() and (c <= high).all()
+    # with a huge std many samples sit on the corner
+    th.testing.assert_close(res.actions, high.expand(7, 2))
+
+
+def test_best_is_best_seen_over_all_iterations():
+    calls = []
+
+    def score(c: th.Tensor) -> th.Tensor:
+        s = th.randn(c.shape[:2])
+        calls.append((c, s))
+        return s
+
+    res = cem_maximize(score, LOW, HIGH, 10, 16, 4, 3)
+    all_scores = th.cat([s for _, s in calls], dim=1)
+    all_cands = th.cat([c for c, _ in calls], dim=1)
+    best_idx = all_scores.argmax(dim=1)
+    th.testing.assert_close(res.scores, all_scores.max(dim=1).values)
+    th.testing.assert_close(res.actions, all_cands[th.arange(10), best_idx])
+
+
+def test_generator_reproducible_and_global_rng():
+    a = cem_maximize(bimodal, LOW, HIGH, 5, generator=th.Generator().manual_seed(3))
+    b = cem_maximize(bimodal, LOW, HIGH, 5, generator=th.Generator().manual_seed(3))
+    th.testing.assert_close(a.actions, b.actions)
+    th.manual_seed(4)
+    c = cem_maximize(bimodal, LOW, HIGH, 5)
+    th.manual_seed(4)
+    d = cem_maximize(bimodal, LOW, HIGH, 5)
+    th.testing.assert_close(c.actions, d.actions)
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(n_samples=4, n_elites=5), "n_elites"),
+        (dict(n_samples=0), "n_samples"),
+        (dict(n_elites=0), "n_elites"),
+        (dict(n_iterations=0), "n_iterations"),
+        (dict(n_iterations=1.5), "n_iterations"),
+        (dict(output="median"), "output"),
+    ],
+)
+def test_bad_arguments(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        CrossEntropyMethod(**kwargs)
+
+
+def test_score_shape_checked():
+    with pytest.raises(ValueError, match="score_fn"):
+        cem_maximize(lambda c: c.sum(), LOW, HIGH, 3)

@@ -1,0 +1,366 @@
+"""Tests of the Excavation-v0 Gymnasium interface: registration, checkers, spaces, determinism, errors."""
+
+from __future__ import annotations
+
+import pickle
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import excavation_env
+from excavation_env import ENV_ID, ExcavationEnv
+from excavation_env import geometry as geo
+
+INFO_KEYS = {
+    "task_progress",
+    "is_success",
+    "bucket_fill",
+    "excavated",
+    "retention_violation",
+    "retained_fraction",
+    "total_excavated",
+}
+
+
+def rollout(env: gym.Env, actions: np.ndarray, seed: int) -> list:
+    obs, info = env.reset(seed=seed)
+    out: list[tuple] = [(obs.tobytes(), info)]
+    for action in actions:
+        obs, reward, terminated, truncated, info = env.step(action)
+        out.append((obs.tobytes(), reward, terminated, truncated, info))
+        if terminated or truncated:
+            break
+    return out
+
+
+def test_registered_without_time_limit():
+    spec = gym.spec(ENV_ID)
+    assert spec.entry_point == "excavation_env.excavation:ExcavationEnv"
+    assert spec.max_episode_steps is None
+    env = gym.make(ENV_ID)
+    assert isinstance(env.unwrapped, ExcavationEnv)
+    assert "TimeLimit" not in str(env)
+    env.close()
+
+
+def test_registration_is_idempotent():
+    import importlib
+
+    importlib.reload(excavation_env)
+    assert ENV_ID in gym.registry
+
+
+def test_gymnasium_check_env_without_warnings():
+    from gymnasium.utils.env_checker import check_env
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        check_env(gym.make(ENV_ID, render_mode="rgb_array").unwrapped, skip_render_check=False)
+    assert [str(w.message) for w in caught] == []
+
+
+def test_sb3_check_env_without_warnings():
+    sb3_checker = pytest.importorskip("stable_baselines3.common.env_checker")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        sb3_checker.check_env(gym.make(ENV_ID).unwrapped, warn=True)
+    assert [str(w.message) for w in caught] == []
+
+
+def test_spaces_and_observation_mapping():
+    env = ExcavationEnv()
+    assert env.observation_space == gym.spaces.Box(0, 255, (1, 65, 84), np.uint8)
+    assert env.action_space == gym.spaces.Box(-1, 1, (3,), np.float32)
+    heights = np.zeros((geo.N_ROWS, geo.N_COLS))
+    heights[:, :] = 0.5  # a flat 0.5 m layer everywhere maps to 1 + round(254 * 0.25) = 65
+    obs, _ = env.reset(seed=0, options={"heights": heights})
+    assert obs.shape == (1, 65, 84) and obs.dtype == np.uint8
+    values = set(np.unique(obs).tolist())
+    assert values == {0, 65}
+    # Outside the sensor's sector (the image corners) the pixels are 0, the centre column sees soil.
+    assert obs[0, 0, 0] == 0 and obs[0, 0, -1] == 0 and obs[0, -1, 0] == 0
+    assert obs[0, 30, 42] == 65
+    # Left-right symmetric sector.
+    assert np.array_equal(obs[0] == 0, (obs[0] == 0)[:, ::-1])
+
+
+def test_observation_encodes_height():
+    env = ExcavationEnv(image_size=(50, 64))  # same resolution as the soil grid: pixel = cell
+    heights = np.zeros((geo.N_ROWS, geo.N_COLS))
+    heights[20, 32] = 1.0
+    heights[20, 31] = 3.0  # above the 2 m range: saturates at 255
+    obs, _ = env.reset(seed=0, options={"heights": heights})
+    assert obs[0, 20, 32] == 1 + 127
+    assert obs[0, 20, 31] == 255
+    assert obs[0, 25, 32] == 1  # bare floor inside the sector
+
+
+def test_image_size_kwarg():
+    env = gym.make(ENV_ID, image_size=(33, 42))
+    obs, _ = env.reset(seed=1)
+    assert obs.shape == (1, 33, 42)
+    assert env.observation_space.shape == (1, 33, 42)
+    obs, *_ = env.step(env.action_space.sample())
+    assert env.observation_space.contains(obs)
+
+
+def test_info_keys_every_step():
+    env = gym.make(ENV_ID)
+    _, info = env.reset(seed=0)
+    assert set(info) == INFO_KEYS
+    assert info["task_progress"] == 0.0 and info["is_success"] is False
+    for _ in range(3):
+        _, reward, terminated, truncated, info = env.step(np.array([0.0, 0.4, 1.0], np.float32))
+        assert set(info) == INFO_KEYS
+        assert all(isinstance(v, (bool, float)) for v in info.values())
+        assert isinstance(info["is_success"], bool)
+        assert info["bucket_fill"] == reward
+        assert info["excavated"] == pytest.approx(reward * env.unwrapped.config.bucket_capacity)
+        assert 0.0 <= info["task_progress"] <= 1.0
+        if terminated or truncated:
+            break
+
+
+def test_reward_and_termination():
+    env = ExcavationEnv()
+    heights = np.zeros((geo.N_ROWS, geo.N_COLS))
+    env.reset(seed=0, options={"heights": heights})
+    # Nothing to dig: fill 0 < 0.5 terminates.
+    _, reward, terminated, truncated, _ = env.step(np.zeros(3, np.float32))
+    assert reward == 0.0 and terminated and not truncated
+    # A thick layer: a deep scoop fills the bucket exactly (reward capped at 1).
+    heights[:, :] = 1.0
+    env.reset(seed=0, options={"heights": heights})
+    _, reward, terminated, _, _info = env.step(np.array([0.0, 0.5, 1.0], np.float32))
+    assert reward == pytest.approx(1.0) and not terminated
+    assert env.total_excavated == pytest.approx(env.config.bucket_capacity)
+
+
+def test_truncation_at_max_steps():
+    env = gym.make(ENV_ID, max_steps=3)
+    heights = np.ones((geo.N_ROWS, geo.N_COLS))
+    env.reset(seed=0, options={"heights": heights})
+    flags = []
+    for k in range(3):
+        _, _, terminated, truncated, _ = env.step(np.array([(k - 1) * 0.6, 0.5, 1.0], np.float32))
+        flags.append((terminated, truncated))
+    assert flags == [(False, False), (False, False), (False, True)]
+
+
+def test_seeded_determinism_bit_identical():
+    actions = np.random.default_rng(3).uniform(-1, 1, (12, 3)).astype(np.float32)
+    actions[:, 2] = 1.0  # deep scoops so that the episodes last
+    first = rollout(gym.make(ENV_ID), actions, seed=7)
+    second = rollout(gym.make(ENV_ID), actions, seed=7)
+    assert first == second
+    other = rollout(gym.make(ENV_ID), actions, seed=8)
+    assert first[0][0] != other[0][0]
+
+
+def test_same_env_reset_same_seed_repeats():
+    env = gym.make(ENV_ID)
+    a, _ = env.reset(seed=5)
+    env.step(env.action_space.sample())
+    b, _ = env.reset(seed=5)
+    assert np.array_equal(a, b)
+    c, _ = env.reset()  # continues the seeded generator: a new landscape
+    assert not np.array_equal(a, c)
+
+
+def test_state_snapshot_restores_exactly():
+    env = ExcavationEnv()
+    env.reset(seed=2)
+    action = np.array([0.1, 0.2, 0.9], np.float32)
+    state = env.get_state()
+    first = env.step(action)
+    env.step(np.array([-0.5, 0.0, 0.5], np.float32))
+    env.set_state(state)
+    second = env.step(action)
+    assert first[0].tobytes() == second[0].tobytes()
+    assert first[1:] == second[1:]
+    # The snapshot is a copy: stepping did not change it.
+    env.set_state(state)
+    assert np.array_equal(env.heights, state["heights"])
+    assert not env.heights.flags.writeable
+
+
+def test_pickle_roundtrip_continues_identically():
+    env = ExcavationEnv()
+    env.reset(seed=4)
+    clone = pickle.loads(pickle.dumps(env))
+    action = np.array([0.3, 0.1, 0.8], np.float32)
+    a = env.step(action)
+    b = clone.step(action)
+    assert a[0].tobytes() == b[0].tobytes() and a[1:] == b[1:]
+
+
+def test_subproc_vec_env():
+    vec_env_mod = pytest.importorskip("stable_baselines3.common.vec_env")
+    venv = vec_env_mod.SubprocVecEnv([lambda: gym.make(ENV_ID) for _ in range(2)], start_method="spawn")
+    try:
+        venv.seed(0)
+        obs = venv.reset()
+        assert obs.shape == (2, 1, 65, 84) and obs.dtype == np.uint8
+        obs, rewards, _dones, infos = venv.step(np.zeros((2, 3), np.float32))
+        assert rewards.shape == (2,) and all("task_progress" in i for i in infos)
+    finally:
+        venv.close()
+
+
+@pytest.mark.parametrize(
+    "action, error",
+    [
+        (np.array([0.0, np.nan, 0.0], np.float32), ValueError),
+        (np.array([0.0, np.inf, 0.0]), ValueError),
+        (np.zeros(2, np.float32), ValueError),
+        (np.zeros((1, 3), np.float32), ValueError),
+        (np.zeros(3, np.int64), TypeError),
+        (np.array(["a", "b", "c"]), TypeError),
+    ],
+)
+def test_bad_actions_raise(action, error):
+    env = ExcavationEnv()
+    env.reset(seed=0)
+    with pytest.raises(error, match="Excavation-v0 actions"):
+        env.step(action)
+
+
+def test_step_before_reset_raises():
+    with pytest.raises(RuntimeError, match="reset"):
+        ExcavationEnv().step(np.zeros(3, np.float32))
+
+
+def test_out_of_range_actions_are_clipped():
+    env = ExcavationEnv()
+    env.reset(seed=3)
+    state = env.get_state()
+    big = env.step(np.array([5.0, -3.0, 2.0], np.float32))
+    env.set_state(state)
+    clipped = env.step(np.array([1.0, -1.0, 1.0], np.float32))
+    assert big[0].tobytes() == clipped[0].tobytes() and big[1:] == clipped[1:]
+
+
+@pytest.mark.parametrize(
+    "kwargs, name",
+    [
+        ({"image_size": (65,)}, "image_size"),
+        ({"image_size": (4, 84)}, "image_size"),
+        ({"image_size": (65.0, 84.0)}, "image_size"),
+        ({"max_steps": 0}, "max_steps"),
+        ({"max_steps": 2.5}, "max_steps"),
+        ({"soil_volume": -1.0}, "soil_volume"),
+        ({"soil_volume": 100.0}, "soil_volume"),
+        ({"soil_volume": "a lot"}, "soil_volume"),
+        ({"pile_shape": "pyramid"}, "pile_shape"),
+        ({"hardness": 0.0}, "hardness"),
+        ({"hardness": float("nan")}, "hardness"),
+        ({"angle_of_repose": 80.0}, "angle_of_repose"),
+        ({"bucket_capacity": 0.0}, "bucket_capacity"),
+        ({"bucket_width": 5.0}, "bucket_width"),
+        ({"stroke_length": -2.0}, "stroke_length"),
+        ({"retention_height": -0.1}, "retention_height"),
+        ({"min_fill": 1.5}, "min_fill"),
+        ({"settle_sweeps": -1}, "settle_sweeps"),
+        ({"domain_randomization": {"gravity": (1, 2)}}, "domain_randomization"),
+        ({"domain_randomization": {"hardness": (2.0, 1.0)}}, "domain_randomization"),
+        ({"domain_randomization": "yes"}, "domain_randomization"),
+        ({"render_mode": "ansi"}, "render_mode"),
+        ({"colour": "red"}, "colour"),
+    ],
+)
+@pytest.mark.filterwarnings("ignore:.*render_mode.*:UserWarning")  # gymnasium's own warning for 'ansi'
+def test_invalid_kwargs_name_the_argument(kwargs, name):
+    with pytest.raises(ValueError, match=name):
+        gym.make(ENV_ID, **kwargs)
+
+
+def test_bad_heights_option():
+    env = ExcavationEnv()
+    with pytest.raises(ValueError, match="heights"):
+        env.reset(options={"heights": np.zeros((3, 3))})
+    with pytest.raises(ValueError, match="heights"):
+        env.reset(options={"heights": -np.ones((geo.N_ROWS, geo.N_COLS))})
+
+
+def test_soil_parameter_kwargs_change_the_physics():
+    heights = np.ones((geo.N_ROWS, geo.N_COLS))
+    action = np.array([0.0, 0.5, 1.0], np.float32)
+    results = {}
+    for hardness in (1.0, 4.0):
+        env = ExcavationEnv(hardness=hardness, bucket_capacity=5.0)
+        env.reset(seed=0, options={"heights": heights})
+        env.step(action)
+        results[hardness] = 1.0 - env.heights.min()  # deepest cut
+    # Hardness 4 allows a 0.1 m cut, hardness 1 a 0.4 m cut.
+    assert results[1.0] == pytest.approx(0.4, abs=1e-9)
+    assert results[4.0] == pytest.approx(0.1, abs=1e-9)
+
+
+def test_soil_volume_and_pile_shapes():
+    for shape in ("mounds", "layer", "mixed"):
+        env = ExcavationEnv(pile_shape=shape, soil_volume=10.0, retention_height=0.0)
+        env.reset(seed=0)
+        assert env.initial_volume == pytest.approx(10.0, rel=1e-9)
+        assert np.all(env.heights >= 0)
+
+
+def test_domain_randomization_draws_per_episode():
+    env = ExcavationEnv(domain_randomization={"hardness": (0.5, 2.0), "angle_of_repose": (30.0, 40.0)})
+    drawn = []
+    for seed in range(4):
+        env.reset(seed=seed)
+        params = env.soil_parameters
+        assert 0.5 <= params["hardness"] <= 2.0 and 30.0 <= params["angle_of_repose"] <= 40.0
+        drawn.append(params["hardness"])
+    assert len(set(drawn)) == 4
+    env.reset(seed=2)
+    assert env.soil_parameters["hardness"] == drawn[2]
+    fixed = ExcavationEnv()
+    fixed.reset(seed=0)
+    assert fixed.soil_parameters["hardness"] == 1.0
+    default = ExcavationEnv(domain_randomization=True)
+    default.reset(seed=0)
+    assert set(default.soil_parameters) == {"hardness", "angle_of_repose", "soil_volume"}
+
+
+def test_initial_landscape_size_matches_episode_length():
+    """About 22 buckets of soil in the target area at the default parameters."""
+    env = ExcavationEnv()
+    for seed in range(3):
+        env.reset(seed=seed)
+        buckets = env._initial_target / env.config.bucket_capacity
+        assert 19.0 < buckets < 23.0
+
+
+def test_rgb_array_render():
+    env = gym.make(ENV_ID, render_mode="rgb_array")
+    env.reset(seed=0)
+    before = env.render()
+    assert before.dtype == np.uint8 and before.ndim == 3 and before.shape[2] == 3
+    env.step(np.array([0.0, 0.5, 1.0], np.float32))
+    after = env.render()
+    assert after.shape == before.shape
+    # The stroke is drawn in red, which the landscape palette never uses.
+    red = (after[..., 0] > 200) & (after[..., 1] < 60) & (after[..., 2] < 60)
+    assert red.sum() > 50 and not ((before[..., 0] > 200) & (before[..., 1] < 60) & (before[..., 2] < 60)).any()
+
+
+def test_render_without_mode_warns_and_returns_none():
+    env = ExcavationEnv()
+    env.reset(seed=0)
+    with pytest.warns(UserWarning, match="render_mode"):
+        assert env.render() is None
+
+
+def test_human_render_opens_window(monkeypatch):
+    pytest.importorskip("pygame")
+    monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
+    env = ExcavationEnv(render_mode="human")
+    env.metadata = {**env.metadata, "render_fps": 1000}
+    env.reset(seed=0)
+    env.step(np.zeros(3, np.float32))
+    assert env._window is not None
+    env.close()
+    assert env._window is None

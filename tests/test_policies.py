@@ -1,0 +1,181 @@
+import numpy as np
+import pytest
+import torch as th
+from gymnasium import spaces
+from stable_baselines3 import SAC, TD3
+from stable_baselines3.common.policies import ContinuousCritic
+from stable_baselines3.common.torch_layers import NatureCNN
+from torch import nn
+
+from sb3_qtopt.qtopt.policies import (
+    CnnPolicy,
+    MlpPolicy,
+    MultiInputPolicy,
+    SplitQHead,
+    critic_q_values,
+    preprocess_critic_obs,
+    split_head_q_values,
+)
+
+IMG_SPACE = spaces.Box(0, 255, (1, 36, 36), np.uint8)
+VEC_SPACE = spaces.Box(-2.0, 2.0, (5,), np.float32)
+DICT_SPACE = spaces.Dict({"img": IMG_SPACE, "vec": VEC_SPACE, "mode": spaces.Discrete(3)})
+ACT_SPACE = spaces.Box(np.array([-2.0, 0.0, 1.0], np.float32), np.array([2.0, 1.0, 5.0], np.float32))
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    """Small nets: one thread is faster, and far faster when the cores are shared."""
+    threads = th.get_num_threads()
+    th.set_num_threads(1)
+    yield
+    th.set_num_threads(threads)
+
+
+def lr(_: float) -> float:
+    return 1e-3
+
+
+def sample_obs(space: spaces.Space, n: int) -> th.Tensor | dict[str, th.Tensor]:
+    if isinstance(space, spaces.Dict):
+        return {k: th.as_tensor(np.stack([s.sample() for _ in range(n)])) for k, s in space.spaces.items()}
+    return th.as_tensor(np.stack([space.sample() for _ in range(n)]))
+
+
+@pytest.mark.parametrize(
+    "policy_class, obs_space, kwargs",
+    [
+        (MlpPolicy, VEC_SPACE, dict(net_arch=[32, 16])),
+        (CnnPolicy, IMG_SPACE, dict(net_arch=[32, 32], features_extractor_kwargs=dict(features_dim=64))),
+        (MultiInputPolicy, DICT_SPACE, dict(net_arch=[16])),
+        (MlpPolicy, VEC_SPACE, dict(net_arch=[32, 16], activation_fn=nn.Tanh, n_critics=3)),
+    ],
+)
+def test_split_head_equals_continuous_critic_forward(policy_class, obs_space, kwargs):
+    th.manual_seed(0)
+    policy = policy_class(obs_space, ACT_SPACE, lr, **kwargs)
+    critic = policy.critic
+    assert type(critic) is ContinuousCritic
+    batch, n_cand = 6, 9
+    obs = sample_obs(obs_space, batch)
+    cands = th.rand(batch, n_cand, 3) * 2 - 1
+    with th.no_grad():
+        features = critic.features_extractor(preprocess_critic_obs(critic, obs))
+        fast = split_head_q_values(critic, features, cands)
+        # reference: SB3's own forward on every (state, candidate) pair
+        rep_obs = (
+            {k: v.repeat_interleave(n_cand, 0) for k, v in obs.items()}
+            if isinstance(obs, dict)
+            else obs.repeat_interleave(n_cand, 0)
+        )
+        ref = th.stack(critic(rep_obs, cands.reshape(-1, 3))).view(critic.n_critics, batch, n_cand)
+        # and the raw-preprocessed path, which must not normalize twice
+        ref2 = th.stack(critic_q_values(critic, preprocess_critic_obs(critic, rep_obs), cands.reshape(-1, 3)))
+    th.testing.assert_close(fast, ref, rtol=1e-5, atol=1e-5)
+    th.testing.assert_close(ref2.view_as(ref), ref)
+    # subset of critics
+    th.testing.assert_close(split_head_q_values(critic, features, cands, (1,)), fast[1:2])
+
+
+def test_split_head_generic_fallback():
+    """Layers that cannot be stacked (e.g. LayerNorm) are evaluated per critic, still exactly."""
+    th.manual_seed(0)
+    policy = MlpPolicy(VEC_SPACE, ACT_SPACE, lr, net_arch=[8, 8])
+    critic = policy.critic
+    for q_net in critic.q_networks:
+        q_net.insert(2, nn.LayerNorm(8))
+    obs = sample_obs(VEC_SPACE, 4)
+    cands = th.rand(4, 5, 3) * 2 - 1
+    with th.no_grad():
+        fast = split_head_q_values(critic, critic.features_extractor(obs.float()), cands)
+        ref = th.stack(critic(obs.repeat_interleave(5, 0), cands.reshape(-1, 3))).view(2, 4, 5)
+    th.testing.assert_close(fast, ref, rtol=1e-5, atol=1e-5)
+
+
+def test_same_critic_as_td3_and_sac():
+    """Given the same policy_kwargs, QtOpt, TD3 and SAC build literally the same critic."""
+    kwargs = dict(
+        net_arch=dict(pi=[8], qf=[32, 16]), features_extractor_class=NatureCNN, features_extractor_kwargs=dict(features_dim=64)
+    )
+    qt = CnnPolicy(IMG_SPACE, ACT_SPACE, lr, **kwargs).critic
+    td3 = TD3.policy_aliases["CnnPolicy"](IMG_SPACE, ACT_SPACE, lr, **kwargs).critic
+    sac = SAC.policy_aliases["CnnPolicy"](IMG_SPACE, ACT_SPACE, lr, **kwargs).critic
+    for other in (td3, sac):
+        assert type(other) is type(qt)
+        shapes = {k: v.shape for k, v in qt.state_dict().items()}
+        assert shapes == {k: v.shape for k, v in other.state_dict().items()}
+    # weights transfer: the TD3 critic loaded into QtOpt gives TD3's Q-values
+    qt.load_state_dict(td3.state_dict())
+    obs, act = sample_obs(IMG_SPACE, 3), th.rand(3, 3)
+    with th.no_grad():
+        for a, b in zip(qt(obs, act), td3(obs, act), strict=True):
+            th.testing.assert_close(a, b)
+
+
+def test_net_arch_list_and_default():
+    p_list = MlpPolicy(VEC_SPACE, ACT_SPACE, lr, net_arch=[7, 5])
+    p_dict = MlpPolicy(VEC_SPACE, ACT_SPACE, lr, net_arch=dict(qf=[7, 5]))
+    p_default = MlpPolicy(VEC_SPACE, ACT_SPACE, lr)
+    p_cnn = CnnPolicy(IMG_SPACE, ACT_SPACE, lr)
+    sizes = lambda p: [m.out_features for m in p.critic.qf0 if isinstance(m, nn.Linear)]  # noqa: E731
+    assert sizes(p_list) == sizes(p_dict) == [7, 5, 1]
+    assert sizes(p_default) == [400, 300, 1]
+    assert sizes(p_cnn) == [256, 256, 1]
+    with pytest.raises(ValueError, match="qf"):
+        MlpPolicy(VEC_SPACE, ACT_SPACE, lr, net_arch=dict(pi=[3]))
+    with pytest.raises(ValueError, match="action_selection"):
+        MlpPolicy(VEC_SPACE, ACT_SPACE, lr, action_selection="max")
+
+
+def test_predict_is_cem_maximizer_in_bounds():
+    th.manual_seed(0)
+    policy = MlpPolicy(VEC_SPACE, ACT_SPACE, lr, net_arch=[16], cem_samples=128, cem_iterations=3)
+    obs = VEC_SPACE.sample()
+    action, _ = policy.predict(obs, deterministic=True)
+    assert action.shape == (3,)
+    assert np.all(action >= ACT_SPACE.low) and np.all(action <= ACT_SPACE.high)
+    # the maxmin score of the returned action beats that of random actions
+    scaled = th.as_tensor(policy.scale_action(action[None]), dtype=th.float32)
+    rand = th.rand(1, 500, 3) * 2 - 1
+    with th.no_grad():
+        feats = policy.critic.features_extractor(th.as_tensor(obs[None]))
+        q_best = split_head_q_values(policy.critic, feats, scaled.unsqueeze(1)).min(0).values
+        q_rand = split_head_q_values(policy.critic, feats, rand).min(0).values
+    assert q_best.item() >= th.quantile(q_rand, 0.98).item()
+
+
+def test_cem_select_scores_are_selection_values():
+    th.manual_seed(0)
+    policy = MlpPolicy(VEC_SPACE, ACT_SPACE, lr, net_arch=[16])
+    obs = sample_obs(VEC_SPACE, 8)
+    with th.no_grad():
+        feats = policy.critic.features_extractor(obs.float())
+        for selection, reduce in (("maxmin", lambda q: q.min(0).values), ("single", lambda q: q[0])):
+            actions, scores = policy.cem_select(policy.critic, feats, action_selection=selection)
+            q = split_head_q_values(policy.critic, feats, actions.unsqueeze(1)).squeeze(2)
+            th.testing.assert_close(scores, reduce(q), rtol=1e-5, atol=1e-5)
+
+
+def test_bfloat16_cem_is_opt_in_and_close():
+    th.manual_seed(0)
+    exact = MlpPolicy(VEC_SPACE, ACT_SPACE, lr, net_arch=[32, 32])
+    assert exact.cem_dtype == "float32"
+    fast = MlpPolicy(VEC_SPACE, ACT_SPACE, lr, net_arch=[32, 32], cem_dtype="bfloat16")
+    fast.load_state_dict(exact.state_dict())
+    obs = sample_obs(VEC_SPACE, 64)
+    with th.no_grad():
+        feats = exact.critic.features_extractor(obs.float())
+        cands = th.rand(64, 16, 3) * 2 - 1
+        ref = split_head_q_values(exact.critic, feats, cands)
+        low = SplitQHead(fast.critic, feats, dtype=th.bfloat16)(cands)
+        assert low.dtype == th.float32
+        # bfloat16 keeps 8 bits of mantissa: close, but not equal
+        assert not th.equal(low, ref)
+        th.testing.assert_close(low, ref, rtol=0.05, atol=0.05)
+        th.manual_seed(1)
+        actions, scores = fast.cem_select(fast.critic, feats)
+        # the reported score of the chosen action is exact float32
+        exact_scores = split_head_q_values(exact.critic, feats, actions.unsqueeze(1)).min(0).values[:, 0]
+        th.testing.assert_close(scores, exact_scores)
+    with pytest.raises(ValueError, match="cem_dtype"):
+        MlpPolicy(VEC_SPACE, ACT_SPACE, lr, cem_dtype="float16")

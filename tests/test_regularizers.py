@@ -1,0 +1,215 @@
+import numpy as np
+import pytest
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.type_aliases import ReplayBufferSamples
+
+from sb3_qtopt.qtopt.policies import CnnPolicy, MlpPolicy, MultiInputPolicy, critic_q_values, preprocess_critic_obs
+from sb3_qtopt.regularizers import CAT, CriticRegularizer
+
+VEC_SPACE = spaces.Box(-1.0, 1.0, (6,), np.float32)
+IMG_SPACE = spaces.Box(0, 255, (1, 36, 36), np.uint8)
+DICT_SPACE = spaces.Dict({"img": IMG_SPACE, "vec": VEC_SPACE, "mode": spaces.Discrete(3)})
+ACT_SPACE = spaces.Box(-1.0, 1.0, (2,), np.float32)
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    """Small nets: one thread is faster, and far faster when the cores are shared."""
+    threads = th.get_num_threads()
+    th.set_num_threads(1)
+    yield
+    th.set_num_threads(threads)
+
+
+def lr(_: float) -> float:
+    return 1e-3
+
+
+def make_batch(obs_space: spaces.Space, n: int = 16) -> ReplayBufferSamples:
+    if isinstance(obs_space, spaces.Dict):
+        obs = {k: th.as_tensor(np.stack([s.sample() for _ in range(n)])) for k, s in obs_space.spaces.items()}
+    else:
+        obs = th.as_tensor(np.stack([obs_space.sample() for _ in range(n)]))
+    actions = th.rand(n, 2) * 2 - 1
+    return ReplayBufferSamples(obs, actions, obs, th.zeros(n, 1), th.zeros(n, 1))  # type: ignore[arg-type]
+
+
+def make_policy(obs_space: spaces.Space = VEC_SPACE):
+    th.manual_seed(0)
+    if isinstance(obs_space, spaces.Dict):
+        policy = MultiInputPolicy(obs_space, ACT_SPACE, lr, net_arch=[32])
+    elif len(obs_space.shape) == 3:
+        policy = CnnPolicy(obs_space, ACT_SPACE, lr, net_arch=[32], features_extractor_kwargs=dict(features_dim=32))
+    else:
+        policy = MlpPolicy(obs_space, ACT_SPACE, lr, net_arch=[32, 32])
+    # make target critics differ from the online ones
+    with th.no_grad():
+        for p in policy.critic_target.parameters():
+            p.add_(0.05 * th.randn_like(p))
+    return policy
+
+
+def per_sample_norm(parts: list[th.Tensor]) -> th.Tensor:
+    return sum((p.flatten(1) ** 2).sum(1) for p in parts).sqrt()
+
+
+@pytest.mark.parametrize("adversary", ["max_q", "smooth"])
+@pytest.mark.parametrize("obs_space", [VEC_SPACE, IMG_SPACE, DICT_SPACE])
+def test_perturbation_has_norm_epsilon(adversary, obs_space):
+    policy = make_policy(obs_space)
+    cat = CAT(epsilon=0.3, adversary=adversary)
+    cat.setup(policy)
+    batch = make_batch(obs_space)
+    obs = preprocess_critic_obs(policy.critic, batch.observations)
+    d = cat.perturbations(policy, obs, batch.actions)
+    assert len(d) == 2
+    expected_parts = 2 if isinstance(obs_space, spaces.Dict) else 1  # Dict: only the Box entries img, vec
+    for d_i in d:
+        assert len(d_i) == expected_parts
+        th.testing.assert_close(per_sample_norm(d_i), th.full((16,), 0.3))
+
+
+def test_max_q_perturbation_is_normalized_gradient_and_raises_q():
+    policy = make_policy()
+    eps = 1e-3
+    cat = CAT(epsilon=eps, adversary="max_q")
+    cat.setup(policy)
+    batch = make_batch(VEC_SPACE, 32)
+    obs = batch.observations.float()
+    d = cat.perturbations(policy, obs, batch.actions)
+    with th.no_grad():
+        q0 = critic_q_values(policy.critic, obs, batch.actions)
+    for i in range(2):
+        x = obs.clone().requires_grad_(True)
+        (grad,) = th.autograd.grad(critic_q_values(policy.critic, x, batch.actions)[i].sum(), x)
+        expected = eps * grad / grad.norm(dim=1, keepdim=True)
+        th.testing.assert_close(d[i][0], expected, rtol=1e-3, atol=1e-7)
+        with th.no_grad():
+            q_adv = critic_q_values(policy.critic, obs + d[i][0], batch.actions)[i]
+        change = (q_adv - q0[i]).squeeze(1)
+        # first order: Q rises by eps * ||grad Q||, more than along any random direction of the same norm
+        assert (change > 0).all()
+        th.testing.assert_close(change, eps * grad.norm(dim=1), rtol=0.05, atol=1e-6)
+
+
+def test_smooth_adversary_direction_is_plus_minus_gradient():
+    policy = make_policy()
+    cat = CAT(epsilon=0.1, adversary="smooth")
+    cat.setup(policy)
+    batch = make_batch(VEC_SPACE, 32)
+    obs = batch.observations.float()
+    d = cat.perturbations(policy, obs, batch.actions)
+    x = obs.clone().requires_grad_(True)
+    (grad,) = th.autograd.grad(critic_q_values(policy.critic, x, batch.actions)[0].sum(), x)
+    cos = th.nn.functional.cosine_similarity(d[0][0], grad, dim=1)
+    # eq. 27: grad of (Q(s+d) - Q(s))^2 at d = xi u is parallel to grad Q, with either sign
+    th.testing.assert_close(cos.abs(), th.ones(32), rtol=1e-3, atol=1e-3)
+
+
+def test_virtual_targets_conservative_and_smooth_match_equations_and_carry_no_gradient():
+    policy = make_policy()
+    batch = make_batch(VEC_SPACE)
+    obs = batch.observations.float()
+    for vt in ("conservative", "smooth"):
+        cat = CAT(epsilon=0.2, virtual_target=vt)
+        cat.setup(policy)
+        d = cat.perturbations(policy, obs, batch.actions)
+        stacked = cat.stack_perturbed(obs, d)
+        y = cat.virtual_target_values(policy, obs, batch.actions, stacked, batch.actions.repeat(2, 1), 2)
+        assert not y.requires_grad
+        with th.no_grad():
+            if vt == "conservative":
+                # eq. 20: min_i Q'_i(s + d_i, a)
+                q1 = critic_q_values(policy.critic_target, obs + d[0][0], batch.actions)[0]
+                q2 = critic_q_values(policy.critic_target, obs + d[1][0], batch.actions)[1]
+            else:
+                # eq. 28: min_i Q'_i(s, a)
+                q1, q2 = critic_q_values(policy.critic_target, obs, batch.actions)
+        th.testing.assert_close(y, th.minimum(q1, q2).squeeze(1))
+
+        # the loss is eq. 21 with a constant target: its gradient only reaches the online critics
+        policy.critic.zero_grad()
+        loss, logs = cat.loss(policy, batch, obs, d)
+        loss.backward()
+        assert all(p.grad is None for p in policy.critic_target.parameters())
+        with th.no_grad():
+            q_adv = [critic_q_values(policy.critic, obs + d[i][0], batch.actions)[i].squeeze(1) for i in range(2)]
+        expected = sum(((q - y) ** 2).mean() for q in q_adv)
+        th.testing.assert_close(loss.detach(), expected)
+        assert "cat_q_change" in logs and np.isfinite(logs["cat_q_change"])
+
+
+def test_online_virtual_target_critic_option():
+    policy = make_policy()
+    batch = make_batch(VEC_SPACE)
+    obs = batch.observations.float()
+    cat = CAT(epsilon=0.2, virtual_target="smooth", virtual_target_critic="online")
+    cat.setup(policy)
+    y = cat.virtual_target_values(policy, obs, batch.actions, obs.repeat(2, 1), batch.actions.repeat(2, 1), 2)
+    with th.no_grad():
+        q1, q2 = critic_q_values(policy.critic, obs, batch.actions)
+    th.testing.assert_close(y, th.minimum(q1, q2).squeeze(1))
+
+
+def test_regularizer_step_changes_only_critics():
+    policy = make_policy(IMG_SPACE)
+    cat = CAT(epsilon=0.5)
+    cat.setup(policy)
+    batch = make_batch(IMG_SPACE)
+    obs = preprocess_critic_obs(policy.critic, batch.observations)
+    before_online = [p.clone() for p in policy.critic.parameters()]
+    before_target = [p.clone() for p in policy.critic_target.parameters()]
+    loss, _ = cat.loss(policy, batch, obs, cat.perturbations(policy, obs, batch.actions))
+    policy.critic.optimizer.zero_grad()
+    loss.backward()
+    policy.critic.optimizer.step()
+    assert any(not th.equal(a, b) for a, b in zip(before_online, policy.critic.parameters(), strict=True))
+    assert all(th.equal(a, b) for a, b in zip(before_target, policy.critic_target.parameters(), strict=True))
+
+
+def test_image_perturbation_acts_on_normalized_obs():
+    """The critic sees s/255 + d: the perturbation is not divided by 255 a second time."""
+    policy = make_policy(IMG_SPACE)
+    cat = CAT(epsilon=1.0)
+    cat.setup(policy)
+    batch = make_batch(IMG_SPACE, 4)
+    obs = preprocess_critic_obs(policy.critic, batch.observations)
+    assert obs.max() <= 1.0
+    stacked = cat.stack_perturbed(obs, cat.perturbations(policy, obs, batch.actions))
+    assert stacked.dtype == th.float32
+    diff = stacked[:4] - obs
+    th.testing.assert_close(per_sample_norm([diff]), th.ones(4))
+
+
+def test_dict_perturbation_leaves_discrete_entries():
+    policy = make_policy(DICT_SPACE)
+    cat = CAT(epsilon=0.5)
+    cat.setup(policy)
+    batch = make_batch(DICT_SPACE, 4)
+    obs = preprocess_critic_obs(policy.critic, batch.observations)
+    stacked = cat.stack_perturbed(obs, cat.perturbations(policy, obs, batch.actions))
+    th.testing.assert_close(stacked["mode"], obs["mode"].repeat(2, 1))
+    assert not th.equal(stacked["vec"][:4], obs["vec"])
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(epsilon=-0.1), "epsilon"),
+        (dict(xi=0.0), "xi"),
+        (dict(adversary="min_q"), "adversary"),
+        (dict(virtual_target="optimistic"), "virtual_target"),
+        (dict(virtual_target_critic="both"), "virtual_target_critic"),
+    ],
+)
+def test_bad_arguments(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        CAT(**kwargs)
+
+
+def test_base_class_defaults():
+    reg = CriticRegularizer()
+    assert reg.prepare(None, None, None, ()) is None  # type: ignore[arg-type]
+    with pytest.raises(NotImplementedError):
+        reg.loss(None, None, None, None)  # type: ignore[arg-type]
