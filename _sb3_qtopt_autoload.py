@@ -38,8 +38,14 @@ _HOOKS: dict[str, str] = {
 
 def _run_hook(fullname: str, module: ModuleType) -> None:
     try:
+        if fullname == "gymnasium":
+            # Directly, not through sb3_qtopt (whose __init__ imports torch and SB3): a plain
+            # `import gymnasium` must stay as cheap as the environment package itself.
+            import excavation_env  # noqa: F401  (registers Excavation-v0)
+
+            return
         from sb3_qtopt import zoo
-    except ImportError:  # sb3_qtopt uninstalled but the .pth left behind: stay silent
+    except ImportError:  # the package was uninstalled but the .pth left behind: stay silent
         return
     getattr(zoo, _HOOKS[fullname])(module)
 
@@ -80,7 +86,7 @@ class _PostImportFinder:
             return None
         if spec.loader is None or not hasattr(spec.loader, "exec_module"):
             return spec
-        spec.loader = _PostImportLoader(spec.loader, fullname)
+        spec.loader = _PostImportLoader(spec.loader, fullname)  # type: ignore[assignment]  # duck-typed Loader
         return spec
 
 

@@ -31,6 +31,7 @@ from stable_baselines3.common.buffers import ReplayBuffer
 
 from sb3_qtopt import QtOpt
 
+# Copied per model: SB3 adds "use_sde" to the policy_kwargs dict it is given
 POLICY_KWARGS: dict[str, Any] = dict(net_arch=[256, 256])
 COMMON: dict[str, Any] = dict(batch_size=256, learning_rate=3e-4, gamma=0.99, tau=0.005, train_freq=1, gradient_steps=1)
 CAT_KWARGS: dict[str, Any] = dict(epsilon=1.0, xi=1e-6, adversary="max_q", virtual_target="conservative")
@@ -68,12 +69,12 @@ def build(name: str, env: gym.Env, learning_starts: int, **extra: Any):
             action_selection="maxmin",
             critic_regularizer="cat",
             critic_regularizer_kwargs=CAT_KWARGS,
-            policy_kwargs=POLICY_KWARGS,
+            policy_kwargs=dict(POLICY_KWARGS),
             **kwargs,
         )
     if name == "qtopt_plain":
         return QtOpt(
-            "CnnPolicy", env, action_selection="single", critic_regularizer=None, policy_kwargs=POLICY_KWARGS, **kwargs
+            "CnnPolicy", env, action_selection="single", critic_regularizer=None, policy_kwargs=dict(POLICY_KWARGS), **kwargs
         )
     if name == "qtopt_plain_bf16":
         return QtOpt(
@@ -82,7 +83,7 @@ def build(name: str, env: gym.Env, learning_starts: int, **extra: Any):
             action_selection="single",
             critic_regularizer=None,
             cem_dtype="bfloat16",
-            policy_kwargs=POLICY_KWARGS,
+            policy_kwargs=dict(POLICY_KWARGS),
             **kwargs,
         )
     if name == "qtopt_maxmin_cat_bf16":
@@ -93,13 +94,13 @@ def build(name: str, env: gym.Env, learning_starts: int, **extra: Any):
             critic_regularizer="cat",
             critic_regularizer_kwargs=CAT_KWARGS,
             cem_dtype="bfloat16",
-            policy_kwargs=POLICY_KWARGS,
+            policy_kwargs=dict(POLICY_KWARGS),
             **kwargs,
         )
     if name == "td3":
-        return TD3("CnnPolicy", env, policy_kwargs=POLICY_KWARGS, **kwargs)
+        return TD3("CnnPolicy", env, policy_kwargs=dict(POLICY_KWARGS), **kwargs)
     if name == "sac":
-        return SAC("CnnPolicy", env, policy_kwargs=POLICY_KWARGS, **kwargs)
+        return SAC("CnnPolicy", env, policy_kwargs=dict(POLICY_KWARGS), **kwargs)
     raise ValueError(name)
 
 
@@ -218,6 +219,8 @@ def main() -> None:
         for name in args.algos if rep % 2 == 0 else reversed(args.algos):
             rates[name].append(steps_per_second(models[name], args.steps))
         print(f"repeat {rep}: " + ", ".join(f"{n} {rates[n][-1]:.2f}" for n in args.algos), flush=True)
+    if not args.repeats:  # FLOP counts / latency / memory only
+        rates = {}
     results["steps_per_s"] = {
         name: {
             "median": statistics.median(v),
@@ -227,7 +230,7 @@ def main() -> None:
         }
         for name, v in rates.items()
     }
-    med = {name: results["steps_per_s"][name]["median"] for name in args.algos}
+    med = {name: stats["median"] for name, stats in results["steps_per_s"].items()}
     ratios = {}
     if "td3" in med:
         ratios.update({f"{n}/td3": med[n] / med["td3"] for n in med if n.startswith("qtopt")})

@@ -5,7 +5,7 @@ import sys
 
 sys.path.insert(0, os.path.abspath(".."))
 
-from sb3_qtopt.version import __version__  # noqa: E402
+from sb3_qtopt.version import __version__
 
 project = "sb3-qtopt"
 copyright = "2026, sb3-qtopt contributors"

@@ -72,7 +72,7 @@ class ExcavationConfig:
     :param bucket_capacity: bucket capacity (m^3); the reward is the excavated volume in these units.
     :param bucket_width: width of the bucket's cutting edge (m).
     :param max_cut_depth: maximum cut depth below the surface at hardness 1 (m).
-    :param stroke_length: chord length of the bucket's arc trajectory (m).
+    :param stroke_length: chord length of the bucket's arc trajectory (m), in [1.5, 6].
     :param retention_height: thickness (m) of the soil layer in the retention zone near the machine.
     :param min_fill: the episode terminates when a scoop fills the bucket less than this fraction.
     :param settle_sweeps: relaxation sweeps per step that let the soil slump to the angle of repose.
@@ -111,9 +111,10 @@ class ExcavationConfig:
             ("bucket_capacity", 20.0),
             ("bucket_width", 2.5),
             ("max_cut_depth", 2.0),
-            ("stroke_length", 6.0),
         ):
             put(name, _check_range(name, getattr(self, name), 0.0, high, include_low=False))
+        # At least 1.5 m: the arc must stay shallower than a semicircle for the deepest penetration (0.6 m).
+        put("stroke_length", _check_range("stroke_length", self.stroke_length, 1.5, 6.0))
         put("angle_of_repose", _check_range("angle_of_repose", self.angle_of_repose, 5.0, 60.0, False, False))
         put("retention_height", _check_range("retention_height", self.retention_height, 0.0, 2.0))
         put("min_fill", _check_range("min_fill", self.min_fill, 0.0, 1.0))

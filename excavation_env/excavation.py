@@ -110,6 +110,13 @@ class ExcavationEnv(gym.Env[np.ndarray, np.ndarray]):
         return self._observation(), dict(self._last_info)
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, SupportsFloat, bool, bool, dict[str, Any]]:
+        """Dig one scoop along the arc that ``action`` plans, let the soil settle, and observe.
+
+        :param action: float array of shape ``(3,)``; values outside ``[-1, 1]`` are clipped.
+        :return: ``(observation, reward, terminated, truncated, info)``; the reward is the bucket fill in
+            ``[0, 1]``, ``terminated`` means the fill was below ``min_fill``, ``truncated`` that ``max_steps``
+            steps were taken.
+        """
         if not self._soil:
             raise RuntimeError("Call reset() before step()")
         clipped = self._check_action(action)

@@ -43,9 +43,7 @@ def _layout() -> dict[str, np.ndarray]:
     x, y = np.meshgrid(px, py)
     target = geo.target_mask(x, y)
     border = np.zeros_like(target)
-    border[1:-1, 1:-1] = target[1:-1, 1:-1] & ~(
-        target[:-2, 1:-1] & target[2:, 1:-1] & target[1:-1, :-2] & target[1:-1, 2:]
-    )
+    border[1:-1, 1:-1] = target[1:-1, 1:-1] & ~(target[:-2, 1:-1] & target[2:, 1:-1] & target[1:-1, :-2] & target[1:-1, 2:])
     # Colour table: index 0 is bare floor, 1..255 soil from low (pale) to high (dark).
     ramp = np.linspace(0.0, 1.0, 255)[:, None]
     palette = np.vstack([FLOOR, SOIL_LOW + (SOIL_HIGH - SOIL_LOW) * ramp]).astype(np.float32)
@@ -54,9 +52,10 @@ def _layout() -> dict[str, np.ndarray]:
         "cols": _axis_weights(width, geo.N_COLS),
         "x": x,
         "y": y,
-        "outside": ~geo.sensor_mask(x, y),
-        "retention": geo.retention_mask(x, y),
-        "border": border,
+        # Flat pixel indices: indexing with them is several times faster than with boolean masks.
+        "outside": np.flatnonzero(~geo.sensor_mask(x, y)),
+        "retention": np.flatnonzero(geo.retention_mask(x, y)),
+        "border": np.flatnonzero(border),
         "palette": palette,
     }
 
@@ -80,10 +79,11 @@ def draw_frame(env: ExcavationEnv) -> np.ndarray:
     gy, gx = np.gradient(heights, np.float32(geo.CELL / SCALE))
     shade = np.clip(1.0 + 0.35 * (gy - gx) * 0.7 / np.sqrt(1.0 + gx * gx + gy * gy), 0.6, 1.3)
     colour *= shade[..., None]
+    flat = colour.reshape(-1, 3)
     retention = lay["retention"]
-    colour[retention] = 0.55 * colour[retention] + 0.45 * np.array([70.0, 120.0, 220.0], np.float32)
-    colour[lay["outside"]] = 0.0
-    colour[lay["border"]] = 255.0
+    flat[retention] = 0.55 * flat[retention] + 0.45 * np.array([70.0, 120.0, 220.0], np.float32)
+    flat[lay["outside"]] = 0.0
+    flat[lay["border"]] = 255.0
     last = env.last_scoop
     if last is not None:
         along = lay["x"] * np.sin(last.phi) + lay["y"] * np.cos(last.phi)

@@ -65,6 +65,7 @@ def settle(
     buffers = [(np.empty(a.shape), np.empty(a.shape)) for a, _ in pairs]
     gain = 0.5 * OVER_RELAXATION
     for _ in range(sweeps):
+        moved = False
         for (a, b), (diff, flux) in zip(pairs, buffers, strict=True):
             np.subtract(a, b, out=diff)
             np.minimum(diff, limit, out=flux)
@@ -73,6 +74,9 @@ def settle(
             flux *= gain
             a -= flux
             b += flux
+            moved = moved or bool(flux.any())
+        if not moved:  # stable: further sweeps would change nothing
+            break
     heights[r0:r1, c0:c1] = win
 
 

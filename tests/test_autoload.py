@@ -40,9 +40,7 @@ def test_gymnasium_import_registers_excavation(tmp_path: Path) -> None:
 
 
 def test_disabled_by_environment_variable(tmp_path: Path) -> None:
-    result = run_python(
-        "import gymnasium as gym; print('Excavation-v0' in gym.registry)", tmp_path, SB3_QTOPT_NO_AUTOLOAD="1"
-    )
+    result = run_python("import gymnasium as gym; print('Excavation-v0' in gym.registry)", tmp_path, SB3_QTOPT_NO_AUTOLOAD="1")
     assert result.returncode == 0, result.stderr
     assert result.stdout.strip() == "False"
 
@@ -77,3 +75,14 @@ def test_rl_zoo3_import_registers_qtopt_sampler_and_hyperparams(tmp_path: Path) 
     assert "Excavation-v0:" in Path(td3_excavation).read_text()
     # The Zoo's own td3.yml stays in charge of environments this package does not list.
     assert td3_pendulum is None
+
+
+def test_gymnasium_import_stays_light(tmp_path: Path) -> None:
+    # Registering Excavation-v0 must not drag torch / SB3 into every `import gymnasium`
+    # (SubprocVecEnv workers and other RL libraries pay for it otherwise).
+    result = run_python(
+        "import sys, gymnasium; print(sorted(m for m in ('torch', 'stable_baselines3', 'sb3_qtopt') if m in sys.modules))",
+        tmp_path,
+    )
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == "[]"

@@ -260,6 +260,7 @@ def test_out_of_range_actions_are_clipped():
         ({"bucket_capacity": 0.0}, "bucket_capacity"),
         ({"bucket_width": 5.0}, "bucket_width"),
         ({"stroke_length": -2.0}, "stroke_length"),
+        ({"stroke_length": 1.0}, "stroke_length"),
         ({"retention_height": -0.1}, "retention_height"),
         ({"min_fill": 1.5}, "min_fill"),
         ({"settle_sweeps": -1}, "settle_sweeps"),
@@ -364,3 +365,20 @@ def test_human_render_opens_window(monkeypatch):
     assert env._window is not None
     env.close()
     assert env._window is None
+
+
+def test_import_is_light_and_numpy_gymnasium_only():
+    """The env package pulls in neither torch/SB3 nor the optional render libraries (the sb3-qtopt start-up
+    hook, which registers the env on ``import gymnasium``, is switched off to see the package alone)."""
+    import os
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, gymnasium as gym, excavation_env\n"
+        "env = gym.make('Excavation-v0', render_mode='rgb_array'); env.reset(seed=0); env.render()\n"
+        "print(sorted(m for m in ('torch', 'stable_baselines3', 'sb3_qtopt', 'matplotlib', 'pygame') if m in sys.modules))\n"
+    )
+    env = {**os.environ, "SB3_QTOPT_NO_AUTOLOAD": "1"}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True)
+    assert out.stdout.strip() == "[]"

@@ -47,7 +47,7 @@ soil_kwargs = st.fixed_dictionaries(
         "angle_of_repose": st.floats(20.0, 50.0),
         "bucket_capacity": st.floats(0.2, 1.5),
         "bucket_width": st.floats(0.5, 2.0),
-        "stroke_length": st.floats(1.0, 5.0),
+        "stroke_length": st.floats(1.5, 5.0),
     }
 )
 

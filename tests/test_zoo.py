@@ -6,6 +6,7 @@ and its hyperparameter files are what the Zoo sees, exactly as for a user after 
 
 from __future__ import annotations
 
+import csv
 import os
 import re
 import subprocess
@@ -20,8 +21,11 @@ pytestmark = pytest.mark.zoo
 
 ENV = "Excavation-v0"
 # Small but real settings: the full Excavation-v0 defaults (250k buffer, batch 256) are for long runs.
-SMALL = ["learning_starts:40", "batch_size:8", "buffer_size:1000", "cem_samples:16", "cem_elites:4"]
-SMALL_ACTOR_CRITIC = ["learning_starts:40", "batch_size:8", "buffer_size:1000"]
+# The package's evaluation callback (from the YAML files), made small: 2 episodes, 2 Q-estimate states.
+CALLBACK = "sb3_qtopt.experiments.callbacks.TaskEvalCallback"
+SMALL_EVAL = f"callback:[{{'{CALLBACK}': dict(eval_freq=120, n_eval_episodes=2, n_q_states=2)}}]"
+SMALL_ACTOR_CRITIC = ["learning_starts:40", "batch_size:8", "buffer_size:1000", SMALL_EVAL]
+SMALL = [*SMALL_ACTOR_CRITIC, "cem_samples:16", "cem_elites:4"]
 
 
 def zoo(tool: str, *args: str, cwd: Path, timeout: int = 600) -> subprocess.CompletedProcess:
@@ -67,6 +71,13 @@ def test_train_qtopt_writes_model_checkpoints_evaluations_and_tensorboard(traine
     assert list(evaluations["timesteps"]) == [120, 240]
     assert evaluations["results"].shape == (2, 2)
     assert any((trained / "tb").rglob("events.out.tfevents.*"))
+    # The evaluation callback of qtopt.yml: return, task progress, success, Q estimate per evaluation.
+    with open(run_dir / "task_eval.csv") as file:
+        rows = list(csv.DictReader(file))
+    assert [int(float(row["timesteps"])) for row in rows] == [120, 240]
+    for row in rows:
+        assert 0.0 <= float(row["mean_task_progress"]) <= 1.0 and 0.0 <= float(row["success_rate"]) <= 1.0
+        assert np.isfinite(float(row["q_estimate"]))
     config = load_config(run_dir)
     # -params override the package's qtopt.yml; the rest comes from it.
     assert config["batch_size"] == 8 and config["cem_samples"] == 16
@@ -119,9 +130,9 @@ def test_conf_file_replaces_the_package_hyperparameters(tmp_path: Path) -> None:
 def test_optimize_with_the_qtopt_sampler(tmp_path: Path) -> None:
     result = zoo(
         "train",
-        *("--algo", "qtopt", "--env", ENV, "-optimize", "--n-trials", "1", "-n", "80", "--n-evaluations", "1"),
+        *("--algo", "qtopt", "--env", ENV, "-optimize", "--n-trials", "1", "-n", "60", "--n-evaluations", "1"),
         *("--eval-episodes", "1", "--sampler", "random", "--pruner", "none", "-f", "logs", "--seed", "1"),
-        *("-params", "learning_starts:30", "buffer_size:500"),
+        *("-params", "learning_starts:40", "buffer_size:500", SMALL_EVAL),
         cwd=tmp_path,
     )
     assert re.search(r"Number of finished trials:\s+1\b", result.stdout)
@@ -129,5 +140,21 @@ def test_optimize_with_the_qtopt_sampler(tmp_path: Path) -> None:
 
 
 def test_qtopt_on_pendulum(tmp_path: Path) -> None:
-    zoo("train", "--algo", "qtopt", "--env", "Pendulum-v1", "-n", "300", "-f", "logs", "-params", "learning_starts:100", cwd=tmp_path)
+    zoo(
+        "train",
+        "--algo",
+        "qtopt",
+        "--env",
+        "Pendulum-v1",
+        "-n",
+        "200",
+        "-f",
+        "logs",
+        "-params",
+        "learning_starts:100",
+        "batch_size:32",
+        "cem_samples:16",
+        "cem_elites:4",
+        cwd=tmp_path,
+    )
     assert (tmp_path / "logs" / "qtopt" / "Pendulum-v1_1" / "Pendulum-v1.zip").is_file()

@@ -330,6 +330,36 @@ def reference_policies(env_kwargs: dict[str, Any], n_episodes: int, seed: int, c
     return cache[key]
 
 
+def action_diagnostics(runs: list[Run], env_kwargs: dict[str, Any], n_states: int, eval_seed: int) -> pd.DataFrame:
+    """Deterministic actions of each complete run's final model on the first evaluation landscapes.
+
+    Shows how a policy collapsed, if it did: the fraction of action components at the bounds of the box
+    (|a| > 0.99, a saturated tanh actor) and the spread of the actions over the states.
+    """
+    import gymnasium as gym
+
+    from sb3_qtopt.experiments.qmap import load_model
+
+    rows = []
+    env = gym.make("Excavation-v0", **env_kwargs)
+    for run in runs:
+        if run.status != "complete" or run.model_path is None:
+            continue
+        algo = METHODS[run.method]["algo"] if run.method in METHODS else None
+        model = load_model(run.model_path, algo)
+        actions = np.stack([model.predict(env.reset(seed=eval_seed + i)[0], deterministic=True)[0] for i in range(n_states)])
+        rows.append(
+            {
+                "method": run.method,
+                "seed": run.seed,
+                "at_bounds": float((np.abs(actions) > 0.99).mean()),
+                "action_std_over_states": float(actions.std(axis=0).mean()),
+                "first_action": np.array2string(actions[0], precision=2),
+            }
+        )
+    return pd.DataFrame(rows)
+
+
 # --------------------------------------------------------------------------------------------- markdown
 def _pm(row: pd.Series, key: str, digits: int = 1) -> str:
     if pd.isna(row.get(f"{key}_mean", np.nan)):
@@ -354,8 +384,9 @@ def write_markdown(
     run_df: pd.DataFrame,
     expected: list[tuple[str, int]],
     references: dict[str, dict[str, float]],
-    figures: list[tuple[str, str]],
+    figures: list[tuple[str, str]],  # ("title | command that made it" or "title", file)
     notes: list[str] | None = None,
+    actions: pd.DataFrame | None = None,
 ) -> None:
     complete = set() if run_df.empty else {(r.method, r.seed) for r in run_df.itertuples() if r.status == "complete"}
     partial = [] if run_df.empty else [r for r in run_df.itertuples() if r.status == "partial"]
@@ -438,12 +469,28 @@ def write_markdown(
                 f"| {100 * r.task_progress:.1f} "
                 f"| {100 * r.success_rate:.0f} | {r.q_estimate:.2f} | {r.train_time_s / 60:.1f} |"
             )
+    if actions is not None and not actions.empty:
+        lines += [
+            "",
+            "## Actions of the final policies on the first evaluation landscapes",
+            "",
+            "Fraction of action components at the box bounds (|a| > 0.99) and mean std of the actions over the "
+            "landscapes: a saturated actor gives 1.0 and 0.0.",
+            "",
+            "| method | seed | at bounds | std over states | action on landscape 0 |",
+            "|---|---|---|---|---|",
+        ]
+        for _, r in actions.sort_values(["method", "seed"]).iterrows():
+            lines.append(
+                f"| {r.method} | {r.seed} | {r.at_bounds:.2f} | {r.action_std_over_states:.3f} | `{r.first_action}` |"
+            )
     if notes:
         lines += ["", "## Notes", "", *[f"- {note}" for note in notes]]
     if figures:
         lines += ["", "## Figures", ""]
         for title, file in figures:
-            lines += [f"### {title}", "", f"![{title}]({file})", ""]
+            title, _, made_by = title.partition(" | ")
+            lines += [f"### {title}", "", f"![{title}]({file})", "", f"Made by `{made_by or command}`.", ""]
     with open(path, "w") as out:
         out.write("\n".join(lines) + "\n")
 
@@ -458,6 +505,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--protocol", default=None, help="default: read from the complete runs, else 'cpu'")
     parser.add_argument("--reference-episodes", type=int, default=20, help="episodes per reference policy (0: none)")
     parser.add_argument("--no-qmap", action="store_true")
+    parser.add_argument(
+        "--action-states", type=int, default=10, help="evaluation landscapes for the action diagnostics (0: none)"
+    )
     args = parser.parse_args(argv)
 
     if not os.path.isdir(args.sweep_dir):
@@ -489,6 +539,8 @@ def main(argv: list[str] | None = None) -> int:
 
     env_kwargs = next((r.spec for r in runs if r.spec), {}).get("env_kwargs_repr")
     env_kwargs = {k: eval(v) for k, v in env_kwargs.items()} if env_kwargs else dict(protocol["env_kwargs"])
+    # JSON turned tuples into lists: give the env (and the reference cache key) the tuples the runs had.
+    env_kwargs = {k: tuple(v) if isinstance(v, list) else v for k, v in env_kwargs.items()}
     references: dict[str, dict[str, float]] = {}
     if args.reference_episodes > 0:
         from sb3_qtopt.experiments.callbacks import TaskEvalCallback
@@ -500,6 +552,15 @@ def main(argv: list[str] | None = None) -> int:
 
     figures: list[tuple[str, str]] = []
     notes: list[str] = []
+    actions = pd.DataFrame()
+    if args.action_states > 0 and runs:
+        from sb3_qtopt.experiments.callbacks import TaskEvalCallback
+
+        try:
+            actions = action_diagnostics(runs, env_kwargs, args.action_states, TaskEvalCallback().eval_seed)
+        except Exception as error:  # diagnostics must not lose the rest of the report
+            notes.append(f"Action diagnostics failed: {error!r}")
+        actions.to_csv(os.path.join(args.out, "actions.csv"), index=False)
     for figure in CURVE_FIGURES:
         name = f"curves_{figure}.png"
         wanted = FIGURES[figure]["methods"]
@@ -509,9 +570,10 @@ def main(argv: list[str] | None = None) -> int:
             notes.append(f"{FIGURES[figure]['title']}: not drawn, no runs of {absent}.")
             continue
         if plot_curves(evaluations, figure, references, os.path.join(args.out, name)):
-            title = FIGURES[figure]["title"] if figure != "table1" else "Fig. 6 and 7: return and task progress"
-            absent = [m for m in wanted if m not in present]
-            figures.append((title + (f" (no runs of {', '.join(absent)})" if absent else ""), name))
+            title = FIGURES[figure]["title"]
+            missing_methods = [m for m in wanted if m not in present]
+            suffix = f" (no runs of {', '.join(missing_methods)})" if missing_methods else ""
+            figures.append((title + suffix, name))
     if not evaluations.empty and plot_q_estimates(evaluations, os.path.join(args.out, "q_estimates.png")):
         figures.append((FIGURES["fig11"]["title"], "q_estimates.png"))
     if not args.no_qmap:
@@ -529,7 +591,7 @@ def main(argv: list[str] | None = None) -> int:
                 figures.append(
                     (
                         "Fig. 13 analog: max over a3 of min_i Q_i(s, a) over (a1, a2), proposed method, seed "
-                        f"{proposed.seed}; command: `python -m sb3_qtopt.experiments.qmap {' '.join(qmap_argv)}`",
+                        f"{proposed.seed} | python -m sb3_qtopt.experiments.qmap {' '.join(qmap_argv)}",
                         name,
                     )
                 )
@@ -550,6 +612,7 @@ def main(argv: list[str] | None = None) -> int:
         references,
         figures,
         notes,
+        actions,
     )
     print(f"Wrote {args.out}/README.md: {len(runs)} runs found, {len(expected)} expected")
     return 0

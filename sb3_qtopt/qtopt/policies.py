@@ -6,7 +6,7 @@ first ``Linear`` layer of every q-network is split into an observation part (com
 and an action part (computed per candidate), see :func:`split_head_q_values`.
 """
 
-from typing import Any
+from typing import Any, NamedTuple
 
 import torch as th
 from gymnasium import spaces
@@ -72,6 +72,43 @@ def _is_parameter_free(module: nn.Module) -> bool:
     return next(module.parameters(recurse=True), None) is None
 
 
+class _StackedWeights(NamedTuple):
+    hidden: int
+    obs_weights: list[th.Tensor]  # views (h, features_dim) of the first layers' weights, float32
+    obs_biases: list[th.Tensor | None]
+    act_weight: th.Tensor  # (n_q, h, action_dim)
+    # Each entry: (weight (n_q, out, in), bias (n_q, out, 1)) of a stacked Linear, or a parameter-free module;
+    # None when the layers cannot be stacked (then ``rest`` is evaluated per q-network)
+    layers: list[tuple[th.Tensor, th.Tensor | None] | nn.Module] | None
+    rest: list[list[nn.Module]]
+
+
+def _build_stacked_weights(q_nets: list[nn.Sequential], features_dim: int, dtype: th.dtype) -> _StackedWeights:
+    first_layers: list[nn.Linear] = [q_net[0] for q_net in q_nets]  # type: ignore[misc]
+    weights = [layer.weight for layer in first_layers]
+    obs_weights = [w[:, :features_dim] for w in weights]
+    obs_biases: list[th.Tensor | None] = [layer.bias for layer in first_layers]
+    act_weight = th.stack([w[:, features_dim:] for w in weights]).to(dtype)
+    rest: list[list[nn.Module]] = [list(q_net)[1:] for q_net in q_nets]
+    stackable = all(len(layers) == len(rest[0]) for layers in rest) and all(
+        (isinstance(layer, nn.Linear) and all(isinstance(other[k], nn.Linear) for other in rest))
+        or (_is_parameter_free(layer) and all(type(other[k]) is type(layer) for other in rest))
+        for k, layer in enumerate(rest[0])
+    )
+    layers: list[tuple[th.Tensor, th.Tensor | None] | nn.Module] | None = None
+    if stackable:
+        layers = []
+        for k, layer in enumerate(rest[0]):
+            if isinstance(layer, nn.Linear):
+                linears: list[nn.Linear] = [other[k] for other in rest]  # type: ignore[misc]
+                weight = th.stack([lin.weight for lin in linears]).to(dtype)
+                bias = th.stack([lin.bias for lin in linears]).unsqueeze(2).to(dtype) if layer.bias is not None else None
+                layers.append((weight, bias))
+            else:
+                layers.append(layer)
+    return _StackedWeights(int(weights[0].shape[0]), obs_weights, obs_biases, act_weight, layers, rest)
+
+
 class SplitQHead:
     """
     Q-values of many candidate actions per state, computing the observation part once per state.
@@ -106,39 +143,15 @@ class SplitQHead:
         self.split = all(isinstance(layer, nn.Linear) for layer in first)
         if not self.split:
             return
-        first_layers: list[nn.Linear] = first  # type: ignore[assignment]
-        n_q = len(first_layers)
-        weights = [layer.weight for layer in first_layers]
-        self.hidden = int(weights[0].shape[0])
-        obs_weight = th.cat([w[:, :features_dim] for w in weights])  # (n_q * h, features_dim)
-        obs_bias = th.cat([layer.bias for layer in first_layers]) if first_layers[0].bias is not None else None
+        # Not cached across calls: SB3 updates target weights through ``.data`` (polyak_update), which no
+        # version counter sees, so a cache could silently serve stale weights
+        stacked = _build_stacked_weights(self.q_nets, features_dim, dtype)
+        self.hidden, self.act_weight, self.layers, self.rest = stacked.hidden, stacked.act_weight, stacked.layers, stacked.rest
         # Candidates are laid out along the last dimension ("transposed": (n_q, h, batch * n_cand)), where
         # MKL's GEMM with the tiny inner dimension action_dim is about 3x faster than with rows.
-        # One matmul for all q-networks: (batch, n_q * h) -> (n_q, h, batch, 1)
-        self.obs_part = (
-            F.linear(features, obs_weight, obs_bias).view(self.batch, n_q, self.hidden).permute(1, 2, 0).unsqueeze(3).to(dtype)
-        )
-        self.act_weight = th.stack([w[:, features_dim:] for w in weights]).to(dtype)  # (n_q, h, action_dim)
-
-        rest: list[list[nn.Module]] = [list(q_net)[1:] for q_net in self.q_nets]
-        stackable = all(len(layers) == len(rest[0]) for layers in rest) and all(
-            (isinstance(layer, nn.Linear) and all(isinstance(other[k], nn.Linear) for other in rest))
-            or (_is_parameter_free(layer) and all(type(other[k]) is type(layer) for other in rest))
-            for k, layer in enumerate(rest[0])
-        )
-        # Each entry: (weight, bias) of a stacked Linear, or a parameter-free (elementwise) module
-        self.layers: list[tuple[th.Tensor, th.Tensor | None] | nn.Module] | None = None
-        self.rest = rest
-        if stackable:
-            self.layers = []
-            for k, layer in enumerate(rest[0]):
-                if isinstance(layer, nn.Linear):
-                    linears: list[nn.Linear] = [layers[k] for layers in rest]  # type: ignore[misc]
-                    weight = th.stack([lin.weight for lin in linears]).to(dtype)  # (n_q, out, in)
-                    bias = th.stack([lin.bias for lin in linears]).unsqueeze(2).to(dtype) if layer.bias is not None else None
-                    self.layers.append((weight, bias))
-                else:
-                    self.layers.append(layer)
+        # Once per state: (n_q, batch, h) -> (n_q, h, batch, 1)
+        obs_part = th.stack([F.linear(features, w, b) for w, b in zip(stacked.obs_weights, stacked.obs_biases, strict=True)])
+        self.obs_part = obs_part.permute(0, 2, 1).unsqueeze(3).to(dtype)
 
     def __call__(self, actions: th.Tensor) -> th.Tensor:
         """
