@@ -67,7 +67,8 @@ def main() -> None:
         def score(c: th.Tensor) -> th.Tensor:
             n = c.shape[1]
             x = th.cat([feats.repeat_interleave(n, 0), c.reshape(-1, 3)], dim=1)
-            return th.minimum(critic.qf0(x), critic.qf1(x)).view(args.batch, n)
+            q0, q1 = (q_net(x) for q_net in critic.q_networks)
+            return th.minimum(q0, q1).view(args.batch, n)
 
         cem_maximize(score, low, high, args.batch)
 

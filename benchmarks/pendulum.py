@@ -49,7 +49,8 @@ def evaluate(model: QtOpt, seed: int, n_episodes: int) -> tuple[float, float]:
     env.reset(seed=10_000 + seed)
     mean, std = evaluate_policy(model, env, n_eval_episodes=n_episodes, deterministic=True)
     env.close()
-    return float(mean), float(std)
+    assert isinstance(mean, float) and isinstance(std, float)
+    return mean, std
 
 
 def main() -> None:

@@ -44,6 +44,7 @@ Excavation-v0:
     virtual_target: 'conservative'
   policy_kwargs: "dict(net_arch=[256, 256])"
 
+# The settings of benchmarks/pendulum.py (docs/algorithm.md gives its figures over 3 seeds).
 Pendulum-v1:
   n_timesteps: 20000
   policy: 'MlpPolicy'
@@ -57,12 +58,15 @@ Pendulum-v1:
   gradient_steps: 1
   exploration_initial_eps: 1.0
   exploration_final_eps: 0.05
-  exploration_fraction: 0.2
+  exploration_fraction: 0.1
   cem_output: 'best'
   action_selection: 'maxmin'
-  critic_regularizer: null
-  policy_kwargs: "dict(net_arch=[256, 256])"
+  critic_regularizer: 'cat'
+  critic_regularizer_kwargs:
+    epsilon: 0.01
+  policy_kwargs: "dict(net_arch=[64, 64])"
 
+# Not benchmarked yet: a starting point (sparse reward, so exploration settings matter most).
 MountainCarContinuous-v0:
   n_timesteps: 50000
   policy: 'MlpPolicy'

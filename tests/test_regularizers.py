@@ -4,7 +4,14 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 
-from sb3_qtopt.qtopt.policies import CnnPolicy, MlpPolicy, MultiInputPolicy, critic_q_values, preprocess_critic_obs
+from sb3_qtopt.qtopt.policies import (
+    CnnPolicy,
+    MlpPolicy,
+    MultiInputPolicy,
+    QtOptPolicy,
+    critic_q_values,
+    preprocess_critic_obs,
+)
 from sb3_qtopt.regularizers import CAT, CriticRegularizer
 
 VEC_SPACE = spaces.Box(-1.0, 1.0, (6,), np.float32)
@@ -27,6 +34,9 @@ def lr(_: float) -> float:
 
 
 def make_batch(obs_space: spaces.Space, n: int = 16) -> ReplayBufferSamples:
+    obs_space.seed(n)
+    th.manual_seed(n)
+    obs: th.Tensor | dict[str, th.Tensor]
     if isinstance(obs_space, spaces.Dict):
         obs = {k: th.as_tensor(np.stack([s.sample() for _ in range(n)])) for k, s in obs_space.spaces.items()}
     else:
@@ -35,11 +45,12 @@ def make_batch(obs_space: spaces.Space, n: int = 16) -> ReplayBufferSamples:
     return ReplayBufferSamples(obs, actions, obs, th.zeros(n, 1), th.zeros(n, 1))  # type: ignore[arg-type]
 
 
-def make_policy(obs_space: spaces.Space = VEC_SPACE):
+def make_policy(obs_space: spaces.Space = VEC_SPACE) -> QtOptPolicy:
     th.manual_seed(0)
+    policy: QtOptPolicy
     if isinstance(obs_space, spaces.Dict):
         policy = MultiInputPolicy(obs_space, ACT_SPACE, lr, net_arch=[32])
-    elif len(obs_space.shape) == 3:
+    elif len(obs_space.shape or ()) == 3:
         policy = CnnPolicy(obs_space, ACT_SPACE, lr, net_arch=[32], features_extractor_kwargs=dict(features_dim=32))
     else:
         policy = MlpPolicy(obs_space, ACT_SPACE, lr, net_arch=[32, 32])
@@ -51,7 +62,7 @@ def make_policy(obs_space: spaces.Space = VEC_SPACE):
 
 
 def per_sample_norm(parts: list[th.Tensor]) -> th.Tensor:
-    return sum((p.flatten(1) ** 2).sum(1) for p in parts).sqrt()
+    return th.stack([(p.flatten(1) ** 2).sum(1) for p in parts]).sum(0).sqrt()
 
 
 @pytest.mark.parametrize("adversary", ["max_q", "smooth"])
@@ -72,7 +83,7 @@ def test_perturbation_has_norm_epsilon(adversary, obs_space):
 
 def test_max_q_perturbation_is_normalized_gradient_and_raises_q():
     policy = make_policy()
-    eps = 1e-3
+    eps = 1e-4
     cat = CAT(epsilon=eps, adversary="max_q")
     cat.setup(policy)
     batch = make_batch(VEC_SPACE, 32)

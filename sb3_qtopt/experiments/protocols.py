@@ -113,7 +113,7 @@ METHODS: dict[str, dict[str, Any]] = {
 #: The paper's figures (and Table 1) -> the methods they compare. Also usable as ``--methods`` groups.
 FIGURES: dict[str, dict[str, Any]] = {
     "table1": {
-        "title": "Table 1 / Fig. 6 and 7: proposed vs baselines",
+        "title": "Fig. 6 and 7: return and task progress, proposed vs baselines",
         "methods": ["qtopt_maxmin_cat", "qtopt", "td3", "sac"],
     },
     "fig6": {"title": "Fig. 6: return, proposed vs baselines", "methods": ["qtopt_maxmin_cat", "qtopt", "td3", "sac"]},

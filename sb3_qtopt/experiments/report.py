@@ -312,19 +312,46 @@ def plot_q_estimates(evaluations: pd.DataFrame, path: str) -> bool:
 
 
 # ------------------------------------------------------------------------------- reference policies
-def reference_policies(env_kwargs: dict[str, Any], n_episodes: int, seed: int, cache_path: str) -> dict[str, dict[str, float]]:
-    """The env's reference policies on the evaluation landscapes (``reset(seed=seed + i)``), cached in JSON."""
+_REFERENCE_SCRIPT = """
+import json, sys
+from excavation_env.policies import evaluate_policy
+kwargs = eval(sys.argv[1])
+print(json.dumps({name: evaluate_policy(name, n_episodes=int(sys.argv[2]), seed=int(sys.argv[3]), **kwargs)
+                  for name in sys.argv[4:]}))
+"""
+
+
+def _reference_policies_in(code_dir: str, env_kwargs: dict[str, Any], n_episodes: int, seed: int) -> dict[str, Any]:
+    """Evaluate the reference policies with the env code the sweep ran on (its ``--snapshot-code`` copy)."""
+    import subprocess
+
+    environment = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (code_dir, os.environ.get("PYTHONPATH")) if p)}
+    argv = [sys.executable, "-c", _REFERENCE_SCRIPT, repr(env_kwargs), str(n_episodes), str(seed), *REFERENCE_POLICIES]
+    result = subprocess.run(argv, env=environment, capture_output=True, text=True, check=True)
+    return json.loads(result.stdout.strip().splitlines()[-1])
+
+
+def reference_policies(
+    env_kwargs: dict[str, Any], n_episodes: int, seed: int, cache_path: str, code_dir: str | None = None
+) -> dict[str, dict[str, float]]:
+    """The env's reference policies on the evaluation landscapes (``reset(seed=seed + i)``), cached in JSON.
+
+    With ``code_dir`` (a sweep's code snapshot), the env code of that snapshot is used, in a subprocess.
+    """
     cache: dict[str, Any] = {}
     if os.path.exists(cache_path):
         with open(cache_path) as file:
             cache = json.load(file)
     key = f"env_kwargs={sorted((k, repr(v)) for k, v in env_kwargs.items())}|n_episodes={n_episodes}|seed={seed}"
     if key not in cache:
-        from excavation_env.policies import evaluate_policy
+        if code_dir is not None and os.path.isdir(code_dir):
+            cache[key] = _reference_policies_in(code_dir, env_kwargs, n_episodes, seed)
+        else:
+            from excavation_env.policies import evaluate_policy
 
-        cache[key] = {
-            name: evaluate_policy(name, n_episodes=n_episodes, seed=seed, **env_kwargs) for name in REFERENCE_POLICIES
-        }
+            cache[key] = {
+                name: evaluate_policy(name, n_episodes=n_episodes, seed=seed, **env_kwargs) for name in REFERENCE_POLICIES
+            }
         with open(cache_path, "w") as file:
             json.dump(cache, file, indent=2)
     return cache[key]
@@ -334,7 +361,7 @@ def action_diagnostics(runs: list[Run], env_kwargs: dict[str, Any], n_states: in
     """Deterministic actions of each complete run's final model on the first evaluation landscapes.
 
     Shows how a policy collapsed, if it did: the fraction of action components at the bounds of the box
-    (|a| > 0.99, a saturated tanh actor) and the spread of the actions over the states.
+    (``abs(a) > 0.99``, a saturated tanh actor) and the spread of the actions over the states.
     """
     import gymnasium as gym
 
@@ -474,7 +501,7 @@ def write_markdown(
             "",
             "## Actions of the final policies on the first evaluation landscapes",
             "",
-            "Fraction of action components at the box bounds (|a| > 0.99) and mean std of the actions over the "
+            "Fraction of action components at the box bounds (abs(a) > 0.99) and mean std of the actions over the "
             "landscapes: a saturated actor gives 1.0 and 0.0.",
             "",
             "| method | seed | at bounds | std over states | action on landscape 0 |",
@@ -547,7 +574,11 @@ def main(argv: list[str] | None = None) -> int:
 
         eval_seed = TaskEvalCallback().eval_seed
         references = reference_policies(
-            env_kwargs, args.reference_episodes, eval_seed, os.path.join(args.out, "reference_policies.json")
+            env_kwargs,
+            args.reference_episodes,
+            eval_seed,
+            os.path.join(args.out, "reference_policies.json"),
+            code_dir=os.path.join(args.sweep_dir, "code"),
         )
 
     figures: list[tuple[str, str]] = []
