@@ -8,7 +8,7 @@
 # CPU protocol of docs/results.md (36x44 depth image, batch 64), for STEPS steps instead of 12k.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-STEPS="${STEPS:-4000}"
+STEPS="${STEPS:-3000}"
 EVAL_FREQ="${EVAL_FREQ:-1000}"
 SEED="${SEED:-0}"
 bash scripts/setup_venv.sh tests
