@@ -1,0 +1,154 @@
+"""Parameters of the excavation simulator and their validation.
+
+All lengths are in metres, volumes in cubic metres and angles in degrees unless stated otherwise.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+PILE_SHAPES = ("mounds", "layer", "mixed")
+
+# Soil parameters that ``domain_randomization`` may draw per episode, with the default ranges used
+# when ``domain_randomization=True``.
+DEFAULT_RANDOMIZATION: dict[str, tuple[float, float]] = {
+    "hardness": (0.8, 1.25),
+    "angle_of_repose": (30.0, 40.0),
+    "soil_volume": (12.0, 14.4),
+}
+
+
+def _check_range(name: str, value: Any, low: float, high: float, include_low: bool = True, include_high: bool = True) -> float:
+    """``float(value)`` if it is a finite number in the interval, else a ValueError naming ``name``."""
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"`{name}` must be a number, got {value!r}") from None
+    above = number >= low if include_low else number > low
+    below = number <= high if include_high else number < high
+    if not (math.isfinite(number) and above and below):
+        interval = f"{'[' if include_low else '('}{low:g}, {high:g}{']' if include_high else ')'}"
+        raise ValueError(f"`{name}` must be in {interval}, got {value!r}")
+    return number
+
+
+def _check_int(name: str, value: Any, lowest: int) -> int:
+    if not isinstance(value, (int, np.integer)) or isinstance(value, bool):
+        raise ValueError(f"`{name}` must be an int, got {value!r}")
+    if value < lowest:
+        raise ValueError(f"`{name}` must be >= {lowest}, got {value!r}")
+    return int(value)
+
+
+def _check_image_size(size: Any) -> tuple[int, int]:
+    if (
+        not isinstance(size, (tuple, list, np.ndarray))
+        or len(size) != 2
+        or not all(isinstance(v, (int, np.integer)) and not isinstance(v, bool) for v in size)
+    ):
+        raise ValueError(f"`image_size` must be a pair of ints (H, W), got {size!r}")
+    if min(size) < 8 or max(size) > 1024:
+        raise ValueError(f"`image_size` entries must be in [8, 1024], got {tuple(size)!r}")
+    return int(size[0]), int(size[1])
+
+
+@dataclass(frozen=True)
+class ExcavationConfig:
+    """Configuration of ``Excavation-v0`` (every field is a ``gym.make`` keyword argument).
+
+    :param image_size: ``(H, W)`` of the depth image observation, each at least 8 pixels.
+    :param max_steps: step limit of an episode; the env returns ``truncated=True`` when it is reached.
+    :param soil_volume: volume (m^3) of the initial pile in the target area (before it settles; the
+        settled pile keeps the total volume, a few per cent may slide outside the target area).
+    :param pile_shape: ``"mounds"`` (1-3 random overlapping heaps), ``"layer"`` (an uneven layer over
+        the whole target area) or ``"mixed"`` (one of the two, drawn per episode).
+    :param hardness: soil hardness (dimensionless, 1 = nominal); the bucket can cut at most
+        ``max_cut_depth / hardness`` metres below the soil surface.
+    :param angle_of_repose: angle of repose of the soil in degrees, in (5, 60); steeper slopes slump.
+    :param bucket_capacity: bucket capacity (m^3); the reward is the excavated volume in these units.
+    :param bucket_width: width of the bucket's cutting edge (m).
+    :param max_cut_depth: maximum cut depth below the surface at hardness 1 (m).
+    :param stroke_length: chord length of the bucket's arc trajectory (m).
+    :param retention_height: thickness (m) of the soil layer in the retention zone near the machine.
+    :param min_fill: the episode terminates when a scoop fills the bucket less than this fraction.
+    :param settle_sweeps: relaxation sweeps per step that let the soil slump to the angle of repose.
+    :param domain_randomization: ``None``/``False`` (fixed parameters), ``True`` (draw ``hardness``,
+        ``angle_of_repose`` and ``soil_volume`` per episode from ``DEFAULT_RANDOMIZATION``), or a dict
+        mapping some of those names to ``(low, high)`` ranges drawn uniformly at every reset.
+    """
+
+    image_size: tuple[int, int] = (65, 84)
+    max_steps: int = 40
+    soil_volume: float = 13.2
+    pile_shape: str = "mounds"
+    hardness: float = 1.0
+    angle_of_repose: float = 35.0
+    bucket_capacity: float = 0.6
+    bucket_width: float = 1.0
+    max_cut_depth: float = 0.4
+    stroke_length: float = 3.0
+    retention_height: float = 0.25
+    min_fill: float = 0.5
+    settle_sweeps: int = 8
+    domain_randomization: dict[str, tuple[float, float]] | None = field(default=None)
+
+    def __post_init__(self) -> None:
+        # Frozen dataclass: store the normalised values through object.__setattr__.
+        def put(name: str, value: Any) -> None:
+            object.__setattr__(self, name, value)
+
+        put("image_size", _check_image_size(self.image_size))
+        put("max_steps", _check_int("max_steps", self.max_steps, 1))
+        put("settle_sweeps", _check_int("settle_sweeps", self.settle_sweeps, 0))
+        # (name, upper bound): the upper bounds keep the pile and the bucket inside the ~9 x 7.5 m workspace.
+        for name, high in (
+            ("soil_volume", 60.0),
+            ("hardness", 100.0),
+            ("bucket_capacity", 20.0),
+            ("bucket_width", 2.5),
+            ("max_cut_depth", 2.0),
+            ("stroke_length", 6.0),
+        ):
+            put(name, _check_range(name, getattr(self, name), 0.0, high, include_low=False))
+        put("angle_of_repose", _check_range("angle_of_repose", self.angle_of_repose, 5.0, 60.0, False, False))
+        put("retention_height", _check_range("retention_height", self.retention_height, 0.0, 2.0))
+        put("min_fill", _check_range("min_fill", self.min_fill, 0.0, 1.0))
+        if self.pile_shape not in PILE_SHAPES:
+            raise ValueError(f"`pile_shape` must be one of {PILE_SHAPES}, got {self.pile_shape!r}")
+        put("domain_randomization", self._check_randomization(self.domain_randomization))
+
+    @staticmethod
+    def _check_randomization(value: Any) -> dict[str, tuple[float, float]] | None:
+        if value is None or value is False:
+            return None
+        if value is True:
+            return dict(DEFAULT_RANDOMIZATION)
+        if not isinstance(value, dict):
+            raise ValueError(f"`domain_randomization` must be None, a bool or a dict, got {value!r}")
+        checked: dict[str, tuple[float, float]] = {}
+        for key, bounds in value.items():
+            if key not in DEFAULT_RANDOMIZATION:
+                raise ValueError(f"`domain_randomization` key {key!r} is not one of {tuple(DEFAULT_RANDOMIZATION)}")
+            try:
+                low, high = (float(b) for b in bounds)
+            except (TypeError, ValueError):
+                raise ValueError(f"`domain_randomization[{key!r}]` must be a (low, high) pair, got {bounds!r}") from None
+            if not (math.isfinite(low) and math.isfinite(high)) or low <= 0 or high < low:
+                raise ValueError(f"`domain_randomization[{key!r}]` must satisfy 0 < low <= high, got {bounds!r}")
+            if key == "angle_of_repose" and not (low > 5.0 and high < 60.0):
+                raise ValueError(f"`domain_randomization['angle_of_repose']` must lie in (5, 60), got {bounds!r}")
+            if key == "soil_volume" and high > 60.0:
+                raise ValueError(f"`domain_randomization['soil_volume']` must be <= 60, got {bounds!r}")
+            checked[key] = (low, high)
+        return checked
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    def with_soil(self, **soil: float) -> ExcavationConfig:
+        """A copy with some soil parameters replaced (used for per-episode randomization)."""
+        return replace(self, **soil)  # type: ignore[arg-type]

@@ -1,0 +1,299 @@
+"""``Excavation-v0``: plan the bucket trajectories that clear a target area of soil, from depth images.
+
+An open re-implementation of the task of Osa & Aizawa (IEEE Access 2022, Section V-A). See
+``docs/environment.md`` for the model, the spaces, the reward and the parameters.
+"""
+
+from __future__ import annotations
+
+import copy
+from typing import Any, SupportsFloat
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from excavation_env import geometry as geo
+from excavation_env import soil
+from excavation_env.bucket import ScoopResult, scoop
+from excavation_env.config import ExcavationConfig
+
+# Cells around the cut that the per-step settling covers: a 0.4 m wall at 35 degrees slumps ~0.6 m.
+SETTLE_MARGIN = 6
+
+
+class ExcavationEnv(gym.Env[np.ndarray, np.ndarray]):
+    """Excavation of a soil pile by an excavator that plans one bucket arc per step.
+
+    Observation: depth image ``Box(0, 255, (1, H, W), uint8)`` of the workspace seen from above; pixels
+    outside the sensor's sector are 0, soil height ``h`` (m above the hard floor) inside it maps to
+    ``1 + round(254 * clip(h / 2 m, 0, 1))``. Action: ``Box(-1, 1, (3,), float32)`` mapped linearly onto
+    the swing angle (+-30 deg), the start reach (4-8 m) and the penetration depth of the arc (0.05-0.6 m);
+    out-of-range values are clipped, NaN/inf, a wrong shape or a non-float dtype raise. Reward: the soil
+    excavated by the scoop in units of bucket capacity, in [0, 1]. The episode terminates when a scoop
+    fills the bucket less than ``min_fill`` and is truncated after ``max_steps`` steps.
+
+    :param render_mode: ``None``, ``"rgb_array"`` (a numpy-drawn picture) or ``"human"`` (pygame window).
+    :param kwargs: the parameters of :class:`excavation_env.config.ExcavationConfig` (``image_size``,
+        ``max_steps``, ``soil_volume``, ``pile_shape``, ``hardness``, ``angle_of_repose``,
+        ``bucket_capacity``, ``bucket_width``, ``max_cut_depth``, ``stroke_length``, ``retention_height``,
+        ``min_fill``, ``settle_sweeps``, ``domain_randomization``).
+    """
+
+    metadata: dict[str, Any] = {"render_modes": ["human", "rgb_array"], "render_fps": 4}
+
+    def __init__(self, render_mode: str | None = None, **kwargs: Any) -> None:
+        super().__init__()
+        unknown = set(kwargs) - set(ExcavationConfig.__dataclass_fields__)
+        if unknown:
+            raise ValueError(f"Unknown argument(s) for Excavation-v0: {sorted(unknown)}")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"`render_mode` must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
+        self.render_mode = render_mode
+        self.config = ExcavationConfig(**kwargs)
+        height, width = self.config.image_size
+        self.observation_space = spaces.Box(0, 255, (1, height, width), np.uint8)
+        self.action_space = spaces.Box(-1.0, 1.0, (3,), np.float32)
+
+        self._x, self._y = geo.cell_centres()
+        self._target = geo.target_mask(self._x, self._y)
+        self._retention = geo.retention_mask(self._x, self._y)
+        # The image covers the same rectangle as the soil grid; bilinear resampling is two small matrix
+        # products, cheaper than any per-pixel gather.
+        u = (np.arange(height) + 0.5) * (geo.N_ROWS / height) - 0.5
+        v = (np.arange(width) + 0.5) * (geo.N_COLS / width) - 0.5
+        self._rows_to_image = geo.interpolation_matrix(height, np.arange(geo.N_ROWS, dtype=float), u)
+        self._cols_to_image = geo.interpolation_matrix(width, np.arange(geo.N_COLS, dtype=float), v).T.copy()
+        px = -geo.X_MAX + (np.arange(width) + 0.5) * (2 * geo.X_MAX / width)
+        py = geo.Y_MAX - (np.arange(height) + 0.5) * ((geo.Y_MAX - geo.Y_MIN) / height)
+        pxx, pyy = np.meshgrid(px, py)
+        self._image_outside = ~geo.sensor_mask(pxx, pyy)
+
+        self._heights = np.zeros((geo.N_ROWS, geo.N_COLS))
+        self._soil: dict[str, float] = {}
+        self._steps = 0
+        self._initial_total = 0.0
+        self._initial_target = 0.0
+        self._initial_retention = 0.0
+        self._total_excavated = 0.0
+        self._last_scoop: ScoopResult | None = None
+        self._last_info: dict[str, Any] = {}
+        self._window: Any = None
+        self._clock: Any = None
+
+    # ------------------------------------------------------------------ gymnasium API
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
+        """Start an episode on a random landscape (or on ``options["heights"]``, an ``(50, 64)`` array of
+        soil heights in metres, for scripted experiments and tests)."""
+        super().reset(seed=seed)
+        cfg = self.config
+        soil_params = {"hardness": cfg.hardness, "angle_of_repose": cfg.angle_of_repose, "soil_volume": cfg.soil_volume}
+        if cfg.domain_randomization:
+            for name, (low, high) in sorted(cfg.domain_randomization.items()):
+                soil_params[name] = float(self.np_random.uniform(low, high))
+        self._soil = soil_params
+        heights = (options or {}).get("heights")
+        if heights is None:
+            episode_cfg = cfg.with_soil(**soil_params)
+            self._heights = soil.random_landscape(self.np_random, episode_cfg, self._x, self._y)
+        else:
+            self._heights = self._check_heights(heights)
+        self._steps = 0
+        self._initial_total = self._volume()
+        self._initial_target = self._volume(self._target)
+        self._initial_retention = self._volume(self._retention)
+        self._total_excavated = 0.0
+        self._last_scoop = None
+        self._last_info = self._info(0.0, 0.0, 0.0)
+        if self.render_mode == "human":
+            self.render()
+        return self._observation(), dict(self._last_info)
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, SupportsFloat, bool, bool, dict[str, Any]]:
+        if not self._soil:
+            raise RuntimeError("Call reset() before step()")
+        clipped = self._check_action(action)
+        phi, reach, sag = geo.action_to_arc(clipped)
+        cfg = self.config
+        result = scoop(
+            self._heights,
+            self._x,
+            self._y,
+            phi,
+            reach,
+            sag,
+            capacity=cfg.bucket_capacity,
+            width=cfg.bucket_width,
+            stroke_length=cfg.stroke_length,
+            cut_depth=cfg.max_cut_depth / self._soil["hardness"],
+        )
+        if result.excavated > 0 and cfg.settle_sweeps > 0:
+            rows = (max(result.rows[0] - SETTLE_MARGIN, 0), min(result.rows[1] + SETTLE_MARGIN, geo.N_ROWS))
+            cols = (max(result.cols[0] - SETTLE_MARGIN, 0), min(result.cols[1] + SETTLE_MARGIN, geo.N_COLS))
+            soil.settle(self._heights, soil.max_step(self._soil["angle_of_repose"]), cfg.settle_sweeps, rows, cols)
+        self._steps += 1
+        self._total_excavated += result.excavated
+        self._last_scoop = result
+        fill = min(max(result.excavated / cfg.bucket_capacity, 0.0), 1.0)
+        terminated = fill < cfg.min_fill
+        truncated = self._steps >= cfg.max_steps
+        self._last_info = self._info(fill, result.excavated, result.prevented)
+        if self.render_mode == "human":
+            self.render()
+        return self._observation(), fill, terminated, truncated, dict(self._last_info)
+
+    def render(self) -> np.ndarray | None:
+        """``"rgb_array"``: an ``(H, W, 3)`` uint8 picture; ``"human"``: draw it in a pygame window."""
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human'.")
+            return None
+        from excavation_env.render import draw_frame
+
+        frame = draw_frame(self)
+        if self.render_mode == "rgb_array":
+            return frame
+        self._show(frame)
+        return None
+
+    def close(self) -> None:
+        if self._window is not None:
+            import pygame
+
+            pygame.display.quit()
+            pygame.quit()
+            self._window = None
+            self._clock = None
+
+    # ------------------------------------------------------------------ state snapshots
+    def get_state(self) -> dict[str, Any]:
+        """A copy of the complete simulator state (height map, counters, RNG); cheap (~5 us)."""
+        return {
+            "heights": self._heights.copy(),
+            "soil": dict(self._soil),
+            "steps": self._steps,
+            "initial_total": self._initial_total,
+            "initial_target": self._initial_target,
+            "initial_retention": self._initial_retention,
+            "total_excavated": self._total_excavated,
+            "last_scoop": self._last_scoop,
+            "last_info": dict(self._last_info),
+            "rng": copy.deepcopy(self.np_random.bit_generator.state),
+        }
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        """Restore a state returned by :meth:`get_state` (the state itself is not modified)."""
+        self._heights = self._check_heights(state["heights"])
+        self._soil = dict(state["soil"])
+        self._steps = int(state["steps"])
+        self._initial_total = float(state["initial_total"])
+        self._initial_target = float(state["initial_target"])
+        self._initial_retention = float(state["initial_retention"])
+        self._total_excavated = float(state["total_excavated"])
+        self._last_scoop = state["last_scoop"]
+        self._last_info = dict(state["last_info"])
+        self.np_random.bit_generator.state = copy.deepcopy(state["rng"])
+
+    # ------------------------------------------------------------------ read-only views
+    @property
+    def heights(self) -> np.ndarray:
+        """Soil height map (m above the hard floor), shape ``(50, 64)``, row 0 farthest; read-only view."""
+        view = self._heights.view()
+        view.flags.writeable = False
+        return view
+
+    @property
+    def soil_parameters(self) -> dict[str, float]:
+        """Soil parameters of the current episode (after domain randomization)."""
+        return dict(self._soil)
+
+    @property
+    def last_scoop(self) -> ScoopResult | None:
+        return self._last_scoop
+
+    @property
+    def total_excavated(self) -> float:
+        """Soil volume (m^3) dumped since the reset."""
+        return self._total_excavated
+
+    @property
+    def initial_volume(self) -> float:
+        """Total soil volume (m^3) on the grid at the reset."""
+        return self._initial_total
+
+    def soil_volume(self) -> float:
+        """Total soil volume (m^3) on the grid now (``initial_volume == soil_volume() + total_excavated``)."""
+        return self._volume()
+
+    # ------------------------------------------------------------------ helpers
+    def _volume(self, mask: np.ndarray | None = None) -> float:
+        heights = self._heights if mask is None else self._heights[mask]
+        return float(heights.sum()) * geo.CELL**2
+
+    def _info(self, fill: float, excavated: float, prevented: float) -> dict[str, Any]:
+        remaining = self._volume(self._target)
+        progress = 1.0 - remaining / self._initial_target if self._initial_target > 0 else 1.0
+        progress = min(max(progress, 0.0), 1.0)
+        retained = self._volume(self._retention) / self._initial_retention if self._initial_retention > 0 else 1.0
+        return {
+            "task_progress": progress,
+            "is_success": bool(progress >= 0.9),
+            "bucket_fill": fill,
+            "excavated": excavated,
+            "retention_violation": prevented,
+            "retained_fraction": retained,
+            "total_excavated": self._total_excavated,
+        }
+
+    def _observation(self) -> np.ndarray:
+        image = self._rows_to_image @ self._heights @ self._cols_to_image
+        image *= 254.0 / geo.HEIGHT_RANGE
+        np.clip(image, 0.0, 254.0, out=image)
+        pixels = np.rint(image).astype(np.uint8)
+        pixels += 1
+        pixels[self._image_outside] = 0
+        return pixels[None]
+
+    def _check_action(self, action: Any) -> np.ndarray:
+        array = np.asarray(action)
+        if not np.issubdtype(array.dtype, np.floating):
+            raise TypeError(f"Excavation-v0 actions must be float arrays of shape (3,), got dtype {array.dtype}")
+        if array.shape != (3,):
+            raise ValueError(f"Excavation-v0 actions must have shape (3,), got shape {array.shape}")
+        if not np.all(np.isfinite(array)):
+            raise ValueError(f"Excavation-v0 actions must be finite, got {array!r}")
+        # Out-of-range values are clipped, like SB3 does for its own policies' actions.
+        return np.clip(array.astype(np.float64), -1.0, 1.0)
+
+    @staticmethod
+    def _check_heights(heights: Any) -> np.ndarray:
+        array = np.array(heights, dtype=np.float64)
+        if array.shape != (geo.N_ROWS, geo.N_COLS):
+            raise ValueError(f"`heights` must have shape {(geo.N_ROWS, geo.N_COLS)}, got {array.shape}")
+        if not np.all(np.isfinite(array)) or np.any(array < 0):
+            raise ValueError("`heights` must be finite and >= 0 (metres above the hard floor)")
+        return array
+
+    def _show(self, frame: np.ndarray) -> None:
+        try:
+            import pygame
+        except ImportError as error:  # pragma: no cover - depends on the installation
+            raise gym.error.DependencyNotInstalled(
+                'render_mode="human" needs pygame: pip install pygame (or use render_mode="rgb_array")'
+            ) from error
+        if self._window is None:
+            pygame.init()
+            pygame.display.init()
+            self._window = pygame.display.set_mode((frame.shape[1], frame.shape[0]))
+            pygame.display.set_caption("Excavation-v0")
+            self._clock = pygame.time.Clock()
+        surface = pygame.surfarray.make_surface(np.ascontiguousarray(frame.transpose(1, 0, 2)))
+        self._window.blit(surface, (0, 0))
+        pygame.event.pump()
+        pygame.display.flip()
+        self._clock.tick(self.metadata["render_fps"])
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = self.__dict__.copy()
+        state["_window"] = None  # pygame surfaces do not pickle
+        state["_clock"] = None
+        return state

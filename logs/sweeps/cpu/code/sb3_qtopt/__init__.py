@@ -1,0 +1,18 @@
+"""QT-Opt for Stable-Baselines3: CEM action search, twin critics, maxmin selection, CAT."""
+
+from sb3_qtopt.cem import CEMResult, CrossEntropyMethod, cem_maximize
+from sb3_qtopt.qtopt import CnnPolicy, MlpPolicy, MultiInputPolicy, QtOpt, QtOptPolicy
+from sb3_qtopt.regularizers import CAT, CriticRegularizer
+
+__all__ = [
+    "CAT",
+    "CEMResult",
+    "CnnPolicy",
+    "CriticRegularizer",
+    "CrossEntropyMethod",
+    "MlpPolicy",
+    "MultiInputPolicy",
+    "QtOpt",
+    "QtOptPolicy",
+    "cem_maximize",
+]

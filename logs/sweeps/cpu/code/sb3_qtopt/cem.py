@@ -1,0 +1,177 @@
+"""Batched cross-entropy method (CEM) for maximizing a score function over a box.
+
+This module knows nothing about critics: QtOpt hands it a batched score function
+(``min_i Q_i(s, .)`` or ``Q_1(s, .)`` for a batch of states) and the action bounds.
+Neither SB3 nor sb3-contrib ships a CEM optimizer, hence this small implementation.
+"""
+
+from collections.abc import Callable
+from typing import NamedTuple
+
+import torch as th
+
+CEM_OUTPUTS = ("best", "mean")
+
+
+class CEMResult(NamedTuple):
+    """
+    Result of :func:`cem_maximize`.
+
+    :param actions: The maximizer found for every state, shape ``(n_states, action_dim)``
+    :param scores: The score of ``actions``, shape ``(n_states,)``
+    """
+
+    actions: th.Tensor
+    scores: th.Tensor
+
+
+def validate_cem_arguments(n_samples: int, n_elites: int, n_iterations: int, output: str, prefix: str = "") -> None:
+    """
+    Raise a ``ValueError`` naming the bad argument if the CEM settings are inconsistent.
+
+    :param n_samples: Number of candidates sampled per iteration (N)
+    :param n_elites: Number of best candidates the sampling distribution is refitted to (M)
+    :param n_iterations: Number of CEM iterations
+    :param output: ``"best"`` or ``"mean"``
+    :param prefix: Prefix of the argument names in the error message (``"cem_"`` for QtOpt)
+    """
+    for name, value in (("samples", n_samples), ("elites", n_elites), ("iterations", n_iterations)):
+        arg = f"{prefix}{name}" if prefix else f"n_{name}"
+        # bool is an int subclass, but ``cem_samples=True`` is surely a mistake
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise ValueError(f"{arg} must be a positive integer, got {value!r}")
+    if n_elites > n_samples:
+        elites_arg, samples_arg = (f"{prefix}elites", f"{prefix}samples") if prefix else ("n_elites", "n_samples")
+        raise ValueError(f"{elites_arg} ({n_elites}) must not exceed {samples_arg} ({n_samples})")
+    if output not in CEM_OUTPUTS:
+        arg = f"{prefix}output" if prefix else "output"
+        raise ValueError(f"{arg} must be one of {CEM_OUTPUTS}, got {output!r}")
+
+
+def cem_maximize(
+    score_fn: Callable[[th.Tensor], th.Tensor],
+    low: th.Tensor,
+    high: th.Tensor,
+    n_states: int,
+    n_samples: int = 64,
+    n_elites: int = 5,
+    n_iterations: int = 2,
+    output: str = "best",
+    init_mean: th.Tensor | None = None,
+    init_std: th.Tensor | None = None,
+    generator: th.Generator | None = None,
+) -> CEMResult:
+    """
+    Maximize ``score_fn`` over the box ``[low, high]`` independently for ``n_states`` states.
+
+    Every iteration draws ``n_samples`` candidates per state from a diagonal Gaussian, clips them
+    to the box, scores them in one call of ``score_fn`` and refits mean and standard deviation to the
+    ``n_elites`` best candidates. All states and candidates are processed as one tensor; the only Python
+    loop is over iterations.
+
+    :param score_fn: Batched score function: candidates of shape ``(n_states, n, action_dim)``
+        to scores of shape ``(n_states, n)``; higher is better
+    :param low: Lower bounds, shape ``(action_dim,)`` (or broadcastable to ``(n_states, action_dim)``)
+    :param high: Upper bounds, same shape as ``low``
+    :param n_states: Number of independent problems (states) in the batch
+    :param n_samples: Number of candidates sampled per iteration (N)
+    :param n_elites: Number of best candidates the distribution is refitted to (M)
+    :param n_iterations: Number of iterations
+    :param output: ``"best"``: the highest-scoring candidate seen over all iterations (Osa & Aizawa,
+        Section IV-C); ``"mean"``: the mean of the last elites (standard CEM), whose score costs one
+        more call of ``score_fn`` with one candidate per state
+    :param init_mean: Initial mean, broadcastable to ``(n_states, action_dim)``; default: box centre
+    :param init_std: Initial standard deviation, same convention; default: half the box width
+    :param generator: Optional ``torch.Generator`` for the Gaussian samples (default: torch's global RNG)
+    :return: the maximizers and their scores
+    """
+    validate_cem_arguments(n_samples, n_elites, n_iterations, output)
+    low = th.as_tensor(low)
+    high = th.as_tensor(high, device=low.device, dtype=low.dtype)
+    action_dim = low.shape[-1]
+    shape = (n_states, action_dim)
+    mean = ((low + high) / 2 if init_mean is None else th.as_tensor(init_mean, dtype=low.dtype, device=low.device)).expand(
+        shape
+    )
+    std = ((high - low) / 2 if init_std is None else th.as_tensor(init_std, dtype=low.dtype, device=low.device)).expand(shape)
+
+    best_actions = None
+    best_scores = None
+    rows = th.arange(n_states, device=low.device)
+    for _ in range(n_iterations):
+        noise = th.randn((n_states, n_samples, action_dim), generator=generator, device=low.device, dtype=low.dtype)
+        candidates = th.clamp(mean.unsqueeze(1) + std.unsqueeze(1) * noise, low, high)
+        scores = score_fn(candidates)
+        if scores.shape != (n_states, n_samples):
+            raise ValueError(f"score_fn must return shape {(n_states, n_samples)}, got {tuple(scores.shape)}")
+        elite_scores, elite_idx = th.topk(scores, n_elites, dim=1)
+        elites = candidates[rows.unsqueeze(1), elite_idx]
+        mean = elites.mean(dim=1)
+        std = elites.std(dim=1, correction=0)
+        # topk sorts descending: column 0 is this iteration's best candidate
+        iter_best_scores, iter_best_actions = elite_scores[:, 0], elites[:, 0]
+        if best_scores is None or best_actions is None:
+            best_scores, best_actions = iter_best_scores, iter_best_actions
+        else:
+            improved = iter_best_scores > best_scores
+            best_scores = th.where(improved, iter_best_scores, best_scores)
+            best_actions = th.where(improved.unsqueeze(1), iter_best_actions, best_actions)
+
+    assert best_actions is not None and best_scores is not None
+    if output == "best":
+        return CEMResult(best_actions, best_scores)
+    return CEMResult(mean, score_fn(mean.unsqueeze(1)).squeeze(1))
+
+
+class CrossEntropyMethod:
+    """
+    Configured batched CEM maximizer (validated once, then called many times).
+
+    :param n_samples: Number of candidates sampled per iteration (N)
+    :param n_elites: Number of best candidates the distribution is refitted to (M)
+    :param n_iterations: Number of iterations
+    :param output: ``"best"`` (highest-scoring sample seen) or ``"mean"`` (mean of the last elites)
+    """
+
+    def __init__(self, n_samples: int = 64, n_elites: int = 5, n_iterations: int = 2, output: str = "best"):
+        validate_cem_arguments(n_samples, n_elites, n_iterations, output)
+        self.n_samples = n_samples
+        self.n_elites = n_elites
+        self.n_iterations = n_iterations
+        self.output = output
+
+    def __call__(
+        self,
+        score_fn: Callable[[th.Tensor], th.Tensor],
+        low: th.Tensor,
+        high: th.Tensor,
+        n_states: int,
+        generator: th.Generator | None = None,
+    ) -> CEMResult:
+        """
+        Run :func:`cem_maximize` with the stored settings.
+
+        :param score_fn: Batched score function ``(n_states, n, action_dim) -> (n_states, n)``
+        :param low: Lower bounds of the box
+        :param high: Upper bounds of the box
+        :param n_states: Number of states in the batch
+        :param generator: Optional ``torch.Generator``
+        :return: the maximizers and their scores
+        """
+        return cem_maximize(
+            score_fn,
+            low,
+            high,
+            n_states,
+            n_samples=self.n_samples,
+            n_elites=self.n_elites,
+            n_iterations=self.n_iterations,
+            output=self.output,
+            generator=generator,
+        )
+
+    def __repr__(self) -> str:
+        return (
+            f"CrossEntropyMethod(n_samples={self.n_samples}, n_elites={self.n_elites}, "
+            f"n_iterations={self.n_iterations}, output={self.output!r})"
+        )

@@ -1,0 +1,358 @@
+"""Evaluation callback that follows the paper's protocol (Section V-B, Fig. 6-11).
+
+Configurable from an RL Zoo YAML file with keyword arguments only::
+
+    Excavation-v0:
+      callback:
+        - sb3_qtopt.experiments.callbacks.TaskEvalCallback:
+            eval_freq: 5000
+            n_eval_episodes: 10
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+import time
+from collections.abc import Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.env_util import unwrap_wrapper
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.vec_env import (
+    DummyVecEnv,
+    VecEnv,
+    VecEnvWrapper,
+    VecNormalize,
+    VecTransposeImage,
+    unwrap_vec_normalize,
+)
+
+from sb3_qtopt.experiments.values import critic_values
+
+#: Columns of the summary CSV (one row per evaluation point).
+SUMMARY_COLUMNS = (
+    "timesteps",
+    "wall_time_s",
+    "eval_time_total_s",
+    "n_episodes",
+    "mean_return",
+    "std_return",
+    "mean_task_progress",
+    "std_task_progress",
+    "success_rate",
+    "mean_ep_length",
+    "n_q_states",
+    "q_estimate",
+    "q_min",
+    "q1",
+    "q_states_return",
+    "q_states_discounted_return",
+)
+#: Columns of the per-episode CSV ("eval" episodes and "q_state" rollouts from the fixed initial states).
+EPISODE_COLUMNS = (
+    "timesteps",
+    "kind",
+    "episode",
+    "seed",
+    "return",
+    "discounted_return",
+    "task_progress",
+    "is_success",
+    "length",
+    "q_estimate",
+)
+
+
+def _check_int(name: str, value: Any, minimum: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+    return int(value)
+
+
+class TaskEvalCallback(BaseCallback):
+    """Every ``eval_freq`` environment steps, evaluate the policy the way the paper does and log it.
+
+    Each evaluation runs ``n_eval_episodes`` deterministic episodes (no exploration) on a separate
+    evaluation env built from the training env's spec (id and kwargs, so the Zoo's ``--env-kwargs``
+    carry over); episode ``i`` starts from ``reset(seed=eval_seed + i)`` so every evaluation, every
+    method and the env's reference policies see the same landscapes. It records return,
+    ``task_progress``, ``is_success`` and episode length from the final ``info`` of each episode.
+    For the paper's Fig. 11 it also computes, on ``n_q_states`` fixed initial states
+    (``reset(seed=q_seed + i)``), the Q-value the current critic assigns with the method's own action
+    selection (see :mod:`sb3_qtopt.experiments.values`) and, when ``q_rollouts``, the return actually
+    obtained by the deterministic policy from those same states.
+
+    Evaluations happen at the first step where ``num_timesteps`` reaches a multiple of ``eval_freq``:
+    exact in environment steps whatever ``n_envs`` is (SB3's ``EvalCallback`` counts calls, which is
+    why the Zoo divides its ``eval_freq`` by ``n_envs``; this one needs no such division). One more
+    evaluation runs at the end of training if the last one was not at the final step.
+
+    Results go to the SB3 logger (``eval/...``) and are appended, one flushed row at a time, to
+    ``<log_path>/<csv_name>`` (summary per evaluation point) and ``<log_path>/<episodes_csv_name>``
+    (per episode), so a killed run loses nothing already evaluated.
+
+    :param eval_freq: evaluate every this many environment steps (total over all envs).
+    :param n_eval_episodes: deterministic evaluation episodes per evaluation (paper: 10).
+    :param n_q_states: number of fixed initial states for the Q estimate (paper: 20); 0 disables it.
+    :param q_rollouts: also run the deterministic policy from each of the ``n_q_states`` states and
+        record the return actually obtained (undiscounted, and discounted with the model's ``gamma``).
+    :param eval_seed: evaluation episode ``i`` starts from ``reset(seed=eval_seed + i)``, in every evaluation.
+    :param q_seed: the Q-estimate states are the initial states of ``reset(seed=q_seed + i)``.
+    :param deterministic: act deterministically during evaluation (the paper: without exploration).
+    :param log_path: folder of the CSV files. ``None``: the training env's ``Monitor`` folder (the RL
+        Zoo run folder ``logs/<algo>/<env>_<n>/`` when the envs are ``DummyVecEnv``), else the SB3
+        logger's folder, else the current directory.
+    :param csv_name: file name of the per-evaluation summary CSV.
+    :param episodes_csv_name: file name of the per-episode CSV.
+    :param env_id: build the evaluation env from this id instead of the training env's spec.
+    :param env_kwargs: kwargs for the evaluation env; ``None``: those of the training env's spec.
+    :param eval_at_start: also evaluate before the first training step (``num_timesteps == 0``).
+    :param verbose: 1 prints one line per evaluation.
+    """
+
+    def __init__(
+        self,
+        eval_freq: int = 5000,
+        n_eval_episodes: int = 10,
+        n_q_states: int = 20,
+        q_rollouts: bool = True,
+        eval_seed: int = 1_000_000,
+        q_seed: int = 2_000_000,
+        deterministic: bool = True,
+        log_path: str | None = None,
+        csv_name: str = "task_eval.csv",
+        episodes_csv_name: str = "task_eval_episodes.csv",
+        env_id: str | None = None,
+        env_kwargs: dict[str, Any] | None = None,
+        eval_at_start: bool = False,
+        verbose: int = 1,
+    ) -> None:
+        super().__init__(verbose=verbose)
+        self.eval_freq = _check_int("eval_freq", eval_freq, 1)
+        self.n_eval_episodes = _check_int("n_eval_episodes", n_eval_episodes, 1)
+        self.n_q_states = _check_int("n_q_states", n_q_states, 0)
+        self.eval_seed = _check_int("eval_seed", eval_seed, 0)
+        self.q_seed = _check_int("q_seed", q_seed, 0)
+        if env_kwargs is not None and not isinstance(env_kwargs, dict):
+            raise ValueError(f"env_kwargs must be a dict or None, got {env_kwargs!r}")
+        for name, value in (("csv_name", csv_name), ("episodes_csv_name", episodes_csv_name)):
+            if not isinstance(value, str) or not value or os.sep in value:
+                raise ValueError(f"{name} must be a plain file name, got {value!r}")
+        self.q_rollouts = bool(q_rollouts)
+        self.deterministic = bool(deterministic)
+        self.log_path = log_path
+        self.csv_name = csv_name
+        self.episodes_csv_name = episodes_csv_name
+        self.env_id = env_id
+        self.env_kwargs = env_kwargs
+        self.eval_at_start = bool(eval_at_start)
+
+        self.eval_env: gym.Env | None = None
+        self._q_observations: np.ndarray | None = None
+        self._next_eval = 0
+        self._last_eval_timestep: int | None = None
+        self._start_time = 0.0
+        self._eval_time_total = 0.0
+        self.csv_path = ""
+        self.episodes_csv_path = ""
+        #: Summary dicts of all evaluations of this run (also in the CSV).
+        self.evaluations: list[dict[str, float]] = []
+
+    # ------------------------------------------------------------------ setup
+    def _make_env(self) -> gym.Env:
+        if self.env_id is not None:
+            return gym.make(self.env_id, **(self.env_kwargs or {}))
+        spec = self.training_env.get_attr("spec", indices=[0])[0]
+        if spec is None:
+            raise ValueError("The training env has no spec: pass env_id (and env_kwargs) to TaskEvalCallback")
+        kwargs = dict(spec.kwargs) if self.env_kwargs is None else dict(self.env_kwargs)
+        return gym.make(spec.id, max_episode_steps=spec.max_episode_steps, **kwargs)
+
+    def _default_log_path(self) -> str:
+        venv: VecEnv = self.training_env
+        while isinstance(venv, VecEnvWrapper):
+            venv = venv.venv
+        if isinstance(venv, DummyVecEnv):
+            monitor = unwrap_wrapper(venv.envs[0], Monitor)
+            writer = getattr(monitor, "results_writer", None)
+            if writer is not None:
+                return os.path.dirname(os.path.abspath(writer.file_handler.name))
+        logger_dir = self.logger.get_dir() if self.logger is not None else None
+        return logger_dir or os.getcwd()
+
+    def _init_callback(self) -> None:
+        venv: VecEnv = self.training_env
+        while isinstance(venv, VecEnvWrapper):
+            if not isinstance(venv, (VecNormalize, VecTransposeImage)):
+                # The eval env is rebuilt from the spec; other vec wrappers (frame stacking, ...) would be lost.
+                raise ValueError(f"TaskEvalCallback cannot reproduce the training vec-env wrapper {type(venv).__name__}")
+            venv = venv.venv
+        self.eval_env = self._make_env()
+        if self.n_q_states > 0:
+            observations = [self.eval_env.reset(seed=self.q_seed + i)[0] for i in range(self.n_q_states)]
+            if isinstance(observations[0], dict):
+                self._q_observations = {key: np.stack([o[key] for o in observations]) for key in observations[0]}  # type: ignore[assignment]
+            else:
+                self._q_observations = np.stack(observations)
+
+        log_path = self.log_path if self.log_path is not None else self._default_log_path()
+        os.makedirs(log_path, exist_ok=True)
+        self.csv_path = os.path.join(log_path, self.csv_name)
+        self.episodes_csv_path = os.path.join(log_path, self.episodes_csv_name)
+        self._start_time = time.time()
+        self._eval_time_total = 0.0
+        # Continue-training safe: the next evaluation is the next multiple of eval_freq. BaseCallback only
+        # copies num_timesteps from the model in on_step, so read it here.
+        self.num_timesteps = self.model.num_timesteps
+        self._next_eval = (self.num_timesteps // self.eval_freq + 1) * self.eval_freq
+        if self.eval_at_start and self.num_timesteps == 0:
+            self._evaluate()
+
+    # --------------------------------------------------------------- helpers
+    @staticmethod
+    def _append(path: str, columns: Sequence[str], rows: list[dict[str, Any]]) -> None:
+        new_file = not os.path.exists(path) or os.path.getsize(path) == 0
+        with open(path, "a", newline="") as file:
+            writer = csv.DictWriter(file, fieldnames=list(columns))
+            if new_file:
+                writer.writeheader()
+            writer.writerows(rows)
+            file.flush()
+            os.fsync(file.fileno())
+
+    def _normalize(self, observation: Any) -> Any:
+        vec_normalize = unwrap_vec_normalize(self.training_env)
+        return observation if vec_normalize is None else vec_normalize.normalize_obs(observation)
+
+    def _rollout(self, seed: int) -> tuple[float, float, dict[str, Any], int]:
+        """One episode of the policy from ``reset(seed=seed)`` on the evaluation env.
+
+        Hand-rolled rather than SB3's ``evaluate_policy`` because every episode is reset with its own
+        seed: evaluation ``i`` of every run and every method starts from the same landscape
+        ``reset(seed=eval_seed + i)``, the landscapes ``excavation_env.policies.evaluate_policy(seed=eval_seed)``
+        evaluates the reference policies on.
+        """
+        assert self.eval_env is not None
+        gamma = float(getattr(self.model, "gamma", 1.0))
+        observation, info = self.eval_env.reset(seed=seed)
+        total, discounted, discount, length = 0.0, 0.0, 1.0, 0
+        done = False
+        while not done:
+            action, _ = self.model.predict(self._normalize(observation), deterministic=self.deterministic)
+            observation, reward, terminated, truncated, info = self.eval_env.step(action)
+            total += float(reward)
+            discounted += discount * float(reward)
+            discount *= gamma
+            length += 1
+            done = terminated or truncated
+        return total, discounted, info, length
+
+    # ------------------------------------------------------------- evaluation
+    def _evaluate(self) -> dict[str, float]:
+        assert self.eval_env is not None
+        start = time.time()
+        episode_rows: list[dict[str, Any]] = []
+        returns, progress, success, lengths = [], [], [], []
+        for i in range(self.n_eval_episodes):
+            total, discounted, info, length = self._rollout(self.eval_seed + i)
+            returns.append(total)
+            progress.append(float(info.get("task_progress", np.nan)))
+            success.append(float(info.get("is_success", np.nan)))
+            lengths.append(length)
+            episode_rows.append(
+                {
+                    "timesteps": self.num_timesteps,
+                    "kind": "eval",
+                    "episode": i,
+                    "seed": self.eval_seed + i,
+                    "return": total,
+                    "discounted_return": discounted,
+                    "task_progress": progress[-1],
+                    "is_success": success[-1],
+                    "length": length,
+                    "q_estimate": "",
+                }
+            )
+        returns_arr = np.asarray(returns, dtype=float)
+
+        q = {"q_estimate": np.nan, "q_min": np.nan, "q1": np.nan}
+        q_return, q_discounted = np.nan, np.nan
+        if self._q_observations is not None:
+            values = critic_values(self.model, self._normalize(self._q_observations))
+            q = {key: float(np.mean(values[key])) for key in q}
+            if self.q_rollouts:
+                totals, discounteds = [], []
+                for i in range(self.n_q_states):
+                    total, discounted, info, length = self._rollout(self.q_seed + i)
+                    totals.append(total)
+                    discounteds.append(discounted)
+                    episode_rows.append(
+                        {
+                            "timesteps": self.num_timesteps,
+                            "kind": "q_state",
+                            "episode": i,
+                            "seed": self.q_seed + i,
+                            "return": total,
+                            "discounted_return": discounted,
+                            "task_progress": float(info.get("task_progress", np.nan)),
+                            "is_success": float(info.get("is_success", np.nan)),
+                            "length": length,
+                            "q_estimate": float(values["q_estimate"][i]),
+                        }
+                    )
+                q_return, q_discounted = float(np.mean(totals)), float(np.mean(discounteds))
+
+        self._eval_time_total += time.time() - start
+        summary: dict[str, float] = {
+            "timesteps": self.num_timesteps,
+            "wall_time_s": time.time() - self._start_time,
+            "eval_time_total_s": self._eval_time_total,
+            "n_episodes": len(returns_arr),
+            "mean_return": float(np.mean(returns_arr)),
+            "std_return": float(np.std(returns_arr)),
+            "mean_task_progress": float(np.mean(progress)),
+            "std_task_progress": float(np.std(progress)),
+            "success_rate": float(np.mean(success)),
+            "mean_ep_length": float(np.mean(lengths)),
+            "n_q_states": self.n_q_states,
+            **q,
+            "q_states_return": q_return,
+            "q_states_discounted_return": q_discounted,
+        }
+        self._append(self.csv_path, SUMMARY_COLUMNS, [summary])
+        self._append(self.episodes_csv_path, EPISODE_COLUMNS, episode_rows)
+        self.evaluations.append(summary)
+        self._last_eval_timestep = self.num_timesteps
+
+        self.logger.record("eval/mean_reward", summary["mean_return"])
+        self.logger.record("eval/mean_ep_length", summary["mean_ep_length"])
+        self.logger.record("eval/task_progress", summary["mean_task_progress"])
+        self.logger.record("eval/success_rate", summary["success_rate"])
+        if self._q_observations is not None:
+            self.logger.record("eval/q_initial", summary["q_estimate"])
+            if self.q_rollouts:
+                self.logger.record("eval/return_initial", q_return)
+                self.logger.record("eval/discounted_return_initial", q_discounted)
+        self.logger.record("time/total_timesteps", self.num_timesteps, exclude="tensorboard")
+        self.logger.dump(self.num_timesteps)
+        if self.verbose >= 1:
+            print(
+                f"Eval num_timesteps={self.num_timesteps}: return={summary['mean_return']:.2f} "
+                f"+/- {summary['std_return']:.2f}, task_progress={summary['mean_task_progress']:.3f}, "
+                f"success={summary['success_rate']:.2f}, Q(s0)={summary['q_estimate']:.2f}"
+            )
+        return summary
+
+    def _on_step(self) -> bool:
+        if self.num_timesteps >= self._next_eval:
+            self._evaluate()
+            self._next_eval = (self.num_timesteps // self.eval_freq + 1) * self.eval_freq
+        return True
+
+    def _on_training_end(self) -> None:
+        if self.eval_env is not None and self._last_eval_timestep != self.num_timesteps:
+            self._evaluate()

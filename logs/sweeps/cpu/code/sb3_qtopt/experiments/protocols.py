@@ -1,0 +1,212 @@
+"""The paper's methods and figures, and the experiment protocols, in one readable place.
+
+A **method** is an RL Zoo algorithm plus hyperparameter overrides on top of this package's
+``hyperparams/<algo>.yml`` entry for the environment (dict-valued overrides such as
+``critic_regularizer_kwargs`` are merged into the YAML's dict, so e.g. CAT's ``epsilon`` stays the
+YAML's). A **protocol** says how long and how often: steps, seeds, evaluation schedule, env kwargs and
+hyperparameters applied to every method (the same for all, so the comparison stays fair).
+
+Every Qt-Opt variant uses the CEM's best sample (``cem_output="best"``, paper Section IV-C) except the
+one Fig. 9 compares against (``"mean"``). "Qt-Opt" is the original: single critic for selection
+(eq. 3-4), no regularizer.
+"""
+
+from __future__ import annotations
+
+import copy
+from typing import Any
+
+ENV_ID = "Excavation-v0"
+CALLBACK = "sb3_qtopt.experiments.callbacks.TaskEvalCallback"
+
+_CAT = {"adversary": "max_q", "virtual_target": "conservative"}
+
+#: method name -> label (as in the paper's legends), RL Zoo algo, hyperparameter overrides.
+METHODS: dict[str, dict[str, Any]] = {
+    "qtopt_maxmin_cat": {
+        "label": "Qt-Opt + maxmin action + cat",
+        "algo": "qtopt",
+        "hyperparams": {
+            "action_selection": "maxmin",
+            "critic_regularizer": "cat",
+            "critic_regularizer_kwargs": dict(_CAT),
+            "cem_output": "best",
+        },
+    },
+    "qtopt": {
+        "label": "Qt-Opt",
+        "algo": "qtopt",
+        "hyperparams": {
+            "action_selection": "single",
+            "critic_regularizer": None,
+            "critic_regularizer_kwargs": None,
+            "cem_output": "best",
+        },
+    },
+    "td3": {"label": "TD3", "algo": "td3", "hyperparams": {}},
+    "sac": {"label": "SAC", "algo": "sac", "hyperparams": {}},
+    # Fig. 8: each of the two techniques alone.
+    "qtopt_maxmin": {
+        "label": "Qt-Opt + maxmin action",
+        "algo": "qtopt",
+        "hyperparams": {
+            "action_selection": "maxmin",
+            "critic_regularizer": None,
+            "critic_regularizer_kwargs": None,
+            "cem_output": "best",
+        },
+    },
+    "qtopt_cat": {
+        "label": "Qt-Opt + cat",
+        "algo": "qtopt",
+        "hyperparams": {
+            "action_selection": "single",
+            "critic_regularizer": "cat",
+            "critic_regularizer_kwargs": dict(_CAT),
+            "cem_output": "best",
+        },
+    },
+    # Fig. 9: CEM output = mean of the last elites instead of the best sample (maxmin + CAT).
+    "qtopt_maxmin_cat_cem_mean": {
+        "label": "Qt-Opt + maxmin action + cat, CEM mean of elites",
+        "algo": "qtopt",
+        "hyperparams": {
+            "action_selection": "maxmin",
+            "critic_regularizer": "cat",
+            "critic_regularizer_kwargs": dict(_CAT),
+            "cem_output": "mean",
+        },
+    },
+    # Fig. 10: adversary (eq. 17 max-Q / eq. 27 smooth) x virtual target (eq. 20 conservative / eq. 28 smooth).
+    "qtopt_maxmin_cat_maxq_smooth": {
+        "label": "max-Q adversary + smooth target",
+        "algo": "qtopt",
+        "hyperparams": {
+            "action_selection": "maxmin",
+            "critic_regularizer": "cat",
+            "critic_regularizer_kwargs": {"adversary": "max_q", "virtual_target": "smooth"},
+            "cem_output": "best",
+        },
+    },
+    "qtopt_maxmin_cat_smooth_conservative": {
+        "label": "smooth adversary + conservative target",
+        "algo": "qtopt",
+        "hyperparams": {
+            "action_selection": "maxmin",
+            "critic_regularizer": "cat",
+            "critic_regularizer_kwargs": {"adversary": "smooth", "virtual_target": "conservative"},
+            "cem_output": "best",
+        },
+    },
+    "qtopt_maxmin_cat_smooth_smooth": {
+        "label": "smooth adversary + smooth target",
+        "algo": "qtopt",
+        "hyperparams": {
+            "action_selection": "maxmin",
+            "critic_regularizer": "cat",
+            "critic_regularizer_kwargs": {"adversary": "smooth", "virtual_target": "smooth"},
+            "cem_output": "best",
+        },
+    },
+}
+
+#: The paper's figures (and Table 1) -> the methods they compare. Also usable as ``--methods`` groups.
+FIGURES: dict[str, dict[str, Any]] = {
+    "table1": {"title": "Table 1: proposed vs baselines", "methods": ["qtopt_maxmin_cat", "qtopt", "td3", "sac"]},
+    "fig6": {"title": "Fig. 6: return, proposed vs baselines", "methods": ["qtopt_maxmin_cat", "qtopt", "td3", "sac"]},
+    "fig7": {"title": "Fig. 7: task progress, proposed vs baselines", "methods": ["qtopt_maxmin_cat", "qtopt", "td3", "sac"]},
+    "fig8": {"title": "Fig. 8: Qt-Opt variants", "methods": ["qtopt_maxmin_cat", "qtopt_maxmin", "qtopt_cat", "qtopt"]},
+    "fig9": {
+        "title": "Fig. 9: CEM best sample vs mean of elites",
+        "methods": ["qtopt_maxmin_cat", "qtopt_maxmin_cat_cem_mean"],
+    },
+    "fig10": {
+        "title": "Fig. 10: adversary x virtual target (all with maxmin)",
+        "methods": [
+            "qtopt_maxmin_cat",
+            "qtopt_maxmin_cat_maxq_smooth",
+            "qtopt_maxmin_cat_smooth_conservative",
+            "qtopt_maxmin_cat_smooth_smooth",
+        ],
+    },
+    "fig11": {
+        "title": "Fig. 11: Q estimate of initial states vs return obtained",
+        "methods": ["qtopt", "qtopt_maxmin", "qtopt_maxmin_cat", "qtopt_maxmin_cat_smooth_smooth", "td3", "sac"],
+    },
+}
+
+#: Protocols. ``hyperparams`` apply to every method (after the method's overrides are merged in).
+PROTOCOLS: dict[str, dict[str, Any]] = {
+    # The paper's protocol (Section V-B, Table 1): for a GPU machine or days of CPU.
+    "paper": {
+        "description": "Paper protocol: 250k steps, 5 seeds, 10 deterministic episodes every 5,000 steps.",
+        "env_id": ENV_ID,
+        "n_timesteps": 250_000,
+        "seeds": [0, 1, 2, 3, 4],
+        "eval_freq": 5000,
+        "n_eval_episodes": 10,
+        "n_q_states": 20,
+        "env_kwargs": {},
+        "hyperparams": {},
+        "num_threads": -1,
+    },
+    # The CPU protocol: Table 1 (4 methods x 3 seeds = 12 runs) within 150 minutes on a 2-core machine
+    # with 2 workers (1 torch thread each). Sized from speeds measured on that machine with both workers
+    # busy and other jobs running (benchmarks/sweep_speed.py and the first minutes of a 6k-step sweep;
+    # docs/results.md, "CPU protocol"): while learning, Qt-Opt + maxmin + CAT ~1.7 steps/s, Qt-Opt
+    # ~3.8 steps/s, TD3 ~8-13 steps/s. Differences from the paper: 3.5k steps instead of 250k, observation
+    # 36x44 instead of 65x84, batch 64 instead of 256, learning_starts 500 instead of 5000, the buffer
+    # holds the whole run, evaluation every 250 steps instead of 5,000 (still 10 deterministic episodes,
+    # 20 Q states).
+    "cpu": {
+        "description": (
+            "CPU protocol: 3.5k steps, 3 seeds, image 36x44, batch 64, learning_starts 500, "
+            "10 deterministic episodes every 250 steps."
+        ),
+        "env_id": ENV_ID,
+        "n_timesteps": 3500,
+        "seeds": [0, 1, 2],
+        "eval_freq": 250,
+        "n_eval_episodes": 10,
+        "n_q_states": 20,
+        "env_kwargs": {"image_size": (36, 44)},
+        "hyperparams": {"batch_size": 64, "learning_starts": 500, "buffer_size": 3500},
+        "num_threads": 1,
+    },
+    # A few hundred steps end to end through the Zoo: for checking an installation, not for results.
+    "smoke": {
+        "description": "Smoke test: 300 steps, 1 seed, image 36x44, batch 16.",
+        "env_id": ENV_ID,
+        "n_timesteps": 300,
+        "seeds": [0],
+        "eval_freq": 150,
+        "n_eval_episodes": 2,
+        "n_q_states": 2,
+        "env_kwargs": {"image_size": (36, 44)},
+        "hyperparams": {"batch_size": 16, "learning_starts": 100, "buffer_size": 300},
+        "num_threads": 1,
+    },
+}
+
+
+def expand_methods(names: list[str]) -> list[str]:
+    """Method names, with figure names (``table1``, ``fig8``, ...) and ``all`` expanded, order kept."""
+    result: list[str] = []
+    for name in names:
+        if name == "all":
+            expanded = list(METHODS)
+        elif name in FIGURES:
+            expanded = FIGURES[name]["methods"]
+        elif name in METHODS:
+            expanded = [name]
+        else:
+            raise ValueError(f"Unknown method {name!r}: choose from {sorted(METHODS)}, {sorted(FIGURES)} or 'all'")
+        result.extend(m for m in expanded if m not in result)
+    return result
+
+
+def get_protocol(name: str) -> dict[str, Any]:
+    """A deep copy of the protocol ``name``."""
+    if name not in PROTOCOLS:
+        raise ValueError(f"Unknown protocol {name!r}: choose from {sorted(PROTOCOLS)}")
+    return copy.deepcopy(PROTOCOLS[name])

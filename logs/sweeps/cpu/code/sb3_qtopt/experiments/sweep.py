@@ -1,0 +1,543 @@
+"""A resumable, distributed sweep (methods x seeds x protocol) as trials of an Optuna study.
+
+Usage::
+
+    python -m sb3_qtopt.experiments.sweep --protocol cpu --methods table1 --seeds 0 1 2 --n-workers 2
+    # more workers, on this or another machine, sharing one sweep:
+    python -m sb3_qtopt.experiments.sweep --protocol cpu --methods table1 --storage postgresql://... --n-workers 4
+
+Each (method, seed) is one Optuna trial, enqueued idempotently in ``WAITING`` state and carrying its full
+specification (algo, hyperparameters, env kwargs, steps) in its user attributes, so any worker with the
+package installed can run it. A worker claims the next ``WAITING`` trial atomically (the storage's
+``WAITING -> RUNNING`` transition succeeds for exactly one worker), runs one RL Zoo training run
+(``python -m rl_zoo3.train ...``) in a subprocess, and reports ``COMPLETE`` (value: final evaluation
+return) or ``FAIL``.
+
+Fault tolerance is Optuna's heartbeat: while a trial runs its worker records a heartbeat every
+``--heartbeat-interval`` seconds; any worker calls :func:`optuna.storages.fail_stale_trials` before each
+claim, which fails trials whose heartbeat is older than ``--grace-period`` and, through
+:class:`optuna.storages.RetryHeartbeatStaleTrialCallback`, enqueues a copy to be run again. So a killed
+worker loses at most its running trial; the training subprocess dies with its worker (Linux
+``PR_SET_PDEATHSIG``) so it cannot finish behind the sweep's back. Finished trials are never run again:
+enqueueing skips keys that are waiting, running or complete, and a claimed trial whose key already has a
+completed (or an older running) trial is dropped. Rerunning the command resumes: it re-enqueues only
+keys with no waiting, running or complete trial (for example a crashed run), then works.
+
+Storage: default is an embedded Optuna journal file ``<sweep_dir>/sweep.journal`` (file-locked appends:
+safe for concurrent processes on one machine, no server). Optuna's journal storage has no heartbeat, so
+:class:`HeartbeatJournalStorage` adds one (the last heartbeat time is a trial system attribute). Any
+SQLAlchemy URL (``postgresql://...``, ``sqlite:///...``) uses :class:`optuna.storages.RDBStorage` and
+its native heartbeat.
+
+Outputs: ``<sweep_dir>/runs/<method>/seed<seed>/trial<number>/`` is the Zoo's log folder (``-f``) of
+one attempt, with ``stdout.log``; a finished trial writes ``<sweep_dir>/runs/<method>/seed<seed>/
+complete.json`` naming its attempt, which :mod:`sb3_qtopt.experiments.report` reads.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import copy
+import ctypes
+import glob
+import importlib.util
+import json
+import os
+import shlex
+import signal
+import socket
+import subprocess
+import sys
+import time
+import warnings
+from collections.abc import Callable
+from typing import Any
+
+import optuna
+from optuna.storages import BaseStorage, JournalStorage, RDBStorage, RetryHeartbeatStaleTrialCallback
+
+# The heartbeat interface and thread are what Study.optimize uses; they are not re-exported publicly.
+from optuna.storages._heartbeat import BaseHeartbeat, get_heartbeat_thread
+from optuna.storages.journal import JournalFileBackend
+from optuna.trial import FrozenTrial, TrialState
+
+from sb3_qtopt.experiments.protocols import CALLBACK, METHODS, expand_methods, get_protocol
+
+KEY_ATTR = "key"
+SPEC_ATTR = "spec"
+DEFAULT_COMMAND = "zoo"
+_ACTIVE = (TrialState.WAITING, TrialState.RUNNING, TrialState.COMPLETE)
+
+
+# ----------------------------------------------------------------------------------------------- storage
+class HeartbeatJournalStorage(JournalStorage, BaseHeartbeat):
+    """Optuna's journal storage plus the heartbeat interface :class:`~optuna.storages.RDBStorage` has.
+
+    A heartbeat is the trial system attribute ``"heartbeat"`` (Unix time), written by the running
+    worker's heartbeat thread; a ``RUNNING`` trial is stale when its last heartbeat (or its start, if it
+    has none yet) is older than ``grace_period`` seconds.
+
+    :param path: journal file (created if missing).
+    :param heartbeat_interval: seconds between heartbeats of a running trial.
+    :param grace_period: seconds without heartbeat after which a running trial is stale.
+    :param heartbeat_stale_trial_callback: called with (study, trial) for each trial failed as stale.
+    """
+
+    def __init__(
+        self,
+        path: str,
+        heartbeat_interval: int = 30,
+        grace_period: int = 120,
+        heartbeat_stale_trial_callback: Callable[[optuna.Study, FrozenTrial], None] | None = None,
+    ) -> None:
+        if heartbeat_interval <= 0 or grace_period <= heartbeat_interval:
+            raise ValueError(
+                f"Need 0 < heartbeat_interval < grace_period, got heartbeat_interval={heartbeat_interval}, "
+                f"grace_period={grace_period}"
+            )
+        super().__init__(JournalFileBackend(path))
+        self.path = path
+        self.heartbeat_interval = heartbeat_interval
+        self.grace_period = grace_period
+        self.heartbeat_stale_trial_callback = heartbeat_stale_trial_callback
+
+    def record_heartbeat(self, trial_id: int) -> None:
+        # A trial failed as stale by another worker meanwhile has nothing left to keep alive.
+        with contextlib.suppress(optuna.exceptions.UpdateFinishedTrialError):
+            self.set_trial_system_attr(trial_id, "heartbeat", time.time())
+
+    def _get_stale_trial_ids(self, study_id: int) -> list[int]:
+        now = time.time()
+        stale = []
+        for trial in self.get_all_trials(study_id, deepcopy=False, states=(TrialState.RUNNING,)):
+            last = trial.system_attrs.get("heartbeat")
+            if last is None and trial.datetime_start is not None:
+                last = trial.datetime_start.timestamp()
+            if last is not None and now - float(last) > self.grace_period:
+                stale.append(trial._trial_id)
+        return stale
+
+    def get_heartbeat_interval(self) -> int | None:
+        return self.heartbeat_interval
+
+    def get_heartbeat_stale_trial_callback(self) -> Callable[[optuna.Study, FrozenTrial], None] | None:
+        return self.heartbeat_stale_trial_callback
+
+
+def make_storage(storage: str | None, sweep_dir: str, heartbeat_interval: int, grace_period: int) -> BaseStorage:
+    """The sweep's storage: embedded journal file by default, else an SQLAlchemy URL (RDBStorage)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+        retry = RetryHeartbeatStaleTrialCallback(max_retry=3)
+    if storage is None or storage.startswith("journal:"):
+        path = os.path.join(sweep_dir, "sweep.journal") if storage is None else storage[len("journal:") :]
+        os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+        return HeartbeatJournalStorage(path, heartbeat_interval, grace_period, retry)
+    if "://" not in storage:
+        raise ValueError(
+            f"--storage must be an SQLAlchemy URL (postgresql://..., sqlite:///...) or journal:PATH, got {storage!r}"
+        )
+    # SQLAlchemy 2.1 maps plain postgresql:// to psycopg 3; use psycopg2 when that is what is installed.
+    if (
+        storage.startswith("postgresql://")
+        and importlib.util.find_spec("psycopg") is None
+        and importlib.util.find_spec("psycopg2") is not None
+    ):
+        storage = "postgresql+psycopg2://" + storage[len("postgresql://") :]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+        return RDBStorage(
+            storage,
+            heartbeat_interval=heartbeat_interval,
+            grace_period=grace_period,
+            heartbeat_stale_trial_callback=retry,
+        )
+
+
+def open_study(storage: BaseStorage, study_name: str) -> optuna.Study:
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+        return optuna.create_study(storage=storage, study_name=study_name, direction="maximize", load_if_exists=True)
+
+
+# --------------------------------------------------------------------------------------- trial specs
+def trial_key(method: str, seed: int) -> str:
+    return f"{method}/seed{seed}"
+
+
+def _zoo_hyperparams(algo: str, env_id: str) -> dict[str, Any]:
+    """This package's YAML entry for (algo, env_id), {} if there is none."""
+    import yaml
+
+    from sb3_qtopt.zoo import config_for
+
+    path = config_for(algo, env_id)
+    if path is None:
+        return {}
+    with open(path) as file:
+        return dict((yaml.safe_load(file) or {}).get(env_id, {}))
+
+
+def _merge(base: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:
+    merged = dict(base)
+    for key, value in overrides.items():
+        if isinstance(value, dict) and isinstance(merged.get(key), dict):
+            merged[key] = {**merged[key], **value}
+        else:
+            merged[key] = copy.deepcopy(value)
+    return merged
+
+
+def trial_spec(method: str, seed: int, protocol: dict[str, Any], read_yaml: bool = True) -> dict[str, Any]:
+    """Everything a worker needs to run one (method, seed) of a protocol; stored with the trial."""
+    if method not in METHODS:
+        raise ValueError(f"Unknown method {method!r}: choose from {sorted(METHODS)}")
+    entry = METHODS[method]
+    env_id = protocol["env_id"]
+    yaml_entry = _zoo_hyperparams(entry["algo"], env_id) if read_yaml else {}
+    # Only the overridden keys are passed with -params; dicts are merged with the YAML's so that, e.g.,
+    # overriding the CAT adversary keeps the YAML's epsilon.
+    overrides = _merge({}, entry["hyperparams"])
+    overrides = _merge(overrides, protocol["hyperparams"])
+    for key, value in overrides.items():
+        if isinstance(value, dict) and isinstance(yaml_entry.get(key), dict):
+            overrides[key] = {**yaml_entry[key], **value}
+    overrides["callback"] = [
+        {
+            CALLBACK: {
+                "eval_freq": protocol["eval_freq"],
+                "n_eval_episodes": protocol["n_eval_episodes"],
+                "n_q_states": protocol["n_q_states"],
+            }
+        }
+    ]
+    return {
+        "method": method,
+        "seed": int(seed),
+        "algo": entry["algo"],
+        "env_id": env_id,
+        "n_timesteps": int(protocol["n_timesteps"]),
+        "env_kwargs": dict(protocol["env_kwargs"]),
+        "hyperparams": overrides,
+        "num_threads": int(protocol.get("num_threads", -1)),
+    }
+
+
+def _jsonable(value: Any) -> Any:
+    """Tuples become lists in JSON; keep them as tuples by storing their repr where needed."""
+    return json.loads(json.dumps(value, default=repr))
+
+
+def zoo_command(spec: dict[str, Any], run_dir: str) -> list[str]:
+    """The RL Zoo training command of one trial."""
+    command = [
+        sys.executable,
+        "-m",
+        "rl_zoo3.train",
+        "--algo",
+        spec["algo"],
+        "--env",
+        spec["env_id"],
+        "--seed",
+        str(spec["seed"]),
+        "-f",
+        run_dir,
+        "-n",
+        str(spec["n_timesteps"]),
+        "--eval-freq",
+        "-1",  # the Zoo's own EvalCallback is replaced by TaskEvalCallback
+        "--num-threads",
+        str(spec["num_threads"]),
+    ]
+    if spec["hyperparams"]:
+        command += ["-params", *[f"{key}:{value!r}" for key, value in spec["hyperparams"].items()]]
+    if spec["env_kwargs"]:
+        command += ["--env-kwargs", *[f"{key}:{value!r}" for key, value in spec["env_kwargs"].items()]]
+    return command
+
+
+def _spec_from_attrs(attrs: dict[str, Any]) -> dict[str, Any]:
+    spec = dict(attrs[SPEC_ATTR])
+    # JSON storage turned tuples into lists; the env kwargs were stored as repr strings for that reason.
+    spec["env_kwargs"] = {key: eval(value) for key, value in spec["env_kwargs_repr"].items()}
+    spec["hyperparams"] = {key: eval(value) for key, value in spec["hyperparams_repr"].items()}
+    return spec
+
+
+def enqueue(
+    study: optuna.Study, methods: list[str], seeds: list[int], protocol_name: str, read_yaml: bool = True
+) -> list[str]:
+    """Enqueue every (method, seed) that has no waiting, running or complete trial; return the keys added."""
+    protocol = get_protocol(protocol_name)
+    existing = {t.user_attrs.get(KEY_ATTR) for t in study.get_trials(deepcopy=False, states=_ACTIVE)}
+    added = []
+    # Seed-major order: a sweep stopped early has every method at the first seeds, not some methods only.
+    for seed in seeds:
+        for method in methods:
+            key = trial_key(method, seed)
+            if key in existing:
+                continue
+            spec = trial_spec(method, seed, protocol, read_yaml=read_yaml)
+            stored = {
+                **{k: v for k, v in spec.items() if k not in ("env_kwargs", "hyperparams")},
+                "protocol": protocol_name,
+                "env_kwargs_repr": {k: repr(v) for k, v in spec["env_kwargs"].items()},
+                "hyperparams_repr": {k: repr(v) for k, v in spec["hyperparams"].items()},
+            }
+            study.enqueue_trial({}, user_attrs={KEY_ATTR: key, SPEC_ATTR: _jsonable(stored)})
+            added.append(key)
+    return added
+
+
+def snapshot_code(sweep_dir: str) -> str:
+    """Copy ``sb3_qtopt`` (with its RL Zoo YAML files) and ``excavation_env`` to ``<sweep_dir>/code``, once.
+
+    Trials then run on that copy (it is put first on ``PYTHONPATH``), so edits to the working tree made
+    while a long sweep runs cannot change its later trials. ``code/SHA256SUMS`` fingerprints the copy.
+    """
+    import hashlib
+    import shutil
+
+    import excavation_env
+    import sb3_qtopt
+    from sb3_qtopt.zoo import hyperparams_dir
+
+    target = os.path.join(sweep_dir, "code")
+    if os.path.isdir(target):
+        return target
+    tmp = f"{target}.tmp{os.getpid()}"
+    ignore = shutil.ignore_patterns("__pycache__", "*.pyc")
+    for package in (sb3_qtopt, excavation_env):
+        source = os.path.dirname(os.path.abspath(str(package.__file__)))
+        shutil.copytree(source, os.path.join(tmp, os.path.basename(source)), ignore=ignore)
+    yaml_target = os.path.join(tmp, "sb3_qtopt", "hyperparams")
+    if not os.path.isdir(yaml_target):
+        shutil.copytree(hyperparams_dir(), yaml_target, ignore=ignore)
+    sums = []
+    for root, _, files in sorted(os.walk(tmp)):
+        for name in sorted(files):
+            path = os.path.join(root, name)
+            with open(path, "rb") as file:
+                sums.append(f"{hashlib.sha256(file.read()).hexdigest()}  {os.path.relpath(path, tmp)}")
+    with open(os.path.join(tmp, "SHA256SUMS"), "w") as file:
+        file.write("\n".join(sums) + "\n")
+    os.replace(tmp, target)
+    return target
+
+
+# ---------------------------------------------------------------------------------------------- worker
+def _set_parent_death_signal() -> None:  # pragma: no cover - runs in the child between fork and exec
+    """Linux: the training process gets SIGKILL when its worker dies, so a killed worker's run stops too."""
+    if sys.platform.startswith("linux"):
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+        libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG = 1
+
+
+def _claim(study: optuna.Study) -> FrozenTrial | None:
+    """Atomically move the oldest claimable WAITING trial to RUNNING; None if there is none."""
+    storage = study._storage
+    for trial in sorted(study.get_trials(deepcopy=False, states=(TrialState.WAITING,)), key=lambda t: t.number):
+        try:
+            if storage.set_trial_state_values(trial._trial_id, TrialState.RUNNING):
+                return storage.get_trial(trial._trial_id)
+        except optuna.exceptions.UpdateFinishedTrialError:
+            continue
+    return None
+
+
+def _duplicate_of(study: optuna.Study, trial: FrozenTrial) -> FrozenTrial | None:
+    """A complete trial with the same key, or a running one with a smaller number (it wins the tie)."""
+    key = trial.user_attrs.get(KEY_ATTR)
+    for other in study.get_trials(deepcopy=False, states=(TrialState.COMPLETE, TrialState.RUNNING)):
+        if other.number == trial.number or other.user_attrs.get(KEY_ATTR) != key:
+            continue
+        if other.state == TrialState.COMPLETE or other.number < trial.number:
+            return other
+    return None
+
+
+def final_return(run_dir: str) -> float | None:
+    """Mean evaluation return of the last row of the run's TaskEvalCallback CSV."""
+    paths = sorted(glob.glob(os.path.join(run_dir, "**", "task_eval.csv"), recursive=True))
+    if not paths:
+        return None
+    with open(paths[0]) as file:
+        lines = [line for line in file.read().splitlines() if line.strip()]
+    if len(lines) < 2:
+        return None
+    header = lines[0].split(",")
+    return float(lines[-1].split(",")[header.index("mean_return")])
+
+
+def run_trial(study: optuna.Study, trial: FrozenTrial, sweep_dir: str, command_template: str) -> TrialState:
+    """Run one claimed trial to completion in a subprocess, under a heartbeat; report its outcome."""
+    storage = study._storage
+    spec = _spec_from_attrs(trial.user_attrs)
+    trial_dir = os.path.join(sweep_dir, "runs", spec["method"], f"seed{spec['seed']}")
+    run_dir = os.path.join(trial_dir, f"trial{trial.number}")
+    os.makedirs(run_dir, exist_ok=True)
+    if command_template == DEFAULT_COMMAND:
+        command = zoo_command(spec, run_dir)
+    else:
+        fields = {**spec, "python": sys.executable, "run_dir": run_dir, "trial_number": trial.number}
+        command = [part.format(**fields) for part in shlex.split(command_template)]
+    for key, attr in (("worker_host", socket.gethostname()), ("worker_pid", os.getpid()), ("run_dir", run_dir)):
+        storage.set_trial_user_attr(trial._trial_id, key, attr)
+    environment = dict(os.environ)
+    code = os.path.join(sweep_dir, "code")
+    if os.path.isdir(code):  # see snapshot_code
+        environment["PYTHONPATH"] = os.pathsep.join(p for p in (code, environment.get("PYTHONPATH")) if p)
+    if spec["num_threads"] > 0:
+        environment.update({"OMP_NUM_THREADS": str(spec["num_threads"]), "MKL_NUM_THREADS": str(spec["num_threads"])})
+    start = time.time()
+    print(f"[sweep] trial {trial.number} {trial.user_attrs[KEY_ATTR]}: {shlex.join(command)}", flush=True)
+    with get_heartbeat_thread(trial._trial_id, storage), open(os.path.join(run_dir, "stdout.log"), "ab") as log:
+        process = subprocess.Popen(
+            command, stdout=log, stderr=subprocess.STDOUT, env=environment, preexec_fn=_set_parent_death_signal
+        )
+        try:
+            returncode = process.wait()
+        except BaseException:
+            process.kill()
+            process.wait()
+            raise
+    wall_time = time.time() - start
+    value = final_return(run_dir) if returncode == 0 else None
+    try:
+        storage.set_trial_user_attr(trial._trial_id, "wall_time_s", wall_time)
+        storage.set_trial_user_attr(trial._trial_id, "returncode", returncode)
+        if value is None:
+            study.tell(trial.number, state=TrialState.FAIL)
+            print(f"[sweep] trial {trial.number} FAILED (returncode {returncode}), see {run_dir}/stdout.log", flush=True)
+            return TrialState.FAIL
+        marker = {
+            "trial_number": trial.number,
+            "key": trial.user_attrs[KEY_ATTR],
+            "run_dir": os.path.relpath(run_dir, trial_dir),
+            "wall_time_s": wall_time,
+            "final_return": value,
+            "spec": trial.user_attrs[SPEC_ATTR],
+        }
+        study.tell(trial.number, value)
+    except (ValueError, optuna.exceptions.UpdateFinishedTrialError):
+        # Failed as stale by another worker meanwhile (e.g. a stalled heartbeat): its retry owns the key.
+        print(f"[sweep] trial {trial.number} was failed by another worker meanwhile; result dropped", flush=True)
+        return TrialState.FAIL
+    tmp = os.path.join(trial_dir, f".complete.json.{os.getpid()}")
+    with open(tmp, "w") as file:
+        json.dump(marker, file, indent=2)
+    os.replace(tmp, os.path.join(trial_dir, "complete.json"))
+    print(f"[sweep] trial {trial.number} COMPLETE: final return {value:.3f} in {wall_time:.0f} s", flush=True)
+    return TrialState.COMPLETE
+
+
+def work(study: optuna.Study, sweep_dir: str, command_template: str = DEFAULT_COMMAND, poll_interval: float = 5.0) -> int:
+    """Worker loop: claim and run trials until none is waiting or running. Returns the number run."""
+    n_run = 0
+    while True:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+            optuna.storages.fail_stale_trials(study)
+        trial = _claim(study)
+        if trial is None:
+            if not study.get_trials(deepcopy=False, states=(TrialState.RUNNING, TrialState.WAITING)):
+                return n_run
+            time.sleep(poll_interval)  # others are running: stay to retry theirs if their worker dies
+            continue
+        duplicate = _duplicate_of(study, trial)
+        if duplicate is not None:
+            study._storage.set_trial_user_attr(trial._trial_id, "dropped_as_duplicate_of", duplicate.number)
+            study.tell(trial.number, state=TrialState.FAIL)
+            continue
+        run_trial(study, trial, sweep_dir, command_template)
+        n_run += 1
+
+
+def status(study: optuna.Study) -> str:
+    """A table of the sweep's keys and their trials' states."""
+    rows: dict[str, list[str]] = {}
+    for trial in sorted(study.get_trials(deepcopy=False), key=lambda t: t.number):
+        key = trial.user_attrs.get(KEY_ATTR, "?")
+        value = f"={trial.value:.2f}" if trial.value is not None else ""
+        rows.setdefault(key, []).append(f"#{trial.number}:{trial.state.name}{value}")
+    counts = {state.name: 0 for state in TrialState}
+    for trial in study.get_trials(deepcopy=False):
+        counts[trial.state.name] += 1
+    lines = [f"{key:45s} {' '.join(states)}" for key, states in rows.items()]
+    lines.append(", ".join(f"{name}: {n}" for name, n in counts.items() if n))
+    return "\n".join(lines)
+
+
+# ------------------------------------------------------------------------------------------------ CLI
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="python -m sb3_qtopt.experiments.sweep", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--protocol", default="cpu", help="protocol name (sb3_qtopt.experiments.protocols.PROTOCOLS)")
+    parser.add_argument("--methods", nargs="+", default=["table1"], help="method names, figure groups (fig8, ...) or 'all'")
+    parser.add_argument("--seeds", nargs="+", type=int, default=None, help="default: the protocol's seeds")
+    parser.add_argument("--sweep-dir", default=None, help="default: logs/sweeps/<protocol>")
+    parser.add_argument("--study-name", default=None, help="default: sweep-<protocol>")
+    parser.add_argument(
+        "--storage", default=None, help="SQLAlchemy URL (postgresql://...) or journal:PATH; default: <sweep-dir>/sweep.journal"
+    )
+    parser.add_argument("--n-workers", type=int, default=1, help="local worker processes to start (0: only enqueue)")
+    parser.add_argument("--worker", action="store_true", help="run one worker in this process (no enqueueing)")
+    parser.add_argument("--no-enqueue", action="store_true", help="do not enqueue, only work on what is queued")
+    parser.add_argument("--status", action="store_true", help="print the trials and exit")
+    parser.add_argument(
+        "--snapshot-code",
+        action="store_true",
+        help="run the trials on a copy of the code made now (<sweep-dir>/code), immune to later edits",
+    )
+    parser.add_argument("--heartbeat-interval", type=int, default=30)
+    parser.add_argument("--grace-period", type=int, default=120)
+    parser.add_argument("--poll-interval", type=float, default=10.0)
+    parser.add_argument(
+        "--command-template",
+        default=DEFAULT_COMMAND,
+        help="'zoo' (python -m rl_zoo3.train ...) or a command with {python} {run_dir} {method} {seed} {algo} "
+        "{env_id} {n_timesteps} {trial_number} fields, e.g. to wrap the run for a cluster",
+    )
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    protocol = get_protocol(args.protocol)
+    methods = expand_methods(args.methods)
+    seeds = protocol["seeds"] if args.seeds is None else args.seeds
+    if args.n_workers < 0:
+        raise ValueError(f"--n-workers must be >= 0, got {args.n_workers}")
+    sweep_dir = os.path.abspath(args.sweep_dir or os.path.join("logs", "sweeps", args.protocol))
+    study_name = args.study_name or f"sweep-{args.protocol}"
+    os.makedirs(sweep_dir, exist_ok=True)
+    storage = make_storage(args.storage, sweep_dir, args.heartbeat_interval, args.grace_period)
+    study = open_study(storage, study_name)
+
+    if args.status:
+        print(status(study))
+        return 0
+    if args.worker:
+        work(study, sweep_dir, args.command_template, args.poll_interval)
+        return 0
+    if args.snapshot_code:
+        print(f"[sweep] trials run on the code snapshot {snapshot_code(sweep_dir)}", flush=True)
+    if not args.no_enqueue:
+        added = enqueue(study, methods, seeds, args.protocol, read_yaml=args.command_template == DEFAULT_COMMAND)
+        print(f"[sweep] {study_name}: enqueued {len(added)} new trial(s) {added}", flush=True)
+    if args.n_workers == 0:
+        return 0
+    worker_argv = [sys.executable, "-m", "sb3_qtopt.experiments.sweep", "--worker", "--protocol", args.protocol]
+    worker_argv += ["--sweep-dir", sweep_dir, "--study-name", study_name, "--command-template", args.command_template]
+    worker_argv += ["--heartbeat-interval", str(args.heartbeat_interval), "--grace-period", str(args.grace_period)]
+    worker_argv += ["--poll-interval", str(args.poll_interval)]
+    if args.storage is not None:
+        worker_argv += ["--storage", args.storage]
+    workers = [subprocess.Popen(worker_argv, preexec_fn=_set_parent_death_signal) for _ in range(args.n_workers)]
+    codes = [worker.wait() for worker in workers]
+    print(status(study))
+    return max(codes)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,73 @@
+# RL Zoo hyperparameters for QtOpt (sb3_qtopt.QtOpt), read by `python -m rl_zoo3.train --algo qtopt`.
+# Excavation-v0 follows the paper (Osa & Aizawa 2022, Section V) where it says: 250k steps, the same
+# critic as td3.yml / sac.yml (NatureCNN features + net_arch [256, 256], two critics), one gradient
+# step and one soft target update per environment step, linearly decreasing epsilon-greedy
+# exploration, maxmin action selection, CEM with N=64, M=5, 2 iterations and the best sample as
+# output, conservative adversarial training (max-Q adversary, conservative virtual target).
+# Values the paper does not give (learning rate, batch size, tau, gamma, epsilon schedule, CAT
+# epsilon) are ours and are the same for TD3 and SAC where they share a meaning.
+
+Excavation-v0:
+  n_timesteps: !!float 250000
+  policy: 'CnnPolicy'
+  buffer_size: 250000
+  learning_starts: 5000
+  batch_size: 256
+  learning_rate: !!float 3e-4
+  gamma: 0.99
+  tau: 0.005
+  train_freq: 1
+  gradient_steps: 1
+  target_update_interval: 1
+  exploration_initial_eps: 1.0
+  exploration_final_eps: 0.05
+  exploration_fraction: 0.4
+  cem_samples: 64
+  cem_elites: 5
+  cem_iterations: 2
+  cem_output: 'best'
+  action_selection: 'maxmin'
+  critic_regularizer: 'cat'
+  # epsilon is the L2 norm of the perturbation of the whole normalized 1x65x84 image (pixels in [0, 1]):
+  # 1.0 is about 0.014 (3.5 grey levels) per pixel on average, concentrated where Q is most sensitive.
+  critic_regularizer_kwargs:
+    epsilon: 1.0
+    xi: !!float 1e-6
+    adversary: 'max_q'
+    virtual_target: 'conservative'
+  policy_kwargs: "dict(net_arch=[256, 256])"
+
+Pendulum-v1:
+  n_timesteps: 20000
+  policy: 'MlpPolicy'
+  buffer_size: 200000
+  learning_starts: 1000
+  batch_size: 256
+  learning_rate: !!float 1e-3
+  gamma: 0.98
+  tau: 0.005
+  train_freq: 1
+  gradient_steps: 1
+  exploration_initial_eps: 1.0
+  exploration_final_eps: 0.05
+  exploration_fraction: 0.2
+  cem_output: 'best'
+  action_selection: 'maxmin'
+  critic_regularizer: null
+  policy_kwargs: "dict(net_arch=[256, 256])"
+
+MountainCarContinuous-v0:
+  n_timesteps: 50000
+  policy: 'MlpPolicy'
+  buffer_size: 50000
+  learning_starts: 10000
+  batch_size: 256
+  learning_rate: !!float 1e-3
+  gamma: 0.99
+  tau: 0.005
+  exploration_initial_eps: 1.0
+  exploration_final_eps: 0.1
+  exploration_fraction: 0.5
+  action_selection: 'maxmin'
+  critic_regularizer: null
+  policy_kwargs: "dict(net_arch=[64, 64])"

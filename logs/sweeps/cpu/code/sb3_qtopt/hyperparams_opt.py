@@ -1,0 +1,60 @@
+"""Optuna sampler for QtOpt, used by ``python -m rl_zoo3.train --algo qtopt -optimize``.
+
+It follows the conventions of ``rl_zoo3.hyperparams_opt`` (``one_minus_gamma``, ``batch_size_pow``,
+``net_arch`` names) and reuses its ``convert_offpolicy_params`` so that a trial's parameters can be
+loaded back with ``--trial-id`` like those of any Zoo algorithm.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import optuna
+
+NO_REGULARIZER = "none"
+
+
+def sample_qtopt_params(trial: optuna.Trial, n_actions: int, n_envs: int, additional_args: dict) -> dict[str, Any]:
+    """Sample QtOpt hyperparameters: learning rate, discount, batch, CEM sizes and output, action
+    selection, the CAT regularizer and its perturbation size, and the epsilon-greedy schedule.
+
+    :param trial: the Optuna trial
+    :param n_actions: dimension of the action space (unused, part of the Zoo's sampler signature)
+    :param n_envs: number of environments (unused, part of the Zoo's sampler signature)
+    :param additional_args: extra arguments of the Zoo (unused)
+    :return: hyperparameters ready for ``QtOpt(**hyperparams)``
+    """
+    cem_samples = trial.suggest_categorical("cem_samples", [32, 64, 128])
+    critic_regularizer = trial.suggest_categorical("critic_regularizer", ["cat", NO_REGULARIZER])
+    sampled: dict[str, Any] = {
+        "one_minus_gamma": trial.suggest_float("one_minus_gamma", 0.0001, 0.05, log=True),
+        "learning_rate": trial.suggest_float("learning_rate", 1e-5, 2e-3, log=True),
+        "batch_size_pow": trial.suggest_int("batch_size_pow", 5, 8),
+        "tau": trial.suggest_float("tau", 0.001, 0.05, log=True),
+        "cem_samples": cem_samples,
+        # At most a quarter of the smallest sample count, so that CEM still concentrates its search.
+        "cem_elites": trial.suggest_int("cem_elites", 2, 8),
+        "cem_iterations": trial.suggest_int("cem_iterations", 1, 3),
+        "cem_output": trial.suggest_categorical("cem_output", ["best", "mean"]),
+        "action_selection": trial.suggest_categorical("action_selection", ["maxmin", "single"]),
+        "critic_regularizer": critic_regularizer,
+        "exploration_final_eps": trial.suggest_float("exploration_final_eps", 0.0, 0.2),
+        "exploration_fraction": trial.suggest_float("exploration_fraction", 0.05, 0.5),
+        "net_arch": trial.suggest_categorical("net_arch", ["small", "medium", "big"]),
+    }
+    if critic_regularizer == "cat":
+        sampled["cat_epsilon"] = trial.suggest_float("cat_epsilon", 1e-3, 1.0, log=True)
+    return convert_qtopt_params(sampled)
+
+
+def convert_qtopt_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
+    """Turn sampled (or stored) trial parameters into QtOpt keyword arguments."""
+    from rl_zoo3.hyperparams_opt import convert_offpolicy_params
+
+    params = dict(sampled_params)
+    epsilon = params.pop("cat_epsilon", None)
+    if params.get("critic_regularizer") == NO_REGULARIZER:
+        params["critic_regularizer"] = None
+    elif epsilon is not None:
+        params["critic_regularizer_kwargs"] = {"epsilon": epsilon}
+    return convert_offpolicy_params(params)

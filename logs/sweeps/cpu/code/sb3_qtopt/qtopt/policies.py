@@ -1,0 +1,485 @@
+"""Policies for QtOpt: twin SB3 ``ContinuousCritic`` s (plus target copies) and a CEM actor.
+
+There is no actor network: the action is the CEM maximizer of the critics (eq. 22 or eq. 4 of
+Osa & Aizawa 2022). To make CEM cheap, the observation features are computed once per state, and the
+first ``Linear`` layer of every q-network is split into an observation part (computed once per state)
+and an action part (computed per candidate), see :func:`split_head_q_values`.
+"""
+
+from typing import Any
+
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.policies import BasePolicy, ContinuousCritic
+from stable_baselines3.common.preprocessing import preprocess_obs
+from stable_baselines3.common.torch_layers import (
+    BaseFeaturesExtractor,
+    CombinedExtractor,
+    FlattenExtractor,
+    NatureCNN,
+)
+from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
+from torch import nn
+from torch.nn import functional as F
+
+from sb3_qtopt.cem import cem_maximize, validate_cem_arguments
+
+ACTION_SELECTIONS = ("maxmin", "single")
+
+
+def preprocess_critic_obs(critic: ContinuousCritic, obs: PyTorchObs) -> PyTorchObs:
+    """
+    Apply SB3's ``preprocess_obs`` exactly as ``ContinuousCritic.extract_features`` does
+    (uint8 images / 255, one-hot encoding of discrete spaces, float conversion).
+
+    :param critic: The critic whose observation space and ``normalize_images`` flag are used
+    :param obs: Raw observation tensor (or dict of tensors) as stored in the replay buffer
+    :return: The preprocessed observation, the input of the critic's features extractor
+    """
+    return preprocess_obs(obs, critic.observation_space, normalize_images=critic.normalize_images)
+
+
+def critic_features(critic: ContinuousCritic, preprocessed_obs: PyTorchObs) -> th.Tensor:
+    """
+    Features of already preprocessed observations (no second normalization).
+
+    :param critic: The critic
+    :param preprocessed_obs: Output of :func:`preprocess_critic_obs` (possibly perturbed)
+    :return: Features, shape ``(batch, features_dim)``
+    """
+    return critic.features_extractor(preprocessed_obs)
+
+
+def critic_q_values(critic: ContinuousCritic, preprocessed_obs: PyTorchObs, actions: th.Tensor) -> tuple[th.Tensor, ...]:
+    """
+    ``ContinuousCritic.forward`` on already preprocessed observations, with the same numerics.
+
+    Unlike ``ContinuousCritic.forward`` it does not touch the grad mode, so it can be used for
+    gradients with respect to the (perturbed) observation and inside ``no_grad`` blocks alike.
+
+    :param critic: The critic
+    :param preprocessed_obs: Output of :func:`preprocess_critic_obs` (possibly perturbed)
+    :param actions: Actions scaled to [-1, 1], shape ``(batch, action_dim)``
+    :return: One ``(batch, 1)`` tensor per q-network
+    """
+    features = critic_features(critic, preprocessed_obs)
+    qvalue_input = th.cat([features, actions], dim=1)
+    return tuple(q_net(qvalue_input) for q_net in critic.q_networks)
+
+
+def _is_parameter_free(module: nn.Module) -> bool:
+    return next(module.parameters(recurse=True), None) is None
+
+
+class SplitQHead:
+    """
+    Q-values of many candidate actions per state, computing the observation part once per state.
+
+    For a q-network whose first layer is ``Linear(features_dim + action_dim, h)`` with weight
+    ``[W_s | W_a]`` and bias ``b``, ``W_s f + b`` is computed once per state (here, at construction) and
+    ``W_a a`` once per candidate; the remaining layers run on all candidates of all selected q-networks
+    in one batched matrix product (``baddbmm`` over stacked weights) when they are ``Linear`` layers and
+    parameter-free activations, as ``create_mlp`` builds them; any other layer falls back to a loop over
+    the (two) q-networks. The result equals ``ContinuousCritic.forward`` up to float rounding (tested).
+    Build it once per batch of states and call it once per CEM iteration.
+
+    :param critic: The critic
+    :param features: Observation features, shape ``(batch, features_dim)``
+    :param critic_indices: Which q-networks to evaluate (default: all)
+    """
+
+    def __init__(self, critic: ContinuousCritic, features: th.Tensor, critic_indices: tuple[int, ...] | None = None):
+        indices = tuple(range(critic.n_critics)) if critic_indices is None else critic_indices
+        self.q_nets: list[nn.Sequential] = [critic.q_networks[i] for i in indices]  # type: ignore[misc]
+        self.features = features
+        self.batch, features_dim = features.shape
+        first: list[nn.Module] = [q_net[0] for q_net in self.q_nets]
+        self.split = all(isinstance(layer, nn.Linear) for layer in first)
+        if not self.split:
+            return
+        first_layers: list[nn.Linear] = first  # type: ignore[assignment]
+        n_q = len(first_layers)
+        weights = [layer.weight for layer in first_layers]
+        self.hidden = int(weights[0].shape[0])
+        obs_weight = th.cat([w[:, :features_dim] for w in weights])  # (n_q * h, features_dim)
+        obs_bias = th.cat([layer.bias for layer in first_layers]) if first_layers[0].bias is not None else None
+        # One matmul for all q-networks: (batch, n_q * h) -> (n_q, batch, 1, h)
+        self.obs_part = (
+            F.linear(features, obs_weight, obs_bias).view(self.batch, n_q, self.hidden).transpose(0, 1).unsqueeze(2)
+        )
+        self.act_weight_t = th.stack([w[:, features_dim:] for w in weights]).transpose(1, 2)  # (n_q, action_dim, h)
+
+        rest: list[list[nn.Module]] = [list(q_net)[1:] for q_net in self.q_nets]
+        stackable = all(len(layers) == len(rest[0]) for layers in rest) and all(
+            (isinstance(layer, nn.Linear) and all(isinstance(other[k], nn.Linear) for other in rest))
+            or (_is_parameter_free(layer) and all(type(other[k]) is type(layer) for other in rest))
+            for k, layer in enumerate(rest[0])
+        )
+        # Each entry: (weight_t, bias) of a stacked Linear, or a parameter-free module
+        self.layers: list[tuple[th.Tensor, th.Tensor | None] | nn.Module] | None = None
+        self.rest = rest
+        if stackable:
+            self.layers = []
+            for k, layer in enumerate(rest[0]):
+                if isinstance(layer, nn.Linear):
+                    linears: list[nn.Linear] = [layers[k] for layers in rest]  # type: ignore[misc]
+                    weight_t = th.stack([lin.weight for lin in linears]).transpose(1, 2)
+                    bias = th.stack([lin.bias for lin in linears]).unsqueeze(1) if layer.bias is not None else None
+                    self.layers.append((weight_t, bias))
+                else:
+                    self.layers.append(layer)
+
+    def __call__(self, actions: th.Tensor) -> th.Tensor:
+        """
+        :param actions: Candidate actions, shape ``(batch, n_candidates, action_dim)``
+        :return: Q-values, shape ``(n_selected_critics, batch, n_candidates)``
+        """
+        n_q, batch, n_cand = len(self.q_nets), self.batch, actions.shape[1]
+        if not self.split:
+            # Not a create_mlp network: no split possible, evaluate the concatenated input directly
+            q_input = th.cat([self.features.repeat_interleave(n_cand, dim=0), actions.reshape(batch * n_cand, -1)], dim=1)
+            return th.stack([q_net(q_input).view(batch, n_cand) for q_net in self.q_nets])
+        # (1, batch * n_cand, action_dim) @ (n_q, action_dim, h) -> (n_q, batch, n_cand, h)
+        act_part = th.matmul(actions.reshape(1, batch * n_cand, -1), self.act_weight_t).view(n_q, batch, n_cand, self.hidden)
+        x = (act_part + self.obs_part).view(n_q, batch * n_cand, self.hidden)
+        if self.layers is not None:
+            for layer in self.layers:
+                if isinstance(layer, tuple):
+                    weight_t, bias = layer
+                    x = th.bmm(x, weight_t) if bias is None else th.baddbmm(bias, x, weight_t)
+                else:
+                    x = layer(x)
+        else:
+            x = th.stack([nn.Sequential(*layers)(x[j]) for j, layers in enumerate(self.rest)])
+        return x.view(n_q, batch, n_cand)
+
+
+def split_head_q_values(
+    critic: ContinuousCritic,
+    features: th.Tensor,
+    actions: th.Tensor,
+    critic_indices: tuple[int, ...] | None = None,
+) -> th.Tensor:
+    """
+    Q-values of candidate actions from precomputed features (see :class:`SplitQHead`).
+
+    :param critic: The critic
+    :param features: Observation features, shape ``(batch, features_dim)``
+    :param actions: Candidate actions, shape ``(batch, n_candidates, action_dim)``
+    :param critic_indices: Which q-networks to evaluate (default: all)
+    :return: Q-values, shape ``(n_selected_critics, batch, n_candidates)``
+    """
+    return SplitQHead(critic, features, critic_indices)(actions)
+
+
+class QtOptPolicy(BasePolicy):
+    """
+    Policy class for QtOpt: twin critics, their target copies and CEM action selection.
+
+    The critics are SB3's ``ContinuousCritic`` built exactly as TD3 and SAC build theirs
+    (same ``net_arch``, ``activation_fn``, ``features_extractor_class`` and ``features_extractor_kwargs``),
+    so the three algorithms can be given literally the same critic. Actions are searched in the
+    scaled space [-1, 1] (what SB3 stores in the replay buffer) and unscaled by ``predict``.
+
+    :param observation_space: Observation space
+    :param action_space: Action space (``spaces.Box`` with finite bounds)
+    :param lr_schedule: Learning rate schedule (could be constant)
+    :param net_arch: Critic architecture: a list of hidden layer sizes, or a TD3-style dict whose
+        ``"qf"`` entry is used (any ``"pi"`` entry is ignored: QtOpt has no actor).
+        Default as TD3: ``[256, 256]`` with ``NatureCNN``, ``[400, 300]`` otherwise
+    :param activation_fn: Activation function
+    :param features_extractor_class: Features extractor to use
+    :param features_extractor_kwargs: Keyword arguments to pass to the features extractor
+    :param normalize_images: Whether to normalize images or not, dividing by 255.0 (True by default)
+    :param optimizer_class: The optimizer to use, ``th.optim.Adam`` by default
+    :param optimizer_kwargs: Additional keyword arguments, excluding the learning rate, to pass to the optimizer
+    :param n_critics: Number of critic networks (2 in the paper; ``"maxmin"`` needs at least 2 to mean
+        anything, but any positive number works)
+    :param cem_samples: CEM candidates per iteration (N)
+    :param cem_elites: CEM elites (M)
+    :param cem_iterations: CEM iterations
+    :param cem_output: ``"best"`` (highest-scoring sample seen) or ``"mean"`` (mean of last elites)
+    :param action_selection: ``"maxmin"``: ``argmax_a min_i Q_i(s, a)`` (eq. 22); ``"single"``:
+        ``argmax_a Q_1(s, a)`` (eq. 4)
+    """
+
+    critic: ContinuousCritic
+    critic_target: ContinuousCritic
+    _action_low: th.Tensor
+    _action_high: th.Tensor
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Box,
+        lr_schedule: Schedule,
+        net_arch: list[int] | dict[str, list[int]] | None = None,
+        activation_fn: type[nn.Module] = nn.ReLU,
+        features_extractor_class: type[BaseFeaturesExtractor] = FlattenExtractor,
+        features_extractor_kwargs: dict[str, Any] | None = None,
+        normalize_images: bool = True,
+        optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
+        optimizer_kwargs: dict[str, Any] | None = None,
+        n_critics: int = 2,
+        cem_samples: int = 64,
+        cem_elites: int = 5,
+        cem_iterations: int = 2,
+        cem_output: str = "best",
+        action_selection: str = "maxmin",
+    ):
+        super().__init__(
+            observation_space,
+            action_space,
+            features_extractor_class,
+            features_extractor_kwargs,
+            optimizer_class=optimizer_class,
+            optimizer_kwargs=optimizer_kwargs,
+            # CEM searches in [-1, 1]; squash_output makes predict() unscale to [low, high]
+            squash_output=True,
+            normalize_images=normalize_images,
+        )
+        validate_cem_arguments(cem_samples, cem_elites, cem_iterations, cem_output, prefix="cem_")
+        if action_selection not in ACTION_SELECTIONS:
+            raise ValueError(f"action_selection must be one of {ACTION_SELECTIONS}, got {action_selection!r}")
+        if isinstance(n_critics, bool) or not isinstance(n_critics, int) or n_critics < 1:
+            raise ValueError(f"n_critics must be a positive integer, got {n_critics!r}")
+
+        if net_arch is None:
+            net_arch = [256, 256] if features_extractor_class == NatureCNN else [400, 300]
+        if isinstance(net_arch, dict):
+            if "qf" not in net_arch:
+                raise ValueError(f"net_arch given as a dict needs a 'qf' key (critic layers), got {net_arch!r}")
+            critic_arch = list(net_arch["qf"])
+        elif isinstance(net_arch, (list, tuple)):
+            critic_arch = list(net_arch)
+        else:
+            raise ValueError(f"net_arch must be a list of ints or a dict with a 'qf' key, got {net_arch!r}")
+        if not all(isinstance(size, int) and size > 0 for size in critic_arch):
+            raise ValueError(f"net_arch layer sizes must be positive integers, got {critic_arch!r}")
+
+        self.net_arch = net_arch
+        self.critic_arch = critic_arch
+        self.activation_fn = activation_fn
+        self.n_critics = n_critics
+        self.cem_samples = cem_samples
+        self.cem_elites = cem_elites
+        self.cem_iterations = cem_iterations
+        self.cem_output = cem_output
+        self.action_selection = action_selection
+        self.critic_kwargs = {
+            "observation_space": self.observation_space,
+            "action_space": self.action_space,
+            "net_arch": critic_arch,
+            "activation_fn": activation_fn,
+            "normalize_images": normalize_images,
+            "n_critics": n_critics,
+            # No actor: the critic loss must train the features extractor
+            "share_features_extractor": False,
+        }
+        self._build(lr_schedule)
+
+    def _build(self, lr_schedule: Schedule) -> None:
+        self.critic = self.make_critic(features_extractor=None)
+        self.critic_target = self.make_critic(features_extractor=None)
+        self.critic_target.load_state_dict(self.critic.state_dict())
+        self.critic.optimizer = self.optimizer_class(
+            self.critic.parameters(),
+            lr=lr_schedule(1),  # type: ignore[call-arg]
+            **self.optimizer_kwargs,
+        )
+        # Target networks are only ever evaluated (and never trained directly)
+        self.critic_target.set_training_mode(False)
+        self.critic_target.requires_grad_(False)
+        # Bounds of the scaled action space in which CEM searches (buffers: follow .to(device), not saved)
+        action_dim = int(self.action_space.shape[0])  # type: ignore[index]
+        self.register_buffer("_action_low", -th.ones(action_dim), persistent=False)
+        self.register_buffer("_action_high", th.ones(action_dim), persistent=False)
+
+    def make_critic(self, features_extractor: BaseFeaturesExtractor | None = None) -> ContinuousCritic:
+        """
+        Create a ``ContinuousCritic`` exactly as TD3/SAC do.
+
+        :param features_extractor: Features extractor to share (None: create a new one)
+        :return: the critic
+        """
+        critic_kwargs = self._update_features_extractor(self.critic_kwargs, features_extractor)
+        return ContinuousCritic(**critic_kwargs).to(self.device)
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.update(
+            dict(
+                net_arch=self.net_arch,
+                activation_fn=self.activation_fn,
+                n_critics=self.n_critics,
+                lr_schedule=self._dummy_schedule,  # dummy lr schedule, not needed for loading policy alone
+                optimizer_class=self.optimizer_class,
+                optimizer_kwargs=self.optimizer_kwargs,
+                features_extractor_class=self.features_extractor_class,
+                features_extractor_kwargs=self.features_extractor_kwargs,
+                cem_samples=self.cem_samples,
+                cem_elites=self.cem_elites,
+                cem_iterations=self.cem_iterations,
+                cem_output=self.cem_output,
+                action_selection=self.action_selection,
+            )
+        )
+        return data
+
+    def selection_critic_indices(self, action_selection: str | None = None) -> tuple[int, ...]:
+        """
+        Q-networks whose minimum CEM maximizes: all for ``"maxmin"`` (eq. 22), the first for ``"single"`` (eq. 4).
+
+        :param action_selection: Override of ``self.action_selection``
+        :return: the indices
+        """
+        selection = self.action_selection if action_selection is None else action_selection
+        return tuple(range(self.n_critics)) if selection == "maxmin" else (0,)
+
+    def cem_select(
+        self,
+        critic: ContinuousCritic,
+        features: th.Tensor,
+        action_selection: str | None = None,
+        generator: th.Generator | None = None,
+    ) -> tuple[th.Tensor, th.Tensor]:
+        """
+        CEM search for the action maximizing ``min_{i in selection} Q_i(s, a)`` given precomputed features.
+
+        :param critic: ``self.critic`` or ``self.critic_target``
+        :param features: Features of the states, shape ``(batch, features_dim)``, computed once
+        :param action_selection: Override of ``self.action_selection``
+        :param generator: Optional ``torch.Generator`` for CEM sampling
+        :return: actions in [-1, 1] of shape ``(batch, action_dim)`` and their scores of shape ``(batch,)``
+        """
+        head = SplitQHead(critic, features, self.selection_critic_indices(action_selection))
+
+        def score_fn(candidates: th.Tensor) -> th.Tensor:
+            q = head(candidates)
+            return q[0] if q.shape[0] == 1 else q.min(dim=0).values
+
+        return cem_maximize(
+            score_fn,
+            self._action_low,
+            self._action_high,
+            features.shape[0],
+            n_samples=self.cem_samples,
+            n_elites=self.cem_elites,
+            n_iterations=self.cem_iterations,
+            output=self.cem_output,
+            generator=generator,
+        )
+
+    def forward(self, obs: PyTorchObs, deterministic: bool = False) -> th.Tensor:
+        return self._predict(obs, deterministic=deterministic)
+
+    def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
+        # CEM is stochastic either way; ``deterministic`` only switches epsilon-greedy off, in QtOpt.predict
+        with th.inference_mode():
+            features = critic_features(self.critic, preprocess_critic_obs(self.critic, observation))
+            actions, _ = self.cem_select(self.critic, features)
+        return actions.clone()
+
+    def set_training_mode(self, mode: bool) -> None:
+        """
+        Put the policy in either training or evaluation mode (affects batch norm / dropout).
+
+        :param mode: if true, set to training mode, else set to evaluation mode
+        """
+        self.critic.set_training_mode(mode)
+        self.training = mode
+
+
+MlpPolicy = QtOptPolicy
+
+
+class CnnPolicy(QtOptPolicy):
+    """
+    QtOpt policy with a ``NatureCNN`` features extractor (image observations).
+
+    See :class:`QtOptPolicy` for the parameters.
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Box,
+        lr_schedule: Schedule,
+        net_arch: list[int] | dict[str, list[int]] | None = None,
+        activation_fn: type[nn.Module] = nn.ReLU,
+        features_extractor_class: type[BaseFeaturesExtractor] = NatureCNN,
+        features_extractor_kwargs: dict[str, Any] | None = None,
+        normalize_images: bool = True,
+        optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
+        optimizer_kwargs: dict[str, Any] | None = None,
+        n_critics: int = 2,
+        cem_samples: int = 64,
+        cem_elites: int = 5,
+        cem_iterations: int = 2,
+        cem_output: str = "best",
+        action_selection: str = "maxmin",
+    ):
+        super().__init__(
+            observation_space,
+            action_space,
+            lr_schedule,
+            net_arch,
+            activation_fn,
+            features_extractor_class,
+            features_extractor_kwargs,
+            normalize_images,
+            optimizer_class,
+            optimizer_kwargs,
+            n_critics,
+            cem_samples,
+            cem_elites,
+            cem_iterations,
+            cem_output,
+            action_selection,
+        )
+
+
+class MultiInputPolicy(QtOptPolicy):
+    """
+    QtOpt policy with a ``CombinedExtractor`` features extractor (Dict observations).
+
+    See :class:`QtOptPolicy` for the parameters.
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Dict,
+        action_space: spaces.Box,
+        lr_schedule: Schedule,
+        net_arch: list[int] | dict[str, list[int]] | None = None,
+        activation_fn: type[nn.Module] = nn.ReLU,
+        features_extractor_class: type[BaseFeaturesExtractor] = CombinedExtractor,
+        features_extractor_kwargs: dict[str, Any] | None = None,
+        normalize_images: bool = True,
+        optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
+        optimizer_kwargs: dict[str, Any] | None = None,
+        n_critics: int = 2,
+        cem_samples: int = 64,
+        cem_elites: int = 5,
+        cem_iterations: int = 2,
+        cem_output: str = "best",
+        action_selection: str = "maxmin",
+    ):
+        super().__init__(
+            observation_space,
+            action_space,
+            lr_schedule,
+            net_arch,
+            activation_fn,
+            features_extractor_class,
+            features_extractor_kwargs,
+            normalize_images,
+            optimizer_class,
+            optimizer_kwargs,
+            n_critics,
+            cem_samples,
+            cem_elites,
+            cem_iterations,
+            cem_output,
+            action_selection,
+        )

@@ -1,0 +1,423 @@
+"""QtOpt: Q-learning with CEM action search, twin critics, maxmin action selection and a critic regularizer hook."""
+
+from typing import Any, ClassVar, TypeVar
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+from stable_baselines3.common.policies import BasePolicy, ContinuousCritic
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.utils import LinearSchedule, get_parameters_by_name, polyak_update
+from torch.nn import functional as F
+from torch.profiler import record_function
+
+from sb3_qtopt.cem import validate_cem_arguments
+from sb3_qtopt.qtopt.policies import (
+    ACTION_SELECTIONS,
+    CnnPolicy,
+    MlpPolicy,
+    MultiInputPolicy,
+    QtOptPolicy,
+    critic_features,
+    critic_q_values,
+    preprocess_critic_obs,
+    split_head_q_values,
+)
+from sb3_qtopt.regularizers import REGULARIZERS, CriticRegularizer
+
+SelfQtOpt = TypeVar("SelfQtOpt", bound="QtOpt")
+
+TARGET_POLICIES = ("target", "online")
+# Arguments QtOpt hands to the policy itself; giving them in policy_kwargs too would be ambiguous
+_POLICY_ARGS = ("cem_samples", "cem_elites", "cem_iterations", "cem_output", "action_selection")
+
+
+def _check_positive_int(name: str, value: Any) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+        raise ValueError(f"{name} must be a positive integer, got {value!r}")
+
+
+def _check_fraction(name: str, value: Any) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 <= value <= 1.0:
+        raise ValueError(f"{name} must be a number in [0, 1], got {value!r}")
+
+
+class QtOpt(OffPolicyAlgorithm):
+    """
+    QT-Opt (Kalashnikov et al. 2018) with the maxmin action selection and conservative adversarial
+    training (CAT) of Osa & Aizawa, "Deep Reinforcement Learning With Adversarial Training for Automated
+    Excavation Using Depth Images", IEEE Access 2022 (Algorithm 1).
+
+    There is no actor: actions maximize the critics by the cross-entropy method (CEM). Twin SB3
+    ``ContinuousCritic`` s (built from the same ``policy_kwargs`` as TD3/SAC) are trained on the TD target of
+    eq. (24) (``action_selection="maxmin"``) or eqs. (3)-(4) (``"single"``), followed by a soft target update
+    and, as a separate optimizer step, a regularizer loss (CAT, eq. 21, by default).
+
+    :param policy: The policy model to use (MlpPolicy, CnnPolicy, MultiInputPolicy, or a QtOptPolicy subclass)
+    :param env: The environment to learn from (if registered in Gym, can be str); Box action space only
+    :param learning_rate: Learning rate for Adam, it can be a function of the current progress remaining (from 1 to 0)
+    :param buffer_size: Size of the replay buffer
+    :param learning_starts: How many steps of the model to collect transitions for before learning starts
+        (actions are uniformly random until then)
+    :param batch_size: Minibatch size for each gradient update
+    :param tau: The soft update coefficient ("Polyak update", between 0 and 1)
+    :param gamma: The discount factor
+    :param train_freq: Update the model every ``train_freq`` steps. Alternatively pass a tuple of frequency and unit
+        like ``(5, "step")`` or ``(2, "episode")``.
+    :param gradient_steps: How many gradient steps to do after each rollout (see ``train_freq``)
+        Set to ``-1`` means to do as many gradient steps as steps done in the environment during the rollout.
+    :param replay_buffer_class: Replay buffer class to use (for instance ``HerReplayBuffer``).
+        If ``None``, it will be automatically selected.
+    :param replay_buffer_kwargs: Keyword arguments to pass to the replay buffer on creation.
+    :param optimize_memory_usage: Enable a memory efficient variant of the replay buffer at a cost of more complexity.
+    :param n_steps: When n_step > 1, uses n-step return (with the NStepReplayBuffer) when updating the Q-value network.
+    :param cem_samples: CEM candidates per iteration (N; 64 in QT-Opt)
+    :param cem_elites: CEM elites the sampling distribution is refitted to (M; 5 in QT-Opt)
+    :param cem_iterations: CEM iterations (2 in QT-Opt)
+    :param cem_output: ``"best"``: the highest-scoring sample seen over all iterations (the paper, Section IV-C);
+        ``"mean"``: the mean of the last elites (standard CEM)
+    :param action_selection: ``"maxmin"``: ``argmax_a min_i Q_i`` (eq. 22) for acting and the target of eq. (24);
+        ``"single"``: ``argmax_a Q_1`` (eq. 4) for acting and the target of eq. (3)
+    :param target_policy: Which critics CEM maximizes in the TD target: ``"target"`` (default, as QT-Opt and TD3:
+        everything in the target uses the target critics) or ``"online"`` (double-Q style: the online critics
+        pick ``a'``, the target critics evaluate it; costs one more features pass of the next observations)
+    :param critic_regularizer: ``"cat"`` (default), ``None`` (plain QT-Opt TD learning), a
+        :class:`sb3_qtopt.regularizers.CriticRegularizer` subclass (instantiated with
+        ``critic_regularizer_kwargs``), or an instance
+    :param critic_regularizer_kwargs: Keyword arguments of the regularizer; for ``"cat"``: ``epsilon``, ``xi``,
+        ``adversary`` (``"max_q"`` | ``"smooth"``), ``virtual_target`` (``"conservative"`` | ``"smooth"``),
+        ``virtual_target_critic`` (``"target"`` | ``"online"``), ``log_q_change``
+    :param target_update_interval: Soft-update the target critics every ``target_update_interval`` gradient steps
+        (1: every step, as in the paper)
+    :param exploration_fraction: Fraction of the entire training period over which epsilon is reduced
+    :param exploration_initial_eps: Initial probability of a uniformly random action (epsilon-greedy)
+    :param exploration_final_eps: Final probability of a uniformly random action
+    :param stats_window_size: Window size for the rollout logging, specifying the number of episodes to average
+        the reported success rate, mean episode length, and mean reward over
+    :param tensorboard_log: The log location for tensorboard (if None, no logging)
+    :param policy_kwargs: Additional arguments to be passed to the policy on creation (``net_arch``,
+        ``activation_fn``, ``features_extractor_class``, ``features_extractor_kwargs``, ``n_critics``, ...;
+        ``net_arch`` is a list of critic layers or a TD3-style dict whose ``"qf"`` entry is used)
+    :param verbose: Verbosity level: 0 for no output, 1 for info messages (such as device or wrappers used), 2 for
+        debug messages
+    :param seed: Seed for the pseudo random generators (CEM samples come from torch's global RNG, seeded by it)
+    :param device: Device (cpu, cuda, ...) on which the code should be run.
+        Setting it to auto, the code will be run on the GPU if possible.
+    :param _init_setup_model: Whether or not to build the network at the creation of the instance
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
+        "MlpPolicy": MlpPolicy,
+        "CnnPolicy": CnnPolicy,
+        "MultiInputPolicy": MultiInputPolicy,
+    }
+    policy: QtOptPolicy
+    critic: ContinuousCritic
+    critic_target: ContinuousCritic
+    regularizer: CriticRegularizer | None
+    exploration_schedule: Schedule
+
+    def __init__(
+        self,
+        policy: str | type[QtOptPolicy],
+        env: GymEnv | str,
+        learning_rate: float | Schedule = 3e-4,
+        buffer_size: int = 1_000_000,
+        learning_starts: int = 100,
+        batch_size: int = 256,
+        tau: float = 0.005,
+        gamma: float = 0.99,
+        train_freq: int | tuple[int, str] = 1,
+        gradient_steps: int = 1,
+        replay_buffer_class: type[ReplayBuffer] | None = None,
+        replay_buffer_kwargs: dict[str, Any] | None = None,
+        optimize_memory_usage: bool = False,
+        n_steps: int = 1,
+        cem_samples: int = 64,
+        cem_elites: int = 5,
+        cem_iterations: int = 2,
+        cem_output: str = "best",
+        action_selection: str = "maxmin",
+        target_policy: str = "target",
+        critic_regularizer: str | type[CriticRegularizer] | CriticRegularizer | None = "cat",
+        critic_regularizer_kwargs: dict[str, Any] | None = None,
+        target_update_interval: int = 1,
+        exploration_fraction: float = 0.1,
+        exploration_initial_eps: float = 1.0,
+        exploration_final_eps: float = 0.05,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ) -> None:
+        # Validate everything that does not need the env first, so errors come early and name the argument
+        validate_cem_arguments(cem_samples, cem_elites, cem_iterations, cem_output, prefix="cem_")
+        if action_selection not in ACTION_SELECTIONS:
+            raise ValueError(f"action_selection must be one of {ACTION_SELECTIONS}, got {action_selection!r}")
+        if target_policy not in TARGET_POLICIES:
+            raise ValueError(f"target_policy must be one of {TARGET_POLICIES}, got {target_policy!r}")
+        _check_positive_int("target_update_interval", target_update_interval)
+        _check_positive_int("batch_size", batch_size)
+        _check_positive_int("buffer_size", buffer_size)
+        _check_fraction("exploration_fraction", exploration_fraction)
+        _check_fraction("exploration_initial_eps", exploration_initial_eps)
+        _check_fraction("exploration_final_eps", exploration_final_eps)
+        _check_fraction("tau", tau)
+        _check_fraction("gamma", gamma)
+        if isinstance(learning_starts, bool) or not isinstance(learning_starts, (int, np.integer)) or learning_starts < 0:
+            raise ValueError(f"learning_starts must be a non-negative integer, got {learning_starts!r}")
+        if critic_regularizer_kwargs is not None and not isinstance(critic_regularizer_kwargs, dict):
+            raise ValueError(f"critic_regularizer_kwargs must be a dict or None, got {critic_regularizer_kwargs!r}")
+        clashes = sorted(set(policy_kwargs or {}) & set(_POLICY_ARGS))
+        if clashes:
+            raise ValueError(f"pass {clashes} as QtOpt arguments, not in policy_kwargs")
+        # Build the regularizer now: its own ValueErrors (e.g. epsilon < 0) surface at construction
+        self.critic_regularizer = critic_regularizer
+        self.critic_regularizer_kwargs = critic_regularizer_kwargs or {}
+        self.regularizer = self._make_regularizer()
+
+        super().__init__(
+            policy,
+            env,
+            learning_rate,
+            buffer_size,
+            learning_starts,
+            batch_size,
+            tau,
+            gamma,
+            train_freq,
+            gradient_steps,
+            action_noise=None,  # exploration is epsilon-greedy
+            replay_buffer_class=replay_buffer_class,
+            replay_buffer_kwargs=replay_buffer_kwargs,
+            optimize_memory_usage=optimize_memory_usage,
+            n_steps=n_steps,
+            policy_kwargs=policy_kwargs,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            verbose=verbose,
+            device=device,
+            seed=seed,
+            sde_support=False,
+            supported_action_spaces=None,  # checked below with a ValueError
+            support_multi_env=True,
+        )
+        if self.action_space is not None:
+            self._check_action_space(self.action_space)
+
+        self.cem_samples = cem_samples
+        self.cem_elites = cem_elites
+        self.cem_iterations = cem_iterations
+        self.cem_output = cem_output
+        self.action_selection = action_selection
+        self.target_policy = target_policy
+        self.target_update_interval = target_update_interval
+        self.exploration_initial_eps = exploration_initial_eps
+        self.exploration_final_eps = exploration_final_eps
+        self.exploration_fraction = exploration_fraction
+        # "epsilon" of the epsilon-greedy exploration, updated in _on_step()
+        self.exploration_rate = 0.0
+
+        if _init_setup_model:
+            self._setup_model()
+
+    @staticmethod
+    def _check_action_space(action_space: spaces.Space) -> None:
+        if not isinstance(action_space, spaces.Box):
+            raise ValueError(f"QtOpt needs a Box action space (continuous actions), got {action_space}")
+        if not (np.all(np.isfinite(action_space.low)) and np.all(np.isfinite(action_space.high))):
+            raise ValueError(f"QtOpt needs finite action bounds for the CEM search, got {action_space}")
+        if len(action_space.shape) != 1:
+            raise ValueError(f"QtOpt needs a 1-D Box action space, got shape {action_space.shape}")
+
+    def _make_regularizer(self) -> CriticRegularizer | None:
+        spec, kwargs = self.critic_regularizer, self.critic_regularizer_kwargs
+        if spec is None:
+            if kwargs:
+                raise ValueError(f"critic_regularizer_kwargs {kwargs!r} given but critic_regularizer is None")
+            return None
+        if isinstance(spec, str):
+            if spec.lower() not in REGULARIZERS:
+                raise ValueError(
+                    f"critic_regularizer must be one of {sorted(REGULARIZERS)}, None, a class or an instance; got {spec!r}"
+                )
+            return REGULARIZERS[spec.lower()](**kwargs)
+        if isinstance(spec, type) and issubclass(spec, CriticRegularizer):
+            return spec(**kwargs)
+        if isinstance(spec, CriticRegularizer):
+            if kwargs:
+                raise ValueError("critic_regularizer_kwargs cannot be used with a regularizer instance")
+            return spec
+        raise ValueError(f"critic_regularizer must be 'cat', None, a CriticRegularizer class or instance; got {spec!r}")
+
+    def _setup_model(self) -> None:
+        # The CEM settings are QtOpt arguments (so that the RL Zoo can set them) but live in the policy,
+        # which runs the CEM in predict(): hand them over without storing them in policy_kwargs
+        user_policy_kwargs = self.policy_kwargs
+        self.policy_kwargs = {**user_policy_kwargs, **{name: getattr(self, name) for name in _POLICY_ARGS}}
+        try:
+            super()._setup_model()
+        finally:
+            self.policy_kwargs = user_policy_kwargs
+        self._create_aliases()
+        # Running stats (batch norm) are hard-copied, see SB3 GH issue #996
+        self.critic_batch_norm_stats = get_parameters_by_name(self.critic, ["running_"])
+        self.critic_batch_norm_stats_target = get_parameters_by_name(self.critic_target, ["running_"])
+        self.exploration_schedule = LinearSchedule(
+            self.exploration_initial_eps, self.exploration_final_eps, self.exploration_fraction
+        )
+        # (Re)build from the spec: after load() the spec comes from the saved file
+        self.regularizer = self._make_regularizer()
+        if self.regularizer is not None:
+            self.regularizer.setup(self.policy)
+
+    def _create_aliases(self) -> None:
+        self.critic = self.policy.critic
+        self.critic_target = self.policy.critic_target
+
+    def _on_step(self) -> None:
+        """Update the exploration rate (called in ``collect_rollouts()`` after each environment step)."""
+        self.exploration_rate = self.exploration_schedule(self._current_progress_remaining)
+        self.logger.record("rollout/exploration_rate", self.exploration_rate)
+
+    def _td_target(self, replay_data: Any, discounts: th.Tensor | float) -> th.Tensor:
+        """TD target of eq. (24) (maxmin) or eqs. (3)-(4) (single), shape (batch, 1); call under no_grad."""
+        policy = self.policy
+        next_obs = preprocess_critic_obs(self.critic_target, replay_data.next_observations)
+        target_features = critic_features(self.critic_target, next_obs)
+        if self.target_policy == "target":
+            next_actions, scores = policy.cem_select(self.critic_target, target_features)
+            if self.action_selection == "maxmin":
+                # eq. (24): the CEM score already is max_a min_i Q'_i(s', a)
+                next_q = scores
+            else:
+                # eq. (3): min_i Q'_i(s', a') with a' = argmax_a Q'_1(s', a) (eq. 4)
+                next_q = split_head_q_values(self.critic_target, target_features, next_actions.unsqueeze(1)).min(dim=0).values
+                next_q = next_q.squeeze(1)
+        else:
+            online_features = critic_features(self.critic, preprocess_critic_obs(self.critic, replay_data.next_observations))
+            next_actions, _ = policy.cem_select(self.critic, online_features)
+            next_q = split_head_q_values(self.critic_target, target_features, next_actions.unsqueeze(1)).min(dim=0).values
+            next_q = next_q.squeeze(1)
+        return replay_data.rewards + (1 - replay_data.dones) * discounts * next_q.view(-1, 1)
+
+    def train(self, gradient_steps: int, batch_size: int = 100) -> None:
+        # Switch to train mode (this affects batch norm / dropout)
+        self.policy.set_training_mode(True)
+        self._update_learning_rate([self.critic.optimizer])
+
+        critic_losses, reg_losses, q_values, target_qs = [], [], [], []
+        reg_logs: dict[str, list[float]] = {}
+        for _ in range(gradient_steps):
+            replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
+            discounts = replay_data.discounts if replay_data.discounts is not None else self.gamma
+
+            with th.no_grad(), record_function("qtopt.td_target"):
+                target_q = self._td_target(replay_data, discounts)
+
+            obs = preprocess_critic_obs(self.critic, replay_data.observations)
+            with record_function("qtopt.td_forward"):
+                current_q = critic_q_values(self.critic, obs, replay_data.actions)
+            # Algorithm 1: the adversarial samples are generated with the critics before the TD update
+            prepared = None
+            if self.regularizer is not None:
+                with record_function("qtopt.regularizer_prepare"):
+                    prepared = self.regularizer.prepare(self.policy, replay_data, obs, tuple(q.detach() for q in current_q))
+
+            # eq. (23), summed over the critics
+            critic_loss = sum(F.mse_loss(q, target_q) for q in current_q)
+            assert isinstance(critic_loss, th.Tensor)
+            with record_function("qtopt.td_update"):
+                self.critic.optimizer.zero_grad()
+                critic_loss.backward()
+                self.critic.optimizer.step()
+            critic_losses.append(critic_loss.item())
+            q_values.append(current_q[0].mean().item())
+            target_qs.append(target_q.mean().item())
+            self._n_updates += 1
+
+            if self._n_updates % self.target_update_interval == 0:
+                polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
+                polyak_update(self.critic_batch_norm_stats, self.critic_batch_norm_stats_target, 1.0)
+
+            if self.regularizer is not None:
+                with record_function("qtopt.regularizer_loss"):
+                    reg_loss, logs = self.regularizer.loss(self.policy, replay_data, obs, prepared)
+                if reg_loss is not None:
+                    with record_function("qtopt.regularizer_update"):
+                        self.critic.optimizer.zero_grad()
+                        reg_loss.backward()
+                        self.critic.optimizer.step()
+                    reg_losses.append(reg_loss.item())
+                for key, value in logs.items():
+                    reg_logs.setdefault(key, []).append(value)
+
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        self.logger.record("train/critic_loss", np.mean(critic_losses))
+        self.logger.record("train/q_value", np.mean(q_values))
+        self.logger.record("train/target_q", np.mean(target_qs))
+        if reg_losses:
+            self.logger.record("train/regularizer_loss", np.mean(reg_losses))
+        for key, values in reg_logs.items():
+            self.logger.record(f"train/{key}", np.mean(values))
+
+    def predict(
+        self,
+        observation: np.ndarray | dict[str, np.ndarray],
+        state: tuple[np.ndarray, ...] | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = False,
+    ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
+        """
+        CEM maximizer of the critics, with epsilon-greedy exploration unless ``deterministic``.
+
+        With several observations (n_envs > 1), each one is replaced by a uniformly random action
+        independently with probability ``exploration_rate``.
+
+        :param observation: the input observation
+        :param state: The last states (unused, for recurrent policies)
+        :param episode_start: The last masks (unused, for recurrent policies)
+        :param deterministic: Whether or not to switch exploration off
+        :return: the model's action and the next state (None)
+        """
+        action, state = self.policy.predict(observation, state, episode_start, deterministic)
+        if not deterministic and self.exploration_rate > 0:
+            if self.policy.is_vectorized_observation(observation):
+                # np.random's global state, as DQN: seeded by set_random_seed
+                random_mask = np.random.rand(action.shape[0]) < self.exploration_rate  # noqa: NPY002
+                for idx in np.flatnonzero(random_mask):
+                    action[idx] = self.action_space.sample()
+            elif np.random.rand() < self.exploration_rate:  # noqa: NPY002
+                action = np.array(self.action_space.sample())
+        return action, state
+
+    def learn(
+        self: SelfQtOpt,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 4,
+        tb_log_name: str = "QtOpt",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfQtOpt:
+        return super().learn(
+            total_timesteps=total_timesteps,
+            callback=callback,
+            log_interval=log_interval,
+            tb_log_name=tb_log_name,
+            reset_num_timesteps=reset_num_timesteps,
+            progress_bar=progress_bar,
+        )
+
+    def _excluded_save_params(self) -> list[str]:
+        # The regularizer is rebuilt from its spec (critic_regularizer + kwargs, which are saved;
+        # an instance given as spec is saved by value and must then be picklable)
+        return [*super()._excluded_save_params(), "critic", "critic_target", "regularizer"]
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        return ["policy", "critic.optimizer"], []
