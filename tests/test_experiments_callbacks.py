@@ -21,15 +21,6 @@ from sb3_qtopt.experiments.values import critic_values
 ENV_ID = "TaskEvalDummy-v0"
 
 
-@pytest.fixture(autouse=True)
-def _one_torch_thread() -> Any:
-    # Tiny networks: several torch threads only contend for the 2 cores (10x slower under load).
-    threads = th.get_num_threads()
-    th.set_num_threads(1)
-    yield
-    th.set_num_threads(threads)
-
-
 class TaskDummyEnv(gym.Env):
     """Episodes of ``episode_length`` steps, reward 1 + action[0] per step; the final info reports
     ``task_progress = progress`` and ``is_success = progress >= 0.9``."""

@@ -63,19 +63,11 @@ class FakeDictEnv(gym.Env):
         return self.observation_space.sample(), float(action[0]), False, self._t >= 15, {}
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    """Small nets: one thread is faster, and far faster when the cores are shared."""
-    threads = th.get_num_threads()
-    th.set_num_threads(1)
-    yield
-    th.set_num_threads(threads)
-
-
 def test_pendulum_learn_and_logging():
     model = QtOpt("MlpPolicy", "Pendulum-v1", seed=0, **SMALL)
     model.learn(300)
-    assert model._n_updates == 300 - 50 + 1 or model._n_updates >= 249
+    # SB3 trains once per step after num_timesteps > learning_starts: steps 51..300
+    assert model._n_updates == 300 - 50
     values = model.logger.name_to_value
     # train() records were dumped at episode ends; run one more train() and inspect before the dump
     model.train(gradient_steps=2, batch_size=16)

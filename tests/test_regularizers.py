@@ -20,15 +20,6 @@ DICT_SPACE = spaces.Dict({"img": IMG_SPACE, "vec": VEC_SPACE, "mode": spaces.Dis
 ACT_SPACE = spaces.Box(-1.0, 1.0, (2,), np.float32)
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    """Small nets: one thread is faster, and far faster when the cores are shared."""
-    threads = th.get_num_threads()
-    th.set_num_threads(1)
-    yield
-    th.set_num_threads(threads)
-
-
 def lr(_: float) -> float:
     return 1e-3
 
