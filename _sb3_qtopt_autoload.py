@@ -27,27 +27,27 @@ if TYPE_CHECKING:
     from types import ModuleType
     from typing import Any
 
-# module name -> name of the function in sb3_qtopt.zoo to call once that module has been executed
-_HOOKS: dict[str, str] = {
-    "gymnasium": "on_gymnasium_import",
-    "rl_zoo3": "on_rl_zoo3_import",
-    "rl_zoo3.exp_manager": "on_exp_manager_import",
-    "rl_zoo3.hyperparams_opt": "on_hyperparams_opt_import",
+# module imported by the program -> (module to import then, function of it to call with the module).
+# Excavation-v0 is registered by importing excavation_env directly, not through sb3_qtopt (whose
+# __init__ imports torch and SB3): a plain `import gymnasium` must stay as cheap as the env package.
+_HOOKS: dict[str, tuple[str, str | None]] = {
+    "gymnasium": ("excavation_env", None),
+    "rl_zoo3": ("sb3_qtopt.zoo", "on_rl_zoo3_import"),
+    "rl_zoo3.exp_manager": ("sb3_qtopt.zoo", "on_exp_manager_import"),
+    "rl_zoo3.hyperparams_opt": ("sb3_qtopt.zoo", "on_hyperparams_opt_import"),
 }
 
 
 def _run_hook(fullname: str, module: ModuleType) -> None:
-    try:
-        if fullname == "gymnasium":
-            # Directly, not through sb3_qtopt (whose __init__ imports torch and SB3): a plain
-            # `import gymnasium` must stay as cheap as the environment package itself.
-            import excavation_env  # noqa: F401  (registers Excavation-v0)
+    import importlib  # already loaded by the interpreter's start-up: free
 
-            return
-        from sb3_qtopt import zoo
+    target, function = _HOOKS[fullname]
+    try:
+        hook_module = importlib.import_module(target)
     except ImportError:  # the package was uninstalled but the .pth left behind: stay silent
         return
-    getattr(zoo, _HOOKS[fullname])(module)
+    if function is not None:
+        getattr(hook_module, function)(module)
 
 
 class _PostImportLoader:

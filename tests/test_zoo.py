@@ -88,7 +88,12 @@ def test_train_qtopt_writes_model_checkpoints_evaluations_and_tensorboard(traine
 
 def test_enjoy_runs_the_trained_agent(trained: Path) -> None:
     result = zoo("enjoy", "--algo", "qtopt", "--env", ENV, "-f", "logs", "-n", "60", "--no-render", cwd=trained)
-    assert "Episode Reward" in result.stdout or "Atari Episode Score" in result.stdout
+    # The Zoo reads is_success from the env's info and reports finished episodes of the trained agent.
+    assert re.search(r"Success rate: \d+\.\d+%", result.stdout)
+    mean_reward = re.search(r"Mean reward: (-?\d+\.\d+)", result.stdout)
+    assert mean_reward is not None
+    # Reward is excavated soil in bucket capacities: at most 1 per step, 40 steps per episode.
+    assert 0.0 <= float(mean_reward.group(1)) <= 40.0
 
 
 def test_record_video_writes_a_video(trained: Path) -> None:
