@@ -10,6 +10,7 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.type_aliases import PyTorchObs, ReplayBufferSamples
 
+from sb3_qtopt.input_gradients import FoldInputGradConv2d
 from sb3_qtopt.qtopt.policies import critic_features, critic_q_values
 
 if TYPE_CHECKING:
@@ -221,7 +222,12 @@ class CAT(CriticRegularizer):
         u = self._unit([th.randn_like(p) for p in parts])
         d = [(self.xi * v).requires_grad_(True) for v in u]
         with th.enable_grad():
-            q_adv = critic_q_values(critic, self._with_parts(obs, [p + di for p, di in zip(parts, d, strict=True)]), actions)
+            # Only gradients with respect to d are taken from this graph: single-channel image
+            # convolutions may use the faster input-gradient path (same values up to rounding)
+            with FoldInputGradConv2d():
+                q_adv = critic_q_values(
+                    critic, self._with_parts(obs, [p + di for p, di in zip(parts, d, strict=True)]), actions
+                )
             if self.adversary == "smooth" and current_q is None:
                 with th.no_grad():
                     current_q = critic_q_values(critic, obs, actions)

@@ -170,3 +170,23 @@ def test_bfloat16_cem_is_opt_in_and_close():
         th.testing.assert_close(scores, exact_scores)
     with pytest.raises(ValueError, match="cem_dtype"):
         MlpPolicy(VEC_SPACE, ACT_SPACE, lr, cem_dtype="float16")
+
+
+@pytest.mark.parametrize("chunk_elements", [1, 64, 1000])
+@pytest.mark.parametrize("critic_indices", [None, (0,)])
+def test_split_head_chunks_equal_whole_batch(monkeypatch, chunk_elements, critic_indices):
+    """Evaluating the states in cache-sized chunks gives the same values (to GEMM rounding), with and without autograd."""
+    th.manual_seed(0)
+    critic = MlpPolicy(VEC_SPACE, ACT_SPACE, lr, net_arch=[32, 16]).critic
+    features = critic.features_extractor(sample_obs(VEC_SPACE, 13).float())
+    cands = th.rand(13, 7, 3) * 2 - 1
+    with th.no_grad():
+        whole = SplitQHead(critic, features, critic_indices)(cands)
+    monkeypatch.setattr(SplitQHead, "CHUNK_ELEMENTS", chunk_elements)
+    with th.no_grad():
+        chunked = SplitQHead(critic, features, critic_indices)(cands)
+    assert chunked.shape == whole.shape == (1 if critic_indices else 2, 13, 7)
+    th.testing.assert_close(chunked, whole, rtol=1e-6, atol=1e-7)
+    with_grad = SplitQHead(critic, features, critic_indices)(cands)
+    assert with_grad.requires_grad
+    th.testing.assert_close(with_grad.detach(), chunked, rtol=1e-6, atol=1e-7)

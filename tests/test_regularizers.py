@@ -215,3 +215,18 @@ def test_base_class_defaults():
     assert reg.prepare(None, None, None, ()) is None  # type: ignore[arg-type]
     with pytest.raises(NotImplementedError):
         reg.loss(None, None, None, None)  # type: ignore[arg-type]
+
+
+def test_image_perturbation_is_normalized_input_gradient():
+    """On single-channel images (faster input-gradient path of the first convolution) d_i is still eps * g / ||g||."""
+    policy = make_policy(IMG_SPACE)
+    cat = CAT(epsilon=0.5, adversary="max_q")
+    cat.setup(policy)
+    batch = make_batch(IMG_SPACE, 8)
+    obs = preprocess_critic_obs(policy.critic, batch.observations)
+    d = cat.perturbations(policy, obs, batch.actions)
+    for i in range(2):
+        x = obs.clone().requires_grad_(True)
+        (grad,) = th.autograd.grad(critic_q_values(policy.critic, x, batch.actions)[i].sum(), x)
+        expected = 0.5 * grad / grad.flatten(1).norm(dim=1).view(-1, 1, 1, 1)
+        th.testing.assert_close(d[i][0], expected, rtol=1e-3, atol=1e-6)

@@ -127,6 +127,10 @@ class SplitQHead:
     :param dtype: Compute precision of the candidate part (float32 unless opted in); the result is float32
     """
 
+    #: Size (in floats, 4 MB) of the hidden activations processed at once: states are evaluated in
+    #: chunks of this many candidate activations so that they stay in the CPU caches (see ``__call__``)
+    CHUNK_ELEMENTS = 1 << 20
+
     def __init__(
         self,
         critic: ContinuousCritic,
@@ -163,15 +167,34 @@ class SplitQHead:
             # Not a create_mlp network: no split possible, evaluate the concatenated input directly
             q_input = th.cat([self.features.repeat_interleave(n_cand, dim=0), actions.reshape(batch * n_cand, -1)], dim=1)
             return th.stack([q_net(q_input).view(batch, n_cand) for q_net in self.q_nets])
+        # Cache-sized chunks of states: the hidden activations of all candidates (n_q x h x batch x n_cand
+        # floats, 33 MB for two critics at batch 256) do not fit in the CPU caches, and every layer then
+        # streams them through main memory. Chunks of about CHUNK_ELEMENTS floats made the maxmin CEM
+        # head 1.8x faster (single critic: 1.5x); every state is computed as before (bit-identical at the
+        # Excavation-v0 sizes on our machine, equal to GEMM rounding in general; benchmarks/cem_head_speed.py).
+        chunk = max(1, self.CHUNK_ELEMENTS // (n_q * self.hidden * n_cand))
+        if chunk >= batch:
+            return self._q_values(self.obs_part, actions)
+        return th.cat(
+            [
+                self._q_values(self.obs_part[:, :, start : start + chunk], actions[start : start + chunk])
+                for start in range(0, batch, chunk)
+            ],
+            dim=1,
+        )
+
+    def _q_values(self, obs_part: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        """The split head on the states of ``obs_part`` (``(n_q, h, chunk, 1)``) and their candidates."""
+        n_q, (batch, n_cand) = len(self.q_nets), actions.shape[:2]
         # (n_q, h, action_dim) @ (1, action_dim, batch * n_cand) -> (n_q, h, batch * n_cand)
         x = th.matmul(self.act_weight, actions.reshape(1, batch * n_cand, -1).transpose(1, 2).to(self.dtype).contiguous())
-        # The CEM tensors are large (n_q x h x batch x n_cand): without autograd, update them in place
-        # to halve the memory traffic (same values, same rounding)
+        # Without autograd, update the large candidate tensors in place to halve the memory traffic
+        # (same values, same rounding)
         inplace = not th.is_grad_enabled()
         if inplace:
-            x.view(n_q, self.hidden, batch, n_cand).add_(self.obs_part)
+            x.view(n_q, self.hidden, batch, n_cand).add_(obs_part)
         else:
-            x = (x.view(n_q, self.hidden, batch, n_cand) + self.obs_part).view(n_q, self.hidden, batch * n_cand)
+            x = (x.view(n_q, self.hidden, batch, n_cand) + obs_part).view(n_q, self.hidden, batch * n_cand)
         if self.dtype != th.float32 and self.layers is None:
             x = x.float()
         if self.layers is not None:
