@@ -7,7 +7,9 @@ two critics, batch 256, N=64, M=5, 2 iterations):
   runs batch x N times per iteration (what a naive implementation does); measured for one iteration on
   8 states and scaled linearly to the full batch and 2 iterations;
 - ``features_once``: CNN once per state, then the full q-networks on ``cat([features, a])`` per candidate;
-- ``split_head``: features once and the first layer split (``SplitQHead``, the default; exact);
+- ``split_head``: features once and the first layer split (``SplitQHead``, the default; exact), the
+  states evaluated in cache-sized chunks (``SplitQHead.CHUNK_ELEMENTS``);
+- ``split_head_whole_batch``: the same with all states at once (the implementation before chunking);
 - ``split_head_bf16``: the same in bfloat16 (opt-in ``cem_dtype="bfloat16"``; changes numerics).
 
     python benchmarks/cem_head_speed.py --repeats 5 --output benchmarks/results/cem_head_speed.json
@@ -25,7 +27,7 @@ import torch as th
 from gymnasium import spaces
 
 from sb3_qtopt.cem import cem_maximize
-from sb3_qtopt.qtopt.policies import CnnPolicy, critic_features
+from sb3_qtopt.qtopt.policies import CnnPolicy, SplitQHead, critic_features
 
 SMALL_BATCH = 8
 
@@ -72,10 +74,15 @@ def main() -> None:
 
         cem_maximize(score, low, high, args.batch)
 
-    def split(dtype: str) -> Callable[[], None]:
+    def split(dtype: str, chunk_elements: int = SplitQHead.CHUNK_ELEMENTS) -> Callable[[], None]:
         def run() -> None:
-            feats = critic_features(policies[dtype].critic_target, obs.float() / 255.0)
-            policies[dtype].cem_select(policies[dtype].critic_target, feats)
+            default = SplitQHead.CHUNK_ELEMENTS
+            SplitQHead.CHUNK_ELEMENTS = chunk_elements
+            try:
+                feats = critic_features(policies[dtype].critic_target, obs.float() / 255.0)
+                policies[dtype].cem_select(policies[dtype].critic_target, feats)
+            finally:
+                SplitQHead.CHUNK_ELEMENTS = default
 
         return run
 
@@ -83,6 +90,7 @@ def main() -> None:
         "cnn_per_candidate_small": cnn_per_candidate,
         "features_once": features_once,
         "split_head": split("float32"),
+        "split_head_whole_batch": split("float32", chunk_elements=1 << 62),
         "split_head_bf16": split("bfloat16"),
     }
     times: dict[str, list[float]] = {name: [] for name in cases}

@@ -5,11 +5,12 @@ Measures, in one process and interleaving the algorithms so that machine drift c
 - steps/s after learning starts (one env step + one gradient step, train_freq=1, gradient_steps=1) of
   QtOpt + maxmin + CAT, plain QtOpt (single selection, no regularizer), TD3 and SAC, all with the same
   ``policy_kwargs`` (CnnPolicy: NatureCNN features + critic net_arch [256, 256], batch 256);
-- median latency of ``QtOpt.predict`` on one observation (CEM, deterministic);
+- latency of ``QtOpt.predict`` on one observation (CEM, deterministic): median, 90th percentile and
+  minimum over calls made after every repeat;
 - median Excavation-v0 env step time;
 - replay buffer memory for 250k transitions, from the buffer arrays' ``nbytes``.
 
-    python benchmarks/train_speed.py --repeats 5 --steps 30 --output benchmarks/results/train_speed.json
+    python benchmarks/train_speed.py --repeats 5 --steps 10 --output benchmarks/results/train_speed_quiet.json
 
 Uses Excavation-v0 if ``excavation_env`` is importable, else a 1x65x84 uint8 stand-in env.
 """
@@ -161,12 +162,58 @@ def count_flops(models: dict[str, Any]) -> dict[str, float]:
     return flops
 
 
+def env_step_ms_median(env: gym.Env, steps: int = 300) -> float:
+    env.reset(seed=0)
+    times = []
+    for _ in range(steps):
+        start = time.perf_counter()
+        _, _, terminated, truncated, _ = env.step(env.action_space.sample())
+        times.append(time.perf_counter() - start)
+        if terminated or truncated:
+            env.reset()
+    return 1e3 * statistics.median(times)
+
+
+def time_interleaved(models: dict[str, Any], args: argparse.Namespace, obs: Any) -> tuple[dict[str, list[float]], list[float]]:
+    """
+    steps/s of every model per repeat (order alternating), and predict latencies in seconds.
+
+    The predict latency on one observation (CEM, deterministic) of the first QtOpt model is measured after
+    every repeat, so that it sees the same machine state as the training steps.
+    """
+    names = list(models)
+    qt = next((models[n] for n in names if n.startswith("qtopt")), None)
+    rates: dict[str, list[float]] = {name: [] for name in names}
+    latencies: list[float] = []
+
+    def measure_predict() -> None:
+        if qt is None:
+            return
+        for _ in range(10):  # warm-up
+            qt.predict(obs, deterministic=True)
+        for _ in range(args.predict_calls):
+            start = time.perf_counter()
+            qt.predict(obs, deterministic=True)
+            latencies.append(time.perf_counter() - start)
+
+    for rep in range(args.repeats):
+        for name in names if rep % 2 == 0 else reversed(names):
+            rates[name].append(steps_per_second(models[name], args.steps))
+        measure_predict()
+        print(f"repeat {rep}: " + ", ".join(f"{n} {rates[n][-1]:.2f}" for n in names), flush=True)
+    if not args.repeats:  # FLOP counts / latency / memory only
+        measure_predict()
+        rates = {}
+    return rates, latencies
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--steps", type=int, default=30, help="timed steps per repeat and algorithm")
     parser.add_argument("--learning-starts", type=int, default=300)
     parser.add_argument("--algos", nargs="+", default=["qtopt_maxmin_cat", "qtopt_plain", "td3", "sac"])
+    parser.add_argument("--predict-calls", type=int, default=100, help="timed predict calls after every repeat")
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--output", default="benchmarks/results/train_speed.json")
@@ -192,16 +239,7 @@ def main() -> None:
         "args": vars(args),
     }
 
-    # Env step time
-    env.reset(seed=0)
-    times = []
-    for _ in range(300):
-        t = time.perf_counter()
-        _, _, terminated, truncated, _ = env.step(env.action_space.sample())
-        times.append(time.perf_counter() - t)
-        if terminated or truncated:
-            env.reset()
-    results["env_step_ms_median"] = 1e3 * statistics.median(times)
+    results["env_step_ms_median"] = env_step_ms_median(env)
 
     # Models: fill the buffer past learning_starts once (uniform random actions), then time interleaved
     models = {}
@@ -214,13 +252,7 @@ def main() -> None:
         return
     results["gflop_per_step"] = count_flops(models)
     print("GFLOP per gradient step:", json.dumps(results["gflop_per_step"]), flush=True)
-    rates: dict[str, list[float]] = {name: [] for name in args.algos}
-    for rep in range(args.repeats):
-        for name in args.algos if rep % 2 == 0 else reversed(args.algos):
-            rates[name].append(steps_per_second(models[name], args.steps))
-        print(f"repeat {rep}: " + ", ".join(f"{n} {rates[n][-1]:.2f}" for n in args.algos), flush=True)
-    if not args.repeats:  # FLOP counts / latency / memory only
-        rates = {}
+    rates, latencies = time_interleaved(models, args, env.observation_space.sample())
     results["steps_per_s"] = {
         name: {
             "median": statistics.median(v),
@@ -238,18 +270,10 @@ def main() -> None:
         ratios.update({f"{n}/sac": med[n] / med["sac"] for n in med if n.startswith("qtopt")})
     results["ratios"] = ratios
 
-    # predict latency on one observation
-    qt = next((models[n] for n in args.algos if n.startswith("qtopt")), None)
-    if qt is not None:
-        obs = env.observation_space.sample()
-        for _ in range(20):
-            qt.predict(obs, deterministic=True)
-        lat = []
-        for _ in range(200):
-            t = time.perf_counter()
-            qt.predict(obs, deterministic=True)
-            lat.append(time.perf_counter() - t)
-        results["predict_ms_median"] = 1e3 * statistics.median(lat)
+    if latencies:
+        results["predict_ms_median"] = 1e3 * statistics.median(latencies)
+        results["predict_ms_p90"] = 1e3 * float(np.percentile(latencies, 90))
+        results["predict_ms_min"] = 1e3 * min(latencies)
 
     results["replay_buffer_250k_GB"] = buffer_bytes(env.observation_space, env.action_space, optimize=False) / 1e9
     results["replay_buffer_250k_GB_optimize_memory_usage"] = (

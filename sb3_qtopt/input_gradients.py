@@ -58,11 +58,17 @@ class FoldInputGradConv2d(TorchFunctionMode):
     Only for graphs that are differentiated with respect to their inputs: such convolutions record no
     gradient for their weight and bias (CAT's ``autograd.grad`` asks for the perturbation's gradient only).
     Convolutions with several input channels, groups, dilation or string padding are left alone.
+
+    :param enabled: ``False`` makes the context a no-op (for comparisons)
     """
+
+    def __init__(self, enabled: bool = True):
+        super().__init__()
+        self.enabled = enabled
 
     def __torch_function__(self, func: Any, types: Any, args: Sequence[Any] = (), kwargs: dict[str, Any] | None = None) -> Any:
         kwargs = kwargs or {}
-        if func is th.conv2d or func is F.conv2d:
+        if self.enabled and (func is th.conv2d or func is F.conv2d):
             call = self._fold_call(*args, **kwargs)
             if call is not None:
                 return call

@@ -64,3 +64,11 @@ def test_only_single_channel_convolutions_with_input_gradients_are_replaced():
     for out, conv in ((out_multi, multi), (out_plain, single), (out_functional, single)):
         (grad,) = th.autograd.grad(out.sum(), conv.weight)
         assert grad.abs().sum() > 0
+
+
+def test_disabled_context_is_a_no_op():
+    conv = th.nn.Conv2d(1, 4, 3)
+    with FoldInputGradConv2d(enabled=False):
+        out = conv(th.rand(2, 1, 8, 8, requires_grad=True))
+    (grad,) = th.autograd.grad(out.sum(), conv.weight)
+    assert grad.abs().sum() > 0
