@@ -7,7 +7,7 @@ for ``in_channels=1`` ran at about 34 ms per batch of 256 1x65x84 images (Nature
 layer), where the same result as one matrix product plus ``F.fold`` (col2im) takes about 10 ms.
 Neither torch nor SB3 offers a switch for this one layer (``torch.backends.mkldnn.flags`` is global and
 makes the other layers' backward 2-4x slower), hence :class:`FoldInputGradConv2d`: inside it, the
-``conv2d`` calls that take a single-channel input compute their input gradient that way. The forward
+``conv2d`` calls that take a single-channel CPU input compute their input gradient that way. The forward
 pass is unchanged; the gradient is the same sum in another order (equal to rounding, tested).
 """
 
@@ -57,7 +57,8 @@ class FoldInputGradConv2d(TorchFunctionMode):
 
     Only for graphs that are differentiated with respect to their inputs: such convolutions record no
     gradient for their weight and bias (CAT's ``autograd.grad`` asks for the perturbation's gradient only).
-    Convolutions with several input channels, groups, dilation or string padding are left alone.
+    Convolutions on other devices than the CPU, with several input channels, groups, dilation or string
+    padding are left alone.
 
     :param enabled: ``False`` makes the context a no-op (for comparisons)
     """
@@ -84,8 +85,10 @@ class FoldInputGradConv2d(TorchFunctionMode):
         dilation: int | Sequence[int] = 1,
         groups: int = 1,
     ) -> th.Tensor | None:
+        # CPU only: that is where oneDNN's kernel is slow and the gain was measured (cuDNN is not known to be)
         if (
-            x.dim() != 4
+            x.device.type != "cpu"
+            or x.dim() != 4
             or weight.shape[1] != 1
             or groups != 1
             or isinstance(padding, str)

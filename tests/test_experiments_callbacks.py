@@ -186,3 +186,16 @@ def test_sac_estimate_uses_the_deterministic_actor() -> None:
         from stable_baselines3 import PPO
 
         critic_values(PPO("MlpPolicy", env, n_steps=8, batch_size=8), states)
+
+
+@pytest.mark.parametrize("n_q_states", [0, 2])
+def test_verbose_line_shows_q_estimate_only_when_estimated(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], n_q_states: int
+) -> None:
+    env = make_vec_env(ENV_ID, n_envs=1, env_kwargs={"episode_length": 5}, monitor_dir=str(tmp_path))
+    callback = TaskEvalCallback(eval_freq=10, n_eval_episodes=1, n_q_states=n_q_states, verbose=1)
+    TD3("MlpPolicy", env, learning_starts=5, batch_size=8, seed=0).learn(10, callback=callback)
+    lines = [line for line in capsys.readouterr().out.splitlines() if line.startswith("Eval num_timesteps=")]
+    assert len(lines) == len(callback.evaluations) >= 1
+    assert all(("Q(s0)=" in line) == (n_q_states > 0) for line in lines)
+    assert not any("nan" in line for line in lines)

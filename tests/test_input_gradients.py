@@ -72,3 +72,12 @@ def test_disabled_context_is_a_no_op():
         out = conv(th.rand(2, 1, 8, 8, requires_grad=True))
     (grad,) = th.autograd.grad(out.sum(), conv.weight)
     assert grad.abs().sum() > 0
+
+
+def test_other_devices_keep_the_ordinary_convolution():
+    """Only CPU tensors take the fold path (where it was measured); "meta" stands in for CUDA here."""
+    with FoldInputGradConv2d():
+        cpu = th.nn.Conv2d(1, 4, 3)(th.rand(2, 1, 8, 8, requires_grad=True))
+        meta = th.nn.Conv2d(1, 4, 3, device="meta")(th.rand(2, 1, 8, 8, device="meta", requires_grad=True))
+    assert cpu.grad_fn is not None and "FoldInputGrad" in cpu.grad_fn.name()
+    assert meta.grad_fn is not None and "FoldInputGrad" not in meta.grad_fn.name()

@@ -371,7 +371,16 @@ def test_non_box_action_space(env_id):
 
 
 @pytest.mark.skipif(not th.cuda.is_available(), reason="needs a GPU")
-def test_cuda():
-    model = QtOpt("MlpPolicy", "Pendulum-v1", device="cuda", **SMALL)
+@pytest.mark.parametrize("policy", ["MlpPolicy", "CnnPolicy"])
+def test_cuda(policy):
+    """CEM, the split head and CAT (image perturbations included) run on CUDA."""
+    env = "Pendulum-v1" if policy == "MlpPolicy" else FakeImageEnv()
+    kwargs = (
+        SMALL
+        if policy == "MlpPolicy"
+        else {**SMALL, "policy_kwargs": dict(net_arch=[16], features_extractor_kwargs=dict(features_dim=16))}
+    )
+    model = QtOpt(policy, env, device="cuda", **kwargs)
     model.learn(100)
     assert next(model.critic.parameters()).is_cuda
+    assert model._n_updates == 100 - SMALL["learning_starts"]

@@ -340,10 +340,12 @@ class TaskEvalCallback(BaseCallback):
         self.logger.record("time/total_timesteps", self.num_timesteps, exclude="tensorboard")
         self.logger.dump(self.num_timesteps)
         if self.verbose >= 1:
+            # Q(s0) only where it is estimated (n_q_states > 0 and a critic-based model)
+            q_part = f", Q(s0)={summary['q_estimate']:.2f}" if self._q_observations is not None else ""
             print(
                 f"Eval num_timesteps={self.num_timesteps}: return={summary['mean_return']:.2f} "
                 f"+/- {summary['std_return']:.2f}, task_progress={summary['mean_task_progress']:.3f}, "
-                f"success={summary['success_rate']:.2f}, Q(s0)={summary['q_estimate']:.2f}"
+                f"success={summary['success_rate']:.2f}{q_part}"
             )
         return summary
 
