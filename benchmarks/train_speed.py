@@ -73,6 +73,16 @@ def build(name: str, env: gym.Env, learning_starts: int, **extra: Any):
             policy_kwargs=dict(POLICY_KWARGS),
             **kwargs,
         )
+    if name == "qtopt_maxmin_cat_nolog":  # without the optional log_q_change diagnostic forward
+        return QtOpt(
+            "CnnPolicy",
+            env,
+            action_selection="maxmin",
+            critic_regularizer="cat",
+            critic_regularizer_kwargs={**CAT_KWARGS, "log_q_change": False},
+            policy_kwargs=dict(POLICY_KWARGS),
+            **kwargs,
+        )
     if name == "qtopt_plain":
         return QtOpt(
             "CnnPolicy", env, action_selection="single", critic_regularizer=None, policy_kwargs=dict(POLICY_KWARGS), **kwargs

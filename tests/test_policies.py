@@ -190,3 +190,17 @@ def test_split_head_chunks_equal_whole_batch(monkeypatch, chunk_elements, critic
     with_grad = SplitQHead(critic, features, critic_indices)(cands)
     assert with_grad.requires_grad
     th.testing.assert_close(with_grad.detach(), chunked, rtol=1e-6, atol=1e-7)
+
+
+def test_set_training_mode_reaches_every_critic_module():
+    policy = CnnPolicy(IMG_SPACE, ACT_SPACE, lr, net_arch=[8], features_extractor_kwargs=dict(features_dim=8))
+    for mode in (True, False, False, True):
+        policy.set_training_mode(mode)
+        assert policy.training == mode
+        assert all(module.training == mode for module in policy.critic.modules())
+        assert not any(module.training for module in policy.critic_target.modules())
+    # one submodule switched on its own is switched back too
+    policy.set_training_mode(False)
+    policy.critic.features_extractor.cnn.train(True)
+    policy.set_training_mode(False)
+    assert not any(module.training for module in policy.critic.modules())

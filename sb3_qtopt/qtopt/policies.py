@@ -458,7 +458,11 @@ class QtOptPolicy(BasePolicy):
 
         :param mode: if true, set to training mode, else set to evaluation mode
         """
-        self.critic.set_training_mode(mode)
+        # SB3's predict() calls this on every call, and nn.Module.train() re-sets the flag of every
+        # submodule through nn.Module.__setattr__ (about a tenth of a single-observation predict):
+        # skip it when no module would change
+        if any(module.training != mode for module in self.critic.modules()):
+            self.critic.set_training_mode(mode)
         self.training = mode
 
 
