@@ -18,97 +18,62 @@ import json
 import os
 import platform
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 
 import excavation_env
-from excavation_env import geometry, soil
-from excavation_env.bucket import scoop
-from excavation_env.excavation import SETTLE_MARGIN
+from excavation_env import soil
 from excavation_env.policies import RandomPolicy, ScriptedPolicy
 
 
-def breakdown(seed: int, repeats: int = 2000) -> dict[str, float]:
+def breakdown(seed: int, image_size: tuple[int, int] = (65, 84), repeats: int = 2000) -> dict[str, float]:
     """Median time (us) of the parts of one step, on the first scripted scoop of episode ``seed``."""
-    env = excavation_env.ExcavationEnv()
+    env = excavation_env.ExcavationEnv(image_size=image_size)
     obs, _ = env.reset(seed=seed)
-    phi, reach, sag = geometry.action_to_arc(ScriptedPolicy(env).predict(obs))
-    cfg = env.config
+    action = ScriptedPolicy(env).predict(obs)
     start = env.heights.copy()
     work = start.copy()
-    x, y = geometry.cell_centres()
+    # the env's own scoop and settling window (the private helpers step() uses)
+    result = env._dig(work, action)
+    rows, cols = env._settle_window(result)
+    cut = work.copy()
+    limit = soil.max_step(env.soil_parameters["angle_of_repose"])
 
     def dig() -> None:
         work[...] = start
-        scoop(
-            work,
-            x,
-            y,
-            phi,
-            reach,
-            sag,
-            capacity=cfg.bucket_capacity,
-            width=cfg.bucket_width,
-            stroke_length=cfg.stroke_length,
-            cut_depth=cfg.max_cut_depth,
-        )
-
-    dig()
-    result = scoop(
-        start.copy(),
-        x,
-        y,
-        phi,
-        reach,
-        sag,
-        capacity=cfg.bucket_capacity,
-        width=cfg.bucket_width,
-        stroke_length=cfg.stroke_length,
-        cut_depth=cfg.max_cut_depth,
-    )
-    rows = (max(result.rows[0] - SETTLE_MARGIN, 0), min(result.rows[1] + SETTLE_MARGIN, geometry.N_ROWS))
-    cols = (max(result.cols[0] - SETTLE_MARGIN, 0), min(result.cols[1] + SETTLE_MARGIN, geometry.N_COLS))
-    cut = work.copy()
-    limit = soil.max_step(cfg.angle_of_repose)
+        env._dig(work, action)
 
     def settle() -> None:
         work[...] = cut
-        soil.settle(work, limit, cfg.settle_sweeps, rows, cols)
+        soil.settle(work, limit, env.config.settle_sweeps, rows, cols)
 
     def copy_only() -> None:
         work[...] = start
 
-    def median_us(fn: object) -> float:
-        times = []
-        for _ in range(repeats):
-            t0 = time.perf_counter_ns()
-            fn()  # type: ignore[operator]
-            times.append(time.perf_counter_ns() - t0)
-        return float(np.median(times) / 1e3)
-
-    base = median_us(copy_only)
+    base = median_us(copy_only, repeats)
     snapshot = env.get_state()
-    drawing = excavation_env.ExcavationEnv(render_mode="rgb_array")
+    drawing = excavation_env.ExcavationEnv(render_mode="rgb_array", image_size=image_size)
     drawing.reset(seed=seed)
     drawing.step(np.array([0.0, 0.5, 1.0], np.float32))
     return {
-        "scoop_us": median_us(dig) - base,
-        "settle_us": median_us(settle) - base,
-        "observation_us": median_us(env._observation),
-        "info_us": median_us(lambda: env._info(1.0, 0.6, 0.0)),
-        "get_state_us": median_us(env.get_state),
-        "set_state_us": median_us(lambda: env.set_state(snapshot)),
-        "render_rgb_array_us": _render_us(drawing),
+        "scoop_us": median_us(dig, repeats) - base,
+        "settle_us": median_us(settle, repeats) - base,
+        "observation_us": median_us(env._observation, repeats),
+        "info_us": median_us(lambda: env._info(1.0, 0.6, 0.0), repeats),
+        "get_state_us": median_us(env.get_state, repeats),
+        "set_state_us": median_us(lambda: env.set_state(snapshot), repeats),
+        "render_rgb_array_us": median_us(drawing.render, 50),
     }
 
 
-def _render_us(env: excavation_env.ExcavationEnv, repeats: int = 50) -> float:
+def median_us(fn: Callable[[], object], repeats: int) -> float:
     times = []
     for _ in range(repeats):
         t0 = time.perf_counter_ns()
-        env.render()
+        fn()
         times.append(time.perf_counter_ns() - t0)
     return float(np.median(times) / 1e3)
 
@@ -163,7 +128,7 @@ def main() -> None:
                 f"mean {stats['mean_us']:7.1f} us  {stats['steps_per_s']:7.0f} steps/s  "
                 f"reset median {stats['reset_median_ms']:.1f} ms  ({stats['episodes']} episodes)"
             )
-    parts = breakdown(args.seed)
+    parts = breakdown(args.seed, tuple(args.image_size))
     print("parts of a step (median):", ", ".join(f"{k[:-3]} {v:.0f} us" for k, v in parts.items()))
     report = {
         "benchmark": "env_speed",

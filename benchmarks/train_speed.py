@@ -61,58 +61,27 @@ def make_env() -> tuple[gym.Env, str]:
         return FakeDepthEnv(), "FakeDepthEnv(1x65x84 uint8)"
 
 
+CAT_MAXMIN: dict[str, Any] = dict(action_selection="maxmin", critic_regularizer="cat", critic_regularizer_kwargs=CAT_KWARGS)
+PLAIN: dict[str, Any] = dict(action_selection="single", critic_regularizer=None)
+#: The QtOpt variants by name: their QtOpt arguments on top of COMMON and POLICY_KWARGS
+QTOPT_VARIANTS: dict[str, dict[str, Any]] = {
+    "qtopt_maxmin_cat": CAT_MAXMIN,
+    # without the optional log_q_change diagnostic forward
+    "qtopt_maxmin_cat_nolog": {**CAT_MAXMIN, "critic_regularizer_kwargs": {**CAT_KWARGS, "log_q_change": False}},
+    "qtopt_plain": PLAIN,
+    "qtopt_plain_bf16": {**PLAIN, "cem_dtype": "bfloat16"},
+    "qtopt_maxmin_cat_bf16": {**CAT_MAXMIN, "cem_dtype": "bfloat16"},
+}
+
+
 def build(name: str, env: gym.Env, learning_starts: int, **extra: Any):
     kwargs: dict[str, Any] = dict(COMMON, buffer_size=learning_starts + 10_000, learning_starts=learning_starts, **extra)
-    if name == "qtopt_maxmin_cat":
-        return QtOpt(
-            "CnnPolicy",
-            env,
-            action_selection="maxmin",
-            critic_regularizer="cat",
-            critic_regularizer_kwargs=CAT_KWARGS,
-            policy_kwargs=dict(POLICY_KWARGS),
-            **kwargs,
-        )
-    if name == "qtopt_maxmin_cat_nolog":  # without the optional log_q_change diagnostic forward
-        return QtOpt(
-            "CnnPolicy",
-            env,
-            action_selection="maxmin",
-            critic_regularizer="cat",
-            critic_regularizer_kwargs={**CAT_KWARGS, "log_q_change": False},
-            policy_kwargs=dict(POLICY_KWARGS),
-            **kwargs,
-        )
-    if name == "qtopt_plain":
-        return QtOpt(
-            "CnnPolicy", env, action_selection="single", critic_regularizer=None, policy_kwargs=dict(POLICY_KWARGS), **kwargs
-        )
-    if name == "qtopt_plain_bf16":
-        return QtOpt(
-            "CnnPolicy",
-            env,
-            action_selection="single",
-            critic_regularizer=None,
-            cem_dtype="bfloat16",
-            policy_kwargs=dict(POLICY_KWARGS),
-            **kwargs,
-        )
-    if name == "qtopt_maxmin_cat_bf16":
-        return QtOpt(
-            "CnnPolicy",
-            env,
-            action_selection="maxmin",
-            critic_regularizer="cat",
-            critic_regularizer_kwargs=CAT_KWARGS,
-            cem_dtype="bfloat16",
-            policy_kwargs=dict(POLICY_KWARGS),
-            **kwargs,
-        )
-    if name == "td3":
-        return TD3("CnnPolicy", env, policy_kwargs=dict(POLICY_KWARGS), **kwargs)
-    if name == "sac":
-        return SAC("CnnPolicy", env, policy_kwargs=dict(POLICY_KWARGS), **kwargs)
-    raise ValueError(name)
+    algos: dict[str, Any] = {"td3": TD3, "sac": SAC}
+    if name in QTOPT_VARIANTS:
+        return QtOpt("CnnPolicy", env, policy_kwargs=dict(POLICY_KWARGS), **QTOPT_VARIANTS[name], **kwargs)
+    if name in algos:
+        return algos[name]("CnnPolicy", env, policy_kwargs=dict(POLICY_KWARGS), **kwargs)
+    raise ValueError(f"unknown algorithm {name!r}: one of {[*QTOPT_VARIANTS, *algos]}")
 
 
 def steps_per_second(model: Any, steps: int) -> float:

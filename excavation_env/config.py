@@ -6,7 +6,7 @@ All lengths are in metres, volumes in cubic metres and angles in degrees unless 
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -19,6 +19,22 @@ DEFAULT_RANDOMIZATION: dict[str, tuple[float, float]] = {
     "hardness": (0.8, 1.25),
     "angle_of_repose": (30.0, 40.0),
     "soil_volume": (12.0, 14.4),
+}
+
+# Valid ranges of the numeric parameters: (low, high, include_low, include_high). The upper bounds keep
+# the pile and the bucket inside the ~9 x 7.5 m workspace; a stroke of at least 1.5 m keeps the arc
+# shallower than a semicircle for the deepest penetration (0.6 m). The soil entries also bound the
+# ``domain_randomization`` ranges.
+BOUNDS: dict[str, tuple[float, float, bool, bool]] = {
+    "soil_volume": (0.0, 60.0, False, True),
+    "hardness": (0.0, 100.0, False, True),
+    "bucket_capacity": (0.0, 20.0, False, True),
+    "bucket_width": (0.0, 2.5, False, True),
+    "max_cut_depth": (0.0, 2.0, False, True),
+    "stroke_length": (1.5, 6.0, True, True),
+    "angle_of_repose": (5.0, 60.0, False, False),
+    "retention_height": (0.0, 2.0, True, True),
+    "min_fill": (0.0, 1.0, True, True),
 }
 
 
@@ -104,20 +120,8 @@ class ExcavationConfig:
         put("image_size", _check_image_size(self.image_size))
         put("max_steps", _check_int("max_steps", self.max_steps, 1))
         put("settle_sweeps", _check_int("settle_sweeps", self.settle_sweeps, 0))
-        # (name, upper bound): the upper bounds keep the pile and the bucket inside the ~9 x 7.5 m workspace.
-        for name, high in (
-            ("soil_volume", 60.0),
-            ("hardness", 100.0),
-            ("bucket_capacity", 20.0),
-            ("bucket_width", 2.5),
-            ("max_cut_depth", 2.0),
-        ):
-            put(name, _check_range(name, getattr(self, name), 0.0, high, include_low=False))
-        # At least 1.5 m: the arc must stay shallower than a semicircle for the deepest penetration (0.6 m).
-        put("stroke_length", _check_range("stroke_length", self.stroke_length, 1.5, 6.0))
-        put("angle_of_repose", _check_range("angle_of_repose", self.angle_of_repose, 5.0, 60.0, False, False))
-        put("retention_height", _check_range("retention_height", self.retention_height, 0.0, 2.0))
-        put("min_fill", _check_range("min_fill", self.min_fill, 0.0, 1.0))
+        for name, bounds in BOUNDS.items():
+            put(name, _check_range(name, getattr(self, name), *bounds))
         if self.pile_shape not in PILE_SHAPES:
             raise ValueError(f"`pile_shape` must be one of {PILE_SHAPES}, got {self.pile_shape!r}")
         put("domain_randomization", self._check_randomization(self.domain_randomization))
@@ -138,17 +142,14 @@ class ExcavationConfig:
                 low, high = (float(b) for b in bounds)
             except (TypeError, ValueError):
                 raise ValueError(f"`domain_randomization[{key!r}]` must be a (low, high) pair, got {bounds!r}") from None
-            if not (math.isfinite(low) and math.isfinite(high)) or low <= 0 or high < low:
-                raise ValueError(f"`domain_randomization[{key!r}]` must satisfy 0 < low <= high, got {bounds!r}")
-            if key == "angle_of_repose" and not (low > 5.0 and high < 60.0):
-                raise ValueError(f"`domain_randomization['angle_of_repose']` must lie in (5, 60), got {bounds!r}")
-            if key == "soil_volume" and high > 60.0:
-                raise ValueError(f"`domain_randomization['soil_volume']` must be <= 60, got {bounds!r}")
-            checked[key] = (low, high)
+            if not high >= low:
+                raise ValueError(f"`domain_randomization[{key!r}]` must satisfy low <= high, got {bounds!r}")
+            # both ends within the bounds of the plain parameter
+            checked[key] = (
+                _check_range(f"domain_randomization[{key!r}] low", low, *BOUNDS[key]),
+                _check_range(f"domain_randomization[{key!r}] high", high, *BOUNDS[key]),
+            )
         return checked
-
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
 
     def with_soil(self, **soil: float) -> ExcavationConfig:
         """A copy with some soil parameters replaced (used for per-episode randomization)."""

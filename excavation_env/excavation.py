@@ -119,29 +119,15 @@ class ExcavationEnv(gym.Env[np.ndarray, np.ndarray]):
         """
         if not self._soil:
             raise RuntimeError("Call reset() before step()")
-        clipped = self._check_action(action)
-        phi, reach, sag = geo.action_to_arc(clipped)
         cfg = self.config
-        result = scoop(
-            self._heights,
-            self._x,
-            self._y,
-            phi,
-            reach,
-            sag,
-            capacity=cfg.bucket_capacity,
-            width=cfg.bucket_width,
-            stroke_length=cfg.stroke_length,
-            cut_depth=cfg.max_cut_depth / self._soil["hardness"],
-        )
+        result = self._dig(self._heights, action)
         if result.excavated > 0 and cfg.settle_sweeps > 0:
-            rows = (max(result.rows[0] - SETTLE_MARGIN, 0), min(result.rows[1] + SETTLE_MARGIN, geo.N_ROWS))
-            cols = (max(result.cols[0] - SETTLE_MARGIN, 0), min(result.cols[1] + SETTLE_MARGIN, geo.N_COLS))
+            rows, cols = self._settle_window(result)
             soil.settle(self._heights, soil.max_step(self._soil["angle_of_repose"]), cfg.settle_sweeps, rows, cols)
         self._steps += 1
         self._total_excavated += result.excavated
         self._last_scoop = result
-        fill = min(max(result.excavated / cfg.bucket_capacity, 0.0), 1.0)
+        fill = self._fill(result.excavated)
         terminated = fill < cfg.min_fill
         truncated = self._steps >= cfg.max_steps
         self._last_info = self._info(fill, result.excavated, result.prevented)
@@ -172,6 +158,46 @@ class ExcavationEnv(gym.Env[np.ndarray, np.ndarray]):
             self._clock = None
 
     # ------------------------------------------------------------------ state snapshots
+    def predict_fill(self, action: np.ndarray) -> float:
+        """The reward ``step(action)`` would give now, without changing the state (a one-step look-ahead).
+
+        The bucket fill depends on the scoop only (settling comes after it), so this digs a copy of the
+        heights and neither settles nor renders.
+
+        :param action: float array of shape ``(3,)``; values outside ``[-1, 1]`` are clipped.
+        :return: the bucket fill in ``[0, 1]``
+        """
+        if not self._soil:
+            raise RuntimeError("Call reset() before predict_fill()")
+        return self._fill(self._dig(self._heights.copy(), action).excavated)
+
+    def _dig(self, heights: np.ndarray, action: Any) -> ScoopResult:
+        """Scoop ``heights`` in place along the arc that ``action`` plans (no settling)."""
+        phi, reach, sag = geo.action_to_arc(self._check_action(action))
+        cfg = self.config
+        return scoop(
+            heights,
+            self._x,
+            self._y,
+            phi,
+            reach,
+            sag,
+            capacity=cfg.bucket_capacity,
+            width=cfg.bucket_width,
+            stroke_length=cfg.stroke_length,
+            cut_depth=cfg.max_cut_depth / self._soil["hardness"],
+        )
+
+    def _fill(self, excavated: float) -> float:
+        return min(max(excavated / self.config.bucket_capacity, 0.0), 1.0)
+
+    @staticmethod
+    def _settle_window(result: ScoopResult) -> tuple[tuple[int, int], tuple[int, int]]:
+        """Rows and columns that settling after ``result`` has to visit: the scooped box plus a margin."""
+        rows = (max(result.rows[0] - SETTLE_MARGIN, 0), min(result.rows[1] + SETTLE_MARGIN, geo.N_ROWS))
+        cols = (max(result.cols[0] - SETTLE_MARGIN, 0), min(result.cols[1] + SETTLE_MARGIN, geo.N_COLS))
+        return rows, cols
+
     def get_state(self) -> dict[str, Any]:
         """A copy of the complete simulator state (height map, counters, RNG); cheap (~5 us)."""
         return {

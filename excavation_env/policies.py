@@ -53,9 +53,6 @@ class ReferencePolicy:
         """The action (float32, shape ``(3,)``, in ``[-1, 1]``) for ``observation``."""
         raise NotImplementedError
 
-    def __call__(self, observation: np.ndarray) -> np.ndarray:
-        return self.predict(observation)
-
 
 class RandomPolicy(ReferencePolicy):
     """Uniformly random actions.
@@ -151,8 +148,8 @@ class ScriptedPolicy(ReferencePolicy):
 class GreedyPolicy(ReferencePolicy):
     """One-step greedy planner on the simulator itself.
 
-    It draws ``n_candidates`` uniform random actions, simulates each from a snapshot of the current
-    state (``env.get_state()``/``set_state()``, so the real episode is untouched), and returns the one
+    It draws ``n_candidates`` uniform random actions, computes the bucket fill of each from the current
+    state (``env.predict_fill``, which digs a copy, so the real episode is untouched), and returns the one
     that fills the bucket most (ties: the first drawn). It looks one scoop ahead only, so it ignores
     the shape it leaves behind.
 
@@ -170,18 +167,8 @@ class GreedyPolicy(ReferencePolicy):
         self.n_candidates = int(n_candidates)
 
     def predict(self, observation: np.ndarray) -> np.ndarray:
-        env = self.env
-        snapshot = env.get_state()
-        render_mode, env.render_mode = env.render_mode, None  # no window updates while planning
         candidates = self.rng.uniform(-1.0, 1.0, (self.n_candidates, 3)).astype(np.float32)
-        fills = np.empty(self.n_candidates)
-        try:
-            for i, action in enumerate(candidates):
-                env.set_state(snapshot)
-                fills[i] = float(env.step(action)[1])
-        finally:
-            env.set_state(snapshot)
-            env.render_mode = render_mode
+        fills = [self.env.predict_fill(action) for action in candidates]
         return candidates[int(np.argmax(fills))]
 
 
@@ -224,14 +211,17 @@ def evaluate_policy(
     if isinstance(policy, str):
         actor: Any = make_policy(policy, env, seed, **(policy_kwargs or {}))
         name = policy
-    elif hasattr(policy, "predict"):
+    elif isinstance(policy, ReferencePolicy):
+        # it plans on the env it was built for, not on the one evaluated here
+        raise TypeError(f"pass a reference policy by name or class, not an instance bound to another env: {policy!r}")
+    elif hasattr(policy, "predict") and not isinstance(policy, type):
         actor, name = policy, type(policy).__name__
-    elif callable(policy):
+    elif callable(policy):  # a factory, e.g. a ReferencePolicy subclass
         actor = policy(env, seed)
         name = getattr(actor, "name", type(actor).__name__)
     else:
         raise TypeError(f"`policy` must be a name, a factory or an object with predict(), got {policy!r}")
-    is_reference = isinstance(actor, ReferencePolicy)
+    predict_kwargs = {"deterministic": True} if _accepts_deterministic(actor) else {}
     returns, progress, success, lengths = [], [], [], []
     for episode in range(n_episodes):
         obs, info = env.reset(seed=seed + episode)
@@ -239,12 +229,9 @@ def evaluate_policy(
             actor.reset()
         total, steps, done = 0.0, 0, False
         while not done:
-            if is_reference:
-                action = actor.predict(obs)
-            else:
-                action = actor.predict(obs, deterministic=True) if _accepts_deterministic(actor) else actor.predict(obs)
-                if isinstance(action, tuple):
-                    action = action[0]
+            action = actor.predict(obs, **predict_kwargs)
+            if isinstance(action, tuple):  # SB3 models return (action, state)
+                action = action[0]
             obs, reward, terminated, truncated, info = env.step(np.asarray(action, dtype=np.float32))
             total += float(reward)
             steps += 1

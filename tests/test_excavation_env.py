@@ -266,6 +266,10 @@ def test_out_of_range_actions_are_clipped():
         ({"settle_sweeps": -1}, "settle_sweeps"),
         ({"domain_randomization": {"gravity": (1, 2)}}, "domain_randomization"),
         ({"domain_randomization": {"hardness": (2.0, 1.0)}}, "domain_randomization"),
+        # the ranges obey the bounds of the plain parameters
+        ({"domain_randomization": {"hardness": (1.0, 1000.0)}}, "domain_randomization"),
+        ({"domain_randomization": {"angle_of_repose": (5.0, 40.0)}}, "domain_randomization"),
+        ({"domain_randomization": {"soil_volume": (10.0, 61.0)}}, "domain_randomization"),
         ({"domain_randomization": "yes"}, "domain_randomization"),
         ({"render_mode": "ansi"}, "render_mode"),
         ({"colour": "red"}, "colour"),
@@ -300,11 +304,18 @@ def test_soil_parameter_kwargs_change_the_physics():
 
 
 def test_soil_volume_and_pile_shapes():
+    landscapes = {}
     for shape in ("mounds", "layer", "mixed"):
         env = ExcavationEnv(pile_shape=shape, soil_volume=10.0, retention_height=0.0)
         env.reset(seed=0)
         assert env.initial_volume == pytest.approx(10.0, rel=1e-9)
         assert np.all(env.heights >= 0)
+        landscapes[shape] = env.heights.copy()
+    # the shapes are different landscapes from the same seed (the option is not ignored)
+    assert not np.allclose(landscapes["mounds"], landscapes["layer"])
+    assert not np.allclose(landscapes["layer"], landscapes["mixed"])
+    # a layer is flatter than mounds of the same volume
+    assert landscapes["layer"].std() < landscapes["mounds"].std()
 
 
 def test_domain_randomization_draws_per_episode():
@@ -324,6 +335,11 @@ def test_domain_randomization_draws_per_episode():
     default = ExcavationEnv(domain_randomization=True)
     default.reset(seed=0)
     assert set(default.soil_parameters) == {"hardness", "angle_of_repose", "soil_volume"}
+    # the drawn soil volume reaches the landscape
+    volumes = ExcavationEnv(domain_randomization={"soil_volume": (8.0, 16.0)}, retention_height=0.0)
+    for seed in range(3):
+        volumes.reset(seed=seed)
+        assert volumes.initial_volume == pytest.approx(volumes.soil_parameters["soil_volume"], rel=1e-9)
 
 
 def test_initial_landscape_size_matches_episode_length():
@@ -382,3 +398,19 @@ def test_import_is_light_and_numpy_gymnasium_only():
     env = {**os.environ, "SB3_QTOPT_NO_AUTOLOAD": "1"}
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True)
     assert out.stdout.strip() == "[]"
+
+
+def test_predict_fill_is_the_reward_of_step_and_changes_nothing():
+    env = ExcavationEnv()
+    with pytest.raises(RuntimeError, match="reset"):
+        env.predict_fill(np.zeros(3, np.float32))
+    env.reset(seed=4)
+    env.step(np.array([0.2, 0.6, 1.0], np.float32))
+    rng = np.random.default_rng(0)
+    for action in rng.uniform(-1.2, 1.2, (12, 3)).astype(np.float32):  # out-of-box values are clipped alike
+        before = env.get_state()
+        fill = env.predict_fill(action)
+        after = env.get_state()
+        assert np.array_equal(after["heights"], before["heights"]) and after["steps"] == before["steps"]
+        assert fill == env.step(action)[1]
+        env.set_state(before)

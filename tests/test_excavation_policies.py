@@ -111,7 +111,7 @@ def test_evaluate_policy_summary():
     }
     assert result["policy"] == "scripted" and result["n_episodes"] == 2
     assert 0.0 <= result["mean_task_progress"] <= 1.0 and 0.0 <= result["success_rate"] <= 1.0
-    assert result["mean_length"] >= 1
+    assert result["mean_length"] > 2  # scripted digging lasts many scoops (cut short below)
     # Same seed, same figures; env kwargs are passed through.
     assert evaluate_policy("scripted", n_episodes=2, seed=0) == result
     short = evaluate_policy("scripted", n_episodes=2, seed=0, max_steps=2)
@@ -124,6 +124,24 @@ def test_evaluate_policy_accepts_factories_and_predict_objects():
             return np.array([0.0, 1.0, 1.0], np.float32), None
 
     result = evaluate_policy(Fixed(), n_episodes=2)
-    assert result["policy"] == "Fixed" and result["mean_length"] >= 1
+    # an independent rollout of the same constant action on the same seeds
+    returns, lengths = [], []
+    for seed in (0, 1):
+        env = ExcavationEnv()
+        env.reset(seed=seed)
+        total, steps, done = 0.0, 0, False
+        while not done:
+            _, reward, terminated, truncated, _ = env.step(np.array([0.0, 1.0, 1.0], np.float32))
+            total, steps, done = total + float(reward), steps + 1, terminated or truncated
+        returns.append(total)
+        lengths.append(steps)
+    assert result["policy"] == "Fixed"
+    assert result["mean_return"] == pytest.approx(np.mean(returns)) and result["mean_length"] == np.mean(lengths)
+    random_by_name = {**evaluate_policy("random", n_episodes=2, seed=3), "policy": "random"}
     by_factory = evaluate_policy(lambda env, seed: RandomPolicy(env, seed), n_episodes=2, seed=3)
-    assert by_factory == {**evaluate_policy("random", n_episodes=2, seed=3), "policy": "random"}
+    assert by_factory == random_by_name
+    # a ReferencePolicy subclass is a factory too (it has a predict attribute, but it is a class)
+    assert evaluate_policy(RandomPolicy, n_episodes=2, seed=3) == random_by_name
+    # an instance is bound to another env: it would plan on that one
+    with pytest.raises(TypeError, match="instance"):
+        evaluate_policy(GreedyPolicy(ExcavationEnv()), n_episodes=1)

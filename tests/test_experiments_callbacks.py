@@ -140,7 +140,13 @@ def test_qtopt_uses_its_cem_action_and_min_of_critics(tmp_path: Path) -> None:
     model.learn(40, callback=callback)
     assert [e["timesteps"] for e in callback.evaluations] == [20, 40]
     states = np.stack([TaskDummyEnv().reset(seed=callback.q_seed + i)[0] for i in range(3)])
+    th.manual_seed(7)
     values = critic_values(model, states)
+    # the action is the policy's own CEM action (same random numbers), not some other one
+    th.manual_seed(7)
+    with th.no_grad():
+        own = model.policy._predict(model.policy.obs_to_tensor(states)[0], deterministic=True).numpy()
+    assert np.array_equal(values["actions"], own)
     with th.no_grad():
         q1, q2 = model.critic(th.as_tensor(states), th.as_tensor(values["actions"]))
     assert np.allclose(values["q_estimate"], th.min(q1, q2).squeeze(1).numpy(), atol=1e-5)
@@ -199,3 +205,12 @@ def test_verbose_line_shows_q_estimate_only_when_estimated(
     assert len(lines) == len(callback.evaluations) >= 1
     assert all(("Q(s0)=" in line) == (n_q_states > 0) for line in lines)
     assert not any("nan" in line for line in lines)
+
+
+def test_q_states_need_a_critic_and_fail_at_start() -> None:
+    from stable_baselines3 import PPO
+
+    model = PPO("MlpPolicy", make_vec_env(ENV_ID, n_envs=1), n_steps=16, batch_size=16, seed=0)
+    with pytest.raises(ValueError, match="n_q_states"):
+        model.learn(16, callback=TaskEvalCallback(eval_freq=1000, n_q_states=2, verbose=0))
+    model.learn(16, callback=TaskEvalCallback(eval_freq=8, n_eval_episodes=1, n_q_states=0, verbose=0))

@@ -94,12 +94,12 @@ def test_cnn_policy_fake_image_env_and_excavation():
         **{**SMALL, "policy_kwargs": dict(net_arch=[16], features_extractor_kwargs=dict(features_dim=16))},
     )
     model.learn(120)
-    assert model._n_updates > 0
+    assert model._n_updates == 120 - SMALL["learning_starts"]
     excavation_env = pytest.importorskip("excavation_env")
     if "Excavation-v0" not in gym.registry:
         pytest.skip("Excavation-v0 not registered yet")
     env = gym.make("Excavation-v0")
-    QtOpt(
+    model = QtOpt(
         "CnnPolicy",
         env,
         seed=0,
@@ -109,13 +109,17 @@ def test_cnn_policy_fake_image_env_and_excavation():
             "policy_kwargs": dict(net_arch=[16], features_extractor_kwargs=dict(features_dim=16)),
         },
     ).learn(40)
+    assert model._n_updates == 40 - 20
+    obs, _ = env.reset(seed=1)
+    action, _ = model.predict(obs, deterministic=True)
+    assert env.action_space.contains(action)
     del excavation_env
 
 
 def test_multi_input_policy_dict_env_scaled_actions():
     model = QtOpt("MultiInputPolicy", FakeDictEnv(), seed=0, **SMALL)
     model.learn(100)
-    assert model._n_updates > 0
+    assert model._n_updates == 100 - SMALL["learning_starts"]
     # actions are stored scaled to [-1, 1] and predicted unscaled to the env's bounds
     assert np.abs(model.replay_buffer.actions[: model.replay_buffer.pos]).max() <= 1.0
     action, _ = model.predict(FakeDictEnv.observation_space.sample(), deterministic=True)
@@ -242,11 +246,38 @@ def test_target_policy_online_and_regularizer_variants():
         )
         model.learn(80)
         model.train(1, 16)
+        assert model._n_updates == 80 - SMALL["learning_starts"] + 1
+        logged = model.logger.name_to_value
+        if reg is None:
+            assert model.regularizer is None
+            assert "train/regularizer_loss" not in logged
+        else:
+            assert np.isfinite(logged["train/regularizer_loss"])
         if reg is Penalty:
             assert model.regularizer.weight == 0.5
-            assert "train/penalty" in model.logger.name_to_value
-        if reg is None:
-            assert "train/regularizer_loss" not in model.logger.name_to_value
+            assert "train/penalty" in logged
+        else:
+            assert "train/penalty" not in logged
+
+
+def test_online_target_policy_picks_with_online_and_scores_with_target_critics():
+    """target_policy="online": a' = CEM argmax of the online critics, valued by min_i Q'_i(s', a')."""
+    model = QtOpt("MlpPolicy", "Pendulum-v1", seed=0, target_policy="online", **{**SMALL, "learning_starts": 300})
+    model.learn(300)
+    with th.no_grad():  # make the target critics differ from the online ones
+        for p in model.critic_target.parameters():
+            p.add_(0.3 * th.randn_like(p))
+    replay_data = model.replay_buffer.sample(64)
+    with th.no_grad():
+        th.manual_seed(4)
+        target = model._td_target(replay_data, 0.9)
+        th.manual_seed(4)
+        actions, _ = model.policy.cem_select(model.critic, model.critic.features_extractor(replay_data.next_observations))
+        q_target = th.cat(model.critic_target(replay_data.next_observations, actions), dim=1).min(dim=1, keepdim=True).values
+        q_online = th.cat(model.critic(replay_data.next_observations, actions), dim=1).min(dim=1, keepdim=True).values
+    expected = replay_data.rewards + 0.9 * (1 - replay_data.dones) * q_target
+    th.testing.assert_close(target, expected, rtol=1e-5, atol=1e-5)
+    assert not th.allclose(q_target, q_online, atol=1e-3)  # the test can tell the critics apart
 
 
 def test_regularizer_step_changes_only_critics_in_train():

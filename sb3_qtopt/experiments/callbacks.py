@@ -191,6 +191,11 @@ class TaskEvalCallback(BaseCallback):
                 # The eval env is rebuilt from the spec; other vec wrappers (frame stacking, ...) would be lost.
                 raise ValueError(f"TaskEvalCallback cannot reproduce the training vec-env wrapper {type(venv).__name__}")
             venv = venv.venv
+        if self.n_q_states > 0 and getattr(self.model, "critic", None) is None:
+            # fail now, not at the first evaluation thousands of steps later
+            raise ValueError(
+                f"n_q_states > 0 needs a model with a critic; {type(self.model).__name__} has none (set n_q_states=0)"
+            )
         self.eval_env = self._make_env()
         if self.n_q_states > 0:
             observations = [self.eval_env.reset(seed=self.q_seed + i)[0] for i in range(self.n_q_states)]

@@ -17,6 +17,7 @@ The vertical axis is a1 and the horizontal axis a2, as in the paper.
 from __future__ import annotations
 
 import argparse
+import ast
 import os
 from typing import Any
 
@@ -202,7 +203,7 @@ def main(argv: list[str] | None = None) -> int:
     if not os.path.isfile(args.model):
         raise ValueError(f"model {args.model!r} is not a file")
     model = load_model(args.model, args.algo)
-    env_kwargs = eval(args.env_kwargs) if args.env_kwargs else _env_kwargs_of_run(args.model)
+    env_kwargs = ast.literal_eval(args.env_kwargs) if args.env_kwargs else _env_kwargs_of_run(args.model)
     env = gym.make(args.env, **env_kwargs)
     summaries = plot_q_maps(model, env, args.states, args.out, args.grid, args.grid_a3, args.critic)
     for summary in summaries:

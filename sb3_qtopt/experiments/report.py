@@ -28,6 +28,7 @@ Writes, under ``--out``:
 from __future__ import annotations
 
 import argparse
+import ast
 import glob
 import json
 import os
@@ -313,9 +314,9 @@ def plot_q_estimates(evaluations: pd.DataFrame, path: str) -> bool:
 
 # ------------------------------------------------------------------------------- reference policies
 _REFERENCE_SCRIPT = """
-import json, sys
+import ast, json, sys
 from excavation_env.policies import evaluate_policy
-kwargs = eval(sys.argv[1])
+kwargs = ast.literal_eval(sys.argv[1])
 print(json.dumps({name: evaluate_policy(name, n_episodes=int(sys.argv[2]), seed=int(sys.argv[3]), **kwargs)
                   for name in sys.argv[4:]}))
 """
@@ -565,7 +566,7 @@ def main(argv: list[str] | None = None) -> int:
     table.to_csv(os.path.join(args.out, "table1.csv"), index=False)
 
     env_kwargs = next((r.spec for r in runs if r.spec), {}).get("env_kwargs_repr")
-    env_kwargs = {k: eval(v) for k, v in env_kwargs.items()} if env_kwargs else dict(protocol["env_kwargs"])
+    env_kwargs = {k: ast.literal_eval(v) for k, v in env_kwargs.items()} if env_kwargs else dict(protocol["env_kwargs"])
     # JSON turned tuples into lists: give the env (and the reference cache key) the tuples the runs had.
     env_kwargs = {k: tuple(v) if isinstance(v, list) else v for k, v in env_kwargs.items()}
     references: dict[str, dict[str, float]] = {}

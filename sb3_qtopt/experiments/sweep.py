@@ -37,6 +37,7 @@ complete.json`` naming its attempt, which :mod:`sb3_qtopt.experiments.report` re
 from __future__ import annotations
 
 import argparse
+import ast
 import contextlib
 import copy
 import ctypes
@@ -260,8 +261,8 @@ def zoo_command(spec: dict[str, Any], run_dir: str) -> list[str]:
 def _spec_from_attrs(attrs: dict[str, Any]) -> dict[str, Any]:
     spec = dict(attrs[SPEC_ATTR])
     # JSON storage turned tuples into lists; the env kwargs were stored as repr strings for that reason.
-    spec["env_kwargs"] = {key: eval(value) for key, value in spec["env_kwargs_repr"].items()}
-    spec["hyperparams"] = {key: eval(value) for key, value in spec["hyperparams_repr"].items()}
+    spec["env_kwargs"] = {key: ast.literal_eval(value) for key, value in spec["env_kwargs_repr"].items()}
+    spec["hyperparams"] = {key: ast.literal_eval(value) for key, value in spec["hyperparams_repr"].items()}
     return spec
 
 

@@ -28,6 +28,26 @@ ACTION_SELECTIONS = ("maxmin", "single")
 CEM_DTYPES = {"float32": th.float32, "bfloat16": th.bfloat16}
 
 
+def validate_action_search_arguments(
+    cem_samples: int, cem_elites: int, cem_iterations: int, cem_output: str, action_selection: str, cem_dtype: str
+) -> None:
+    """
+    Raise a ``ValueError`` naming the bad argument (the checks shared by :class:`QtOptPolicy` and ``QtOpt``).
+
+    :param cem_samples: CEM candidates per iteration
+    :param cem_elites: CEM elites
+    :param cem_iterations: CEM iterations
+    :param cem_output: ``"best"`` or ``"mean"``
+    :param action_selection: ``"maxmin"`` or ``"single"``
+    :param cem_dtype: ``"float32"`` or ``"bfloat16"``
+    """
+    validate_cem_arguments(cem_samples, cem_elites, cem_iterations, cem_output, prefix="cem_")
+    if action_selection not in ACTION_SELECTIONS:
+        raise ValueError(f"action_selection must be one of {ACTION_SELECTIONS}, got {action_selection!r}")
+    if cem_dtype not in CEM_DTYPES:
+        raise ValueError(f"cem_dtype must be one of {tuple(CEM_DTYPES)}, got {cem_dtype!r}")
+
+
 def preprocess_critic_obs(critic: ContinuousCritic, obs: PyTorchObs) -> PyTorchObs:
     """
     Apply SB3's ``preprocess_obs`` exactly as ``ContinuousCritic.extract_features`` does
@@ -299,11 +319,7 @@ class QtOptPolicy(BasePolicy):
             squash_output=True,
             normalize_images=normalize_images,
         )
-        validate_cem_arguments(cem_samples, cem_elites, cem_iterations, cem_output, prefix="cem_")
-        if action_selection not in ACTION_SELECTIONS:
-            raise ValueError(f"action_selection must be one of {ACTION_SELECTIONS}, got {action_selection!r}")
-        if cem_dtype not in CEM_DTYPES:
-            raise ValueError(f"cem_dtype must be one of {tuple(CEM_DTYPES)}, got {cem_dtype!r}")
+        validate_action_search_arguments(cem_samples, cem_elites, cem_iterations, cem_output, action_selection, cem_dtype)
         if isinstance(n_critics, bool) or not isinstance(n_critics, int) or n_critics < 1:
             raise ValueError(f"n_critics must be a positive integer, got {n_critics!r}")
 

@@ -13,10 +13,7 @@ from stable_baselines3.common.utils import LinearSchedule, get_parameters_by_nam
 from torch.nn import functional as F
 from torch.profiler import record_function
 
-from sb3_qtopt.cem import validate_cem_arguments
 from sb3_qtopt.qtopt.policies import (
-    ACTION_SELECTIONS,
-    CEM_DTYPES,
     CnnPolicy,
     MlpPolicy,
     MultiInputPolicy,
@@ -25,6 +22,7 @@ from sb3_qtopt.qtopt.policies import (
     critic_q_values,
     preprocess_critic_obs,
     split_head_q_values,
+    validate_action_search_arguments,
 )
 from sb3_qtopt.regularizers import REGULARIZERS, CriticRegularizer
 
@@ -160,11 +158,7 @@ class QtOpt(OffPolicyAlgorithm):
         _init_setup_model: bool = True,
     ) -> None:
         # Validate everything that does not need the env first, so errors come early and name the argument
-        validate_cem_arguments(cem_samples, cem_elites, cem_iterations, cem_output, prefix="cem_")
-        if action_selection not in ACTION_SELECTIONS:
-            raise ValueError(f"action_selection must be one of {ACTION_SELECTIONS}, got {action_selection!r}")
-        if cem_dtype not in CEM_DTYPES:
-            raise ValueError(f"cem_dtype must be one of {tuple(CEM_DTYPES)}, got {cem_dtype!r}")
+        validate_action_search_arguments(cem_samples, cem_elites, cem_iterations, cem_output, action_selection, cem_dtype)
         if target_policy not in TARGET_POLICIES:
             raise ValueError(f"target_policy must be one of {TARGET_POLICIES}, got {target_policy!r}")
         _check_positive_int("target_update_interval", target_update_interval)
