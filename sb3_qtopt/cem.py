@@ -60,6 +60,7 @@ def cem_maximize(
     init_mean: th.Tensor | None = None,
     init_std: th.Tensor | None = None,
     generator: th.Generator | None = None,
+    common_noise: bool = False,
 ) -> CEMResult:
     """
     Maximize ``score_fn`` over the box ``[low, high]`` independently for ``n_states`` states.
@@ -83,6 +84,9 @@ def cem_maximize(
     :param init_mean: Initial mean, broadcastable to ``(n_states, action_dim)``; default: box centre
     :param init_std: Initial standard deviation, same convention; default: half the box width
     :param generator: Optional ``torch.Generator`` for the Gaussian samples (default: torch's global RNG)
+    :param common_noise: Draw one set of standard normal samples per iteration and use it for every
+        state (common random numbers), so the result for a state does not depend on the other states of
+        the batch nor on its position in it
     :return: the maximizers and their scores
     """
     validate_cem_arguments(n_samples, n_elites, n_iterations, output)
@@ -99,7 +103,8 @@ def cem_maximize(
     best_scores = None
     rows = th.arange(n_states, device=low.device)
     for _ in range(n_iterations):
-        noise = th.randn((n_states, n_samples, action_dim), generator=generator, device=low.device, dtype=low.dtype)
+        noise_shape = (1 if common_noise else n_states, n_samples, action_dim)
+        noise = th.randn(noise_shape, generator=generator, device=low.device, dtype=low.dtype)
         candidates = th.clamp(mean.unsqueeze(1) + std.unsqueeze(1) * noise, low, high)
         scores = score_fn(candidates)
         if scores.shape != (n_states, n_samples):

@@ -136,11 +136,15 @@ def test_n_envs_and_epsilon_greedy_per_env():
     model.exploration_rate = 1.0
     rand = np.stack([model.predict(obs)[0] for _ in range(20)])
     model.exploration_rate = 0.0
+    # epsilon 0: the CEM maximizer with samples from the global RNG (the same as the policy's own search)
     th.manual_seed(1)
     greedy1, _ = model.predict(obs)
     th.manual_seed(1)
-    greedy2, _ = model.predict(obs, deterministic=True)
+    greedy2, _ = model.policy.predict(obs)
     np.testing.assert_array_equal(greedy1, greedy2)
+    # deterministic: fixed CEM samples, the same action whatever the global RNG state
+    th.manual_seed(2)
+    np.testing.assert_array_equal(model.predict(obs, deterministic=True)[0], det)
     # uniform random actions: spread over the whole range and independent across envs
     assert rand.std() > 0.8 and not np.allclose(rand[:, 0], rand[:, 1])
 
@@ -415,3 +419,32 @@ def test_cuda(policy):
     model.learn(100)
     assert next(model.critic.parameters()).is_cuda
     assert model._n_updates == 100 - SMALL["learning_starts"]
+
+
+def test_deterministic_predict_is_a_function_of_the_observation(tmp_path):
+    """SB3's contract (issue #11): same observation, same action, whatever the RNG state, batch or reload."""
+    model = QtOpt("MlpPolicy", "Pendulum-v1", seed=0, **SMALL)
+    model.learn(120)
+    env = gym.make("Pendulum-v1")
+    observations = np.stack([env.reset(seed=s)[0] for s in range(6)])
+    first = [model.predict(obs, deterministic=True)[0] for obs in observations]
+    for seed in (1, 2):
+        th.manual_seed(seed)
+        np.random.seed(seed)  # noqa: NPY002
+        again = [model.predict(obs, deterministic=True)[0] for obs in observations]
+        np.testing.assert_array_equal(np.stack(again), np.stack(first))
+    # In a batch, in another order: each observation keeps its action (the CEM samples are shared by all states)
+    batch, _ = model.predict(observations[::-1], deterministic=True)
+    np.testing.assert_allclose(batch[::-1], np.stack(first), atol=1e-5)
+    # Deterministic search draws nothing from the global RNG (evaluations do not shift training's stream)
+    state = th.get_rng_state()
+    model.predict(observations, deterministic=True)
+    assert th.equal(th.get_rng_state(), state)
+    model.save(tmp_path / "model")
+    th.manual_seed(99)
+    loaded = QtOpt.load(tmp_path / "model")
+    np.testing.assert_array_equal(np.stack([loaded.predict(o, deterministic=True)[0] for o in observations]), np.stack(first))
+    # Exploration's greedy action (epsilon 0) and the TD-target CEM stay random
+    model.exploration_rate = 0.0
+    stochastic = np.stack([model.predict(observations)[0] for _ in range(5)])
+    assert not np.allclose(stochastic, stochastic[0])

@@ -31,6 +31,7 @@ from stable_baselines3.common.vec_env import (
     unwrap_vec_normalize,
 )
 
+from sb3_qtopt.checks import check_int
 from sb3_qtopt.experiments.values import critic_values
 
 #: Columns of the summary CSV (one row per evaluation point).
@@ -65,12 +66,6 @@ EPISODE_COLUMNS = (
     "length",
     "q_estimate",
 )
-
-
-def _check_int(name: str, value: Any, minimum: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
-        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
-    return int(value)
 
 
 class TaskEvalCallback(BaseCallback):
@@ -111,7 +106,17 @@ class TaskEvalCallback(BaseCallback):
     :param env_id: build the evaluation env from this id instead of the training env's spec.
     :param env_kwargs: kwargs for the evaluation env; ``None``: those of the training env's spec.
     :param eval_at_start: also evaluate before the first training step (``num_timesteps == 0``).
+    :param final_n_eval_episodes: at the end of training, also run this many deterministic episodes from
+        ``reset(seed=final_eval_seed + i)``, landscapes that no intermediate evaluation uses (issue #10);
+        their summary goes to ``final_csv_name``, the episodes to the episodes CSV as kind ``"final"``.
+        0 (default) skips it.
+    :param final_eval_seed: first seed of the final evaluation's episodes.
+    :param final_csv_name: file name of the final evaluation's summary CSV.
     :param verbose: 1 prints one line per evaluation.
+
+    The callback's schedule and the CSV rows written so far are part of the checkpoints of
+    :class:`~sb3_qtopt.experiments.checkpoint.TrialCheckpointCallback` (``get_checkpoint_state`` /
+    ``set_checkpoint_state``), so a resumed run writes every evaluation row exactly once.
     """
 
     def __init__(
@@ -129,17 +134,26 @@ class TaskEvalCallback(BaseCallback):
         env_id: str | None = None,
         env_kwargs: dict[str, Any] | None = None,
         eval_at_start: bool = False,
+        final_n_eval_episodes: int = 0,
+        final_eval_seed: int = 3_000_000,
+        final_csv_name: str = "task_eval_final.csv",
         verbose: int = 1,
     ) -> None:
         super().__init__(verbose=verbose)
-        self.eval_freq = _check_int("eval_freq", eval_freq, 1)
-        self.n_eval_episodes = _check_int("n_eval_episodes", n_eval_episodes, 1)
-        self.n_q_states = _check_int("n_q_states", n_q_states, 0)
-        self.eval_seed = _check_int("eval_seed", eval_seed, 0)
-        self.q_seed = _check_int("q_seed", q_seed, 0)
+        self.eval_freq = check_int("eval_freq", eval_freq, 1)
+        self.n_eval_episodes = check_int("n_eval_episodes", n_eval_episodes, 1)
+        self.n_q_states = check_int("n_q_states", n_q_states, 0)
+        self.eval_seed = check_int("eval_seed", eval_seed, 0)
+        self.q_seed = check_int("q_seed", q_seed, 0)
+        self.final_n_eval_episodes = check_int("final_n_eval_episodes", final_n_eval_episodes, 0)
+        self.final_eval_seed = check_int("final_eval_seed", final_eval_seed, 0)
         if env_kwargs is not None and not isinstance(env_kwargs, dict):
             raise ValueError(f"env_kwargs must be a dict or None, got {env_kwargs!r}")
-        for name, value in (("csv_name", csv_name), ("episodes_csv_name", episodes_csv_name)):
+        for name, value in (
+            ("csv_name", csv_name),
+            ("episodes_csv_name", episodes_csv_name),
+            ("final_csv_name", final_csv_name),
+        ):
             if not isinstance(value, str) or not value or os.sep in value:
                 raise ValueError(f"{name} must be a plain file name, got {value!r}")
         self.q_rollouts = bool(q_rollouts)
@@ -147,6 +161,7 @@ class TaskEvalCallback(BaseCallback):
         self.log_path = log_path
         self.csv_name = csv_name
         self.episodes_csv_name = episodes_csv_name
+        self.final_csv_name = final_csv_name
         self.env_id = env_id
         self.env_kwargs = env_kwargs
         self.eval_at_start = bool(eval_at_start)
@@ -157,8 +172,10 @@ class TaskEvalCallback(BaseCallback):
         self._last_eval_timestep: int | None = None
         self._start_time = 0.0
         self._eval_time_total = 0.0
+        self._final_done = False
         self.csv_path = ""
         self.episodes_csv_path = ""
+        self.final_csv_path = ""
         #: Summary dicts of all evaluations of this run (also in the CSV).
         self.evaluations: list[dict[str, float]] = []
 
@@ -208,6 +225,7 @@ class TaskEvalCallback(BaseCallback):
         os.makedirs(log_path, exist_ok=True)
         self.csv_path = os.path.join(log_path, self.csv_name)
         self.episodes_csv_path = os.path.join(log_path, self.episodes_csv_name)
+        self.final_csv_path = os.path.join(log_path, self.final_csv_name)
         self._start_time = time.time()
         self._eval_time_total = 0.0
         # Continue-training safe: the next evaluation is the next multiple of eval_freq. BaseCallback only
@@ -257,13 +275,17 @@ class TaskEvalCallback(BaseCallback):
         return total, discounted, info, length
 
     # ------------------------------------------------------------- evaluation
-    def _evaluate(self) -> dict[str, float]:
+    def _evaluate(self, final: bool = False) -> dict[str, float]:
+        """One evaluation: the periodic one, or (``final``) the final one on its own landscapes."""
         assert self.eval_env is not None
         start = time.time()
         episode_rows: list[dict[str, Any]] = []
         returns, progress, success, lengths = [], [], [], []
-        for i in range(self.n_eval_episodes):
-            total, discounted, info, length = self._rollout(self.eval_seed + i)
+        n_episodes, first_seed = (
+            (self.final_n_eval_episodes, self.final_eval_seed) if final else (self.n_eval_episodes, self.eval_seed)
+        )
+        for i in range(n_episodes):
+            total, discounted, info, length = self._rollout(first_seed + i)
             returns.append(total)
             progress.append(float(info.get("task_progress", np.nan)))
             success.append(float(info.get("is_success", np.nan)))
@@ -271,9 +293,9 @@ class TaskEvalCallback(BaseCallback):
             episode_rows.append(
                 {
                     "timesteps": self.num_timesteps,
-                    "kind": "eval",
+                    "kind": "final" if final else "eval",
                     "episode": i,
-                    "seed": self.eval_seed + i,
+                    "seed": first_seed + i,
                     "return": total,
                     "discounted_return": discounted,
                     "task_progress": progress[-1],
@@ -286,7 +308,7 @@ class TaskEvalCallback(BaseCallback):
 
         q = {"q_estimate": np.nan, "q_min": np.nan, "q1": np.nan}
         q_return, q_discounted = np.nan, np.nan
-        if self._q_observations is not None:
+        if self._q_observations is not None and not final:
             values = critic_values(self.model, self._normalize(self._q_observations))
             q = {key: float(np.mean(values[key])) for key in q}
             if self.q_rollouts:
@@ -328,8 +350,17 @@ class TaskEvalCallback(BaseCallback):
             "q_states_return": q_return,
             "q_states_discounted_return": q_discounted,
         }
-        self._append(self.csv_path, SUMMARY_COLUMNS, [summary])
+        self._append(self.final_csv_path if final else self.csv_path, SUMMARY_COLUMNS, [summary])
         self._append(self.episodes_csv_path, EPISODE_COLUMNS, episode_rows)
+        if final:
+            self._final_done = True
+            if self.verbose >= 1:
+                print(
+                    f"Final evaluation ({n_episodes} episodes, seeds {first_seed}+) at num_timesteps={self.num_timesteps}: "
+                    f"return={summary['mean_return']:.2f} +/- {summary['std_return']:.2f}, "
+                    f"task_progress={summary['mean_task_progress']:.3f}, success={summary['success_rate']:.2f}"
+                )
+            return summary
         self.evaluations.append(summary)
         self._last_eval_timestep = self.num_timesteps
 
@@ -361,5 +392,49 @@ class TaskEvalCallback(BaseCallback):
         return True
 
     def _on_training_end(self) -> None:
-        if self.eval_env is not None and self._last_eval_timestep != self.num_timesteps:
+        if self.eval_env is None:
+            return
+        if self._last_eval_timestep != self.num_timesteps:
             self._evaluate()
+        if self.final_n_eval_episodes > 0 and not self._final_done:
+            self._evaluate(final=True)
+
+    # ------------------------------------------------------------- checkpoints
+    def _csv_paths(self) -> dict[str, str]:
+        return {"summary": self.csv_path, "episodes": self.episodes_csv_path, "final": self.final_csv_path}
+
+    def get_checkpoint_state(self) -> dict[str, Any]:
+        """The evaluation schedule and the content of the CSV files written so far."""
+        files = {}
+        for key, path in self._csv_paths().items():
+            if path and os.path.exists(path):
+                with open(path, "rb") as file:
+                    files[key] = file.read()
+        return {
+            "next_eval": self._next_eval,
+            "last_eval_timestep": self._last_eval_timestep,
+            "eval_time_total": self._eval_time_total,
+            "elapsed": time.time() - self._start_time,
+            "evaluations": list(self.evaluations),
+            "final_done": self._final_done,
+            "files": files,
+        }
+
+    def set_checkpoint_state(self, state: dict[str, Any]) -> None:
+        """Continue from :meth:`get_checkpoint_state`: this run's CSV files get the rows written until then."""
+        self._next_eval = int(state["next_eval"])
+        self._last_eval_timestep = state["last_eval_timestep"]
+        self._eval_time_total = float(state["eval_time_total"])
+        self._start_time = time.time() - float(state["elapsed"])
+        self.evaluations = list(state["evaluations"])
+        self._final_done = bool(state["final_done"])
+        for key, path in self._csv_paths().items():
+            content = state["files"].get(key)
+            if content is None:
+                if os.path.exists(path):
+                    os.remove(path)  # written after the checkpoint
+                continue
+            with open(path, "wb") as file:
+                file.write(content)
+                file.flush()
+                os.fsync(file.fileno())

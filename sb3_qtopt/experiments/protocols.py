@@ -4,7 +4,10 @@ A **method** is an RL Zoo algorithm plus hyperparameter overrides on top of this
 ``hyperparams/<algo>.yml`` entry for the environment (dict-valued overrides such as
 ``critic_regularizer_kwargs`` are merged into the YAML's dict, so e.g. CAT's ``epsilon`` stays the
 YAML's). A **protocol** says how long and how often: steps, seeds, evaluation schedule, env kwargs and
-hyperparameters applied to every method (the same for all, so the comparison stays fair).
+hyperparameters applied to every method (the same for all, so the comparison stays fair;
+``algo_hyperparams`` holds those that exist for one algorithm only, such as Qt-Opt's epsilon
+schedule), and how often a run checkpoints (``checkpoint_freq``, see
+:mod:`sb3_qtopt.experiments.checkpoint`).
 
 Every Qt-Opt variant uses the CEM's best sample (``cem_output="best"``, paper Section IV-C) except the
 one Fig. 9 compares against (``"mean"``). "Qt-Opt" is the original: single critic for selection
@@ -176,6 +179,36 @@ PROTOCOLS: dict[str, dict[str, Any]] = {
         "hyperparams": {"batch_size": 64, "learning_starts": 500, "buffer_size": 3500},
         "num_threads": 1,
     },
+    # The long CPU protocol (issue #10): the CPU protocol at a budget where methods start to succeed.
+    # Length chosen by compute before any run: the six methods of Table 1 and Fig. 8 x 3 seeds = 18 runs
+    # on 2 workers in about 8 hours, at the steps/s measured at this configuration (36x44, batch 64, one
+    # torch thread, loaded machine): Qt-Opt + maxmin + CAT 8.7, Qt-Opt 19.8, TD3 16.7, SAC 10.2 (and
+    # about 17 / 9.5 for maxmin / CAT alone): 3 x sum(1 / speed) = 1.46 s per step for all 18 runs,
+    # 0.73 s on 2 workers, so 8 h = 39k steps; rounded down to a multiple of the evaluation period.
+    # Exploration, decided before the runs on one principle for every method: no method gets an
+    # exploration schedule that grows with the run. TD3 (Gaussian noise 0.1) and SAC (entropy) explore
+    # the same way at every length; Qt-Opt's epsilon decays over the same 1,400 steps as in the 3.5k
+    # protocol (0.4 x 3,500), then stays at 0.05. All methods act uniformly at random for the first
+    # 500 steps (learning_starts). Every run ends with a final evaluation of 100 deterministic episodes
+    # on landscapes that no training or intermediate evaluation episode uses (seeds 3,000,000 + i).
+    "cpu_long": {
+        "description": (
+            "Long CPU protocol: 37.5k steps, 3 seeds, image 36x44, batch 64, learning_starts 500, "
+            "10 deterministic episodes every 2,500 steps, final evaluation of 100 episodes on unseen landscapes."
+        ),
+        "env_id": ENV_ID,
+        "n_timesteps": 37_500,
+        "seeds": [0, 1, 2],
+        "eval_freq": 2500,
+        "n_eval_episodes": 10,
+        "n_q_states": 20,
+        "final_n_eval_episodes": 100,
+        "env_kwargs": {"image_size": (36, 44)},
+        "hyperparams": {"batch_size": 64, "learning_starts": 500, "buffer_size": 37_500},
+        "algo_hyperparams": {"qtopt": {"exploration_fraction": 1400 / 37_500}},
+        "num_threads": 1,
+        "checkpoint_freq": 2500,
+    },
     # A few hundred steps end to end through the Zoo: for checking an installation, not for results.
     "smoke": {
         "description": "Smoke test: 300 steps, 1 seed, image 36x44, batch 16.",
@@ -188,6 +221,7 @@ PROTOCOLS: dict[str, dict[str, Any]] = {
         "env_kwargs": {"image_size": (36, 44)},
         "hyperparams": {"batch_size": 16, "learning_starts": 100, "buffer_size": 300},
         "num_threads": 1,
+        "checkpoint_freq": 150,
     },
 }
 

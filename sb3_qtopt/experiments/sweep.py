@@ -46,6 +46,7 @@ import importlib.util
 import json
 import os
 import shlex
+import shutil
 import signal
 import socket
 import subprocess
@@ -53,6 +54,7 @@ import sys
 import time
 import warnings
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import optuna
@@ -65,9 +67,12 @@ from optuna.trial import FrozenTrial, TrialState
 
 from sb3_qtopt.experiments.protocols import CALLBACK, METHODS, expand_methods, get_protocol
 
+CHECKPOINT_CALLBACK = "sb3_qtopt.experiments.checkpoint.TrialCheckpointCallback"
+
 KEY_ATTR = "key"
 SPEC_ATTR = "spec"
 DEFAULT_COMMAND = "zoo"
+MAX_RETRY = 20
 _ACTIVE = (TrialState.WAITING, TrialState.RUNNING, TrialState.COMPLETE)
 
 
@@ -130,7 +135,9 @@ def make_storage(storage: str | None, sweep_dir: str, heartbeat_interval: int, g
     """The sweep's storage: embedded journal file by default, else an SQLAlchemy URL (RDBStorage)."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
-        retry = RetryHeartbeatStaleTrialCallback(max_retry=3)
+        # Every interruption of a trial (a killed worker, the end of a session) costs one retry; a retry
+        # resumes from the trial's checkpoint, so a long sweep can afford many
+        retry = RetryHeartbeatStaleTrialCallback(max_retry=MAX_RETRY)
     if storage is None or storage.startswith("journal:"):
         path = os.path.join(sweep_dir, "sweep.journal") if storage is None else storage[len("journal:") :]
         os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
@@ -201,18 +208,18 @@ def trial_spec(method: str, seed: int, protocol: dict[str, Any], read_yaml: bool
     # overriding the CAT adversary keeps the YAML's epsilon.
     overrides = _merge({}, entry["hyperparams"])
     overrides = _merge(overrides, protocol["hyperparams"])
+    overrides = _merge(overrides, protocol.get("algo_hyperparams", {}).get(entry["algo"], {}))
     for key, value in overrides.items():
         if isinstance(value, dict) and isinstance(yaml_entry.get(key), dict):
             overrides[key] = {**yaml_entry[key], **value}
-    overrides["callback"] = [
-        {
-            CALLBACK: {
-                "eval_freq": protocol["eval_freq"],
-                "n_eval_episodes": protocol["n_eval_episodes"],
-                "n_q_states": protocol["n_q_states"],
-            }
-        }
-    ]
+    eval_kwargs = {
+        "eval_freq": protocol["eval_freq"],
+        "n_eval_episodes": protocol["n_eval_episodes"],
+        "n_q_states": protocol["n_q_states"],
+    }
+    if protocol.get("final_n_eval_episodes", 0):
+        eval_kwargs["final_n_eval_episodes"] = protocol["final_n_eval_episodes"]
+    overrides["callback"] = [{CALLBACK: eval_kwargs}]
     return {
         "method": method,
         "seed": int(seed),
@@ -222,6 +229,7 @@ def trial_spec(method: str, seed: int, protocol: dict[str, Any], read_yaml: bool
         "env_kwargs": dict(protocol["env_kwargs"]),
         "hyperparams": overrides,
         "num_threads": int(protocol.get("num_threads", -1)),
+        "checkpoint_freq": int(protocol.get("checkpoint_freq", 0)),
     }
 
 
@@ -230,8 +238,19 @@ def _jsonable(value: Any) -> Any:
     return json.loads(json.dumps(value, default=repr))
 
 
-def zoo_command(spec: dict[str, Any], run_dir: str) -> list[str]:
-    """The RL Zoo training command of one trial."""
+def checkpoint_dir_of(checkpoint_root: str, spec: dict[str, Any]) -> str:
+    """The checkpoint folder of a trial's key: every attempt at (method, seed) resumes from it."""
+    return os.path.join(checkpoint_root, spec["method"], f"seed{spec['seed']}")
+
+
+def zoo_command(spec: dict[str, Any], run_dir: str, checkpoint_dir: str | None = None) -> list[str]:
+    """The RL Zoo training command of one trial; with ``checkpoint_dir``, the run checkpoints there and resumes from it."""
+    spec = dict(spec, hyperparams=dict(spec["hyperparams"]))
+    if checkpoint_dir is not None and spec.get("checkpoint_freq", 0) > 0:
+        spec["hyperparams"]["callback"] = [
+            *spec["hyperparams"].get("callback", []),
+            {CHECKPOINT_CALLBACK: {"checkpoint_dir": checkpoint_dir, "save_freq": spec["checkpoint_freq"]}},
+        ]
     command = [
         sys.executable,
         "-m",
@@ -263,6 +282,7 @@ def _spec_from_attrs(attrs: dict[str, Any]) -> dict[str, Any]:
     # JSON storage turned tuples into lists; the env kwargs were stored as repr strings for that reason.
     spec["env_kwargs"] = {key: ast.literal_eval(value) for key, value in spec["env_kwargs_repr"].items()}
     spec["hyperparams"] = {key: ast.literal_eval(value) for key, value in spec["hyperparams_repr"].items()}
+    spec.setdefault("checkpoint_freq", 0)  # trials enqueued before checkpoints existed
     return spec
 
 
@@ -291,23 +311,34 @@ def enqueue(
     return added
 
 
-def snapshot_code(sweep_dir: str) -> str:
-    """Copy ``sb3_qtopt`` (with its RL Zoo YAML files) and ``excavation_env`` to ``<sweep_dir>/code``, once.
+SNAPSHOT_PACKAGES = ("sb3_qtopt", "excavation_env")
 
-    Trials then run on that copy (it is put first on ``PYTHONPATH``), so edits to the working tree made
-    while a long sweep runs cannot change its later trials. ``code/SHA256SUMS`` fingerprints the copy.
-    """
+
+def _fingerprint(root: str) -> str:
+    """``SHA256SUMS`` text of every file under ``root`` except the fingerprint files themselves."""
     import hashlib
-    import shutil
 
+    sums = []
+    for folder, _, files in sorted(os.walk(root)):
+        for name in sorted(files):
+            path = os.path.join(folder, name)
+            relative = os.path.relpath(path, root)
+            if relative in ("SHA256SUMS", "SOURCE"):
+                continue
+            with open(path, "rb") as file:
+                sums.append(f"{hashlib.sha256(file.read()).hexdigest()}  {relative}")
+    return "\n".join(sums) + "\n"
+
+
+def _git(repo: str, *args: str) -> str:
+    return subprocess.run(["git", "-C", repo, *args], check=True, capture_output=True, text=True).stdout.strip()
+
+
+def _copy_from_working_tree(tmp: str) -> None:
     import excavation_env
     import sb3_qtopt
     from sb3_qtopt.zoo import hyperparams_dir
 
-    target = os.path.join(sweep_dir, "code")
-    if os.path.isdir(target):
-        return target
-    tmp = f"{target}.tmp{os.getpid()}"
     ignore = shutil.ignore_patterns("__pycache__", "*.pyc")
     for package in (sb3_qtopt, excavation_env):
         source = os.path.dirname(os.path.abspath(str(package.__file__)))
@@ -315,14 +346,69 @@ def snapshot_code(sweep_dir: str) -> str:
     yaml_target = os.path.join(tmp, "sb3_qtopt", "hyperparams")
     if not os.path.isdir(yaml_target):
         shutil.copytree(hyperparams_dir(), yaml_target, ignore=ignore)
-    sums = []
-    for root, _, files in sorted(os.walk(tmp)):
-        for name in sorted(files):
-            path = os.path.join(root, name)
-            with open(path, "rb") as file:
-                sums.append(f"{hashlib.sha256(file.read()).hexdigest()}  {os.path.relpath(path, tmp)}")
-    with open(os.path.join(tmp, "SHA256SUMS"), "w") as file:
-        file.write("\n".join(sums) + "\n")
+
+
+def _copy_from_commit(repo: str, commit: str, tmp: str) -> None:
+    """The snapshot's files as committed in ``commit`` (the YAML files inside the package, as installed)."""
+    archive = subprocess.run(
+        ["git", "-C", repo, "archive", "--format=tar", commit, *SNAPSHOT_PACKAGES, "hyperparams"],
+        check=True,
+        capture_output=True,
+    ).stdout
+    os.makedirs(tmp)
+    subprocess.run(["tar", "-x", "-C", tmp], input=archive, check=True)
+    os.replace(os.path.join(tmp, "hyperparams"), os.path.join(tmp, "sb3_qtopt", "hyperparams"))
+
+
+def snapshot_code(sweep_dir: str) -> str:
+    """Copy ``sb3_qtopt`` (with its RL Zoo YAML files) and ``excavation_env`` to ``<sweep_dir>/code``, once.
+
+    Trials then run on that copy (it is put first on ``PYTHONPATH``), so edits to the working tree made
+    while a long sweep runs cannot change its later trials. ``code/SHA256SUMS`` fingerprints the copy and
+    ``code/SOURCE`` names the git commit it was made from (when those files were committed there, else
+    ``uncommitted``). Only these two files belong in git: on a fresh clone, where the copy itself is
+    missing, it is rebuilt from that commit and checked against the fingerprint, so a sweep resumed in
+    another checkout runs exactly the code it started with.
+    """
+    target = os.path.join(sweep_dir, "code")
+    if all(os.path.isdir(os.path.join(target, package)) for package in SNAPSHOT_PACKAGES):
+        return target
+    tmp = f"{target}.tmp{os.getpid()}"
+    shutil.rmtree(tmp, ignore_errors=True)
+    sums_path, source_path = os.path.join(target, "SHA256SUMS"), os.path.join(target, "SOURCE")
+    if os.path.exists(sums_path):
+        # A fresh checkout of a sweep started elsewhere: rebuild the copy from its commit
+        commit = Path(source_path).read_text().strip() if os.path.exists(source_path) else ""
+        if not commit or commit == "uncommitted":
+            raise RuntimeError(
+                f"{target} holds only the fingerprint of a code snapshot made from uncommitted files; "
+                "it cannot be rebuilt: restore the copy, or start a new sweep directory"
+            )
+        _copy_from_commit(_git(sweep_dir, "rev-parse", "--show-toplevel"), commit, tmp)
+        expected = Path(sums_path).read_text()
+        if _fingerprint(tmp) != expected:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise RuntimeError(f"The files of commit {commit} do not match {sums_path}: the snapshot cannot be rebuilt")
+        for name in ("SHA256SUMS", "SOURCE"):
+            shutil.copyfile(os.path.join(target, name), os.path.join(tmp, name))
+    else:
+        _copy_from_working_tree(tmp)
+        source = "uncommitted"
+        with contextlib.suppress(OSError, subprocess.CalledProcessError):
+            repo = _git(
+                os.path.dirname(os.path.abspath(str(sys.modules["sb3_qtopt"].__file__))), "rev-parse", "--show-toplevel"
+            )
+            commit = _git(repo, "rev-parse", "HEAD")
+            tmp_commit = f"{tmp}.commit"
+            _copy_from_commit(repo, commit, tmp_commit)
+            if _fingerprint(tmp_commit) == _fingerprint(tmp):
+                source = commit
+            shutil.rmtree(tmp_commit, ignore_errors=True)
+        with open(os.path.join(tmp, "SHA256SUMS"), "w") as file:
+            file.write(_fingerprint(tmp))
+        with open(os.path.join(tmp, "SOURCE"), "w") as file:
+            file.write(source + "\n")
+    shutil.rmtree(target, ignore_errors=True)
     os.replace(tmp, target)
     return target
 
@@ -371,17 +457,31 @@ def final_return(run_dir: str) -> float | None:
     return float(lines[-1].split(",")[header.index("mean_return")])
 
 
-def run_trial(study: optuna.Study, trial: FrozenTrial, sweep_dir: str, command_template: str) -> TrialState:
-    """Run one claimed trial to completion in a subprocess, under a heartbeat; report its outcome."""
+def run_trial(
+    study: optuna.Study, trial: FrozenTrial, sweep_dir: str, command_template: str, checkpoint_root: str | None = None
+) -> TrialState:
+    """Run one claimed trial to completion in a subprocess, under a heartbeat; report its outcome.
+
+    With ``checkpoint_root`` (and a protocol with ``checkpoint_freq``), the run checkpoints to
+    ``<checkpoint_root>/<method>/seed<seed>`` and an earlier attempt's checkpoint there is resumed; the
+    folder is deleted once the trial is complete.
+    """
     storage = study._storage
     spec = _spec_from_attrs(trial.user_attrs)
     trial_dir = os.path.join(sweep_dir, "runs", spec["method"], f"seed{spec['seed']}")
     run_dir = os.path.join(trial_dir, f"trial{trial.number}")
     os.makedirs(run_dir, exist_ok=True)
+    checkpoint_dir = checkpoint_dir_of(checkpoint_root, spec) if checkpoint_root and spec["checkpoint_freq"] > 0 else None
     if command_template == DEFAULT_COMMAND:
-        command = zoo_command(spec, run_dir)
+        command = zoo_command(spec, run_dir, checkpoint_dir)
     else:
-        fields = {**spec, "python": sys.executable, "run_dir": run_dir, "trial_number": trial.number}
+        fields = {
+            **spec,
+            "python": sys.executable,
+            "run_dir": run_dir,
+            "trial_number": trial.number,
+            "checkpoint_dir": checkpoint_dir or "",
+        }
         command = [part.format(**fields) for part in shlex.split(command_template)]
     for key, attr in (("worker_host", socket.gethostname()), ("worker_pid", os.getpid()), ("run_dir", run_dir)):
         storage.set_trial_user_attr(trial._trial_id, key, attr)
@@ -429,11 +529,19 @@ def run_trial(study: optuna.Study, trial: FrozenTrial, sweep_dir: str, command_t
     with open(tmp, "w") as file:
         json.dump(marker, file, indent=2)
     os.replace(tmp, os.path.join(trial_dir, "complete.json"))
+    if checkpoint_dir is not None:
+        shutil.rmtree(checkpoint_dir, ignore_errors=True)  # the trial is complete: its checkpoints are not needed
     print(f"[sweep] trial {trial.number} COMPLETE: final return {value:.3f} in {wall_time:.0f} s", flush=True)
     return TrialState.COMPLETE
 
 
-def work(study: optuna.Study, sweep_dir: str, command_template: str = DEFAULT_COMMAND, poll_interval: float = 5.0) -> int:
+def work(
+    study: optuna.Study,
+    sweep_dir: str,
+    command_template: str = DEFAULT_COMMAND,
+    poll_interval: float = 5.0,
+    checkpoint_root: str | None = None,
+) -> int:
     """Worker loop: claim and run trials until none is waiting or running. Returns the number run."""
     n_run = 0
     while True:
@@ -451,7 +559,7 @@ def work(study: optuna.Study, sweep_dir: str, command_template: str = DEFAULT_CO
             study._storage.set_trial_user_attr(trial._trial_id, "dropped_as_duplicate_of", duplicate.number)
             study.tell(trial.number, state=TrialState.FAIL)
             continue
-        run_trial(study, trial, sweep_dir, command_template)
+        run_trial(study, trial, sweep_dir, command_template, checkpoint_root)
         n_run += 1
 
 
@@ -490,6 +598,12 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="run the trials on a copy of the code made now (<sweep-dir>/code), immune to later edits",
     )
+    parser.add_argument(
+        "--checkpoint-dir",
+        default=None,
+        help="folder of the trials' checkpoints (large: replay buffers; keep it out of git); "
+        "default: <sweep-dir>/checkpoints (ignored by git). 'none' disables checkpoints",
+    )
     parser.add_argument("--heartbeat-interval", type=int, default=30)
     parser.add_argument("--grace-period", type=int, default=120)
     parser.add_argument("--poll-interval", type=float, default=10.0)
@@ -497,7 +611,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--command-template",
         default=DEFAULT_COMMAND,
         help="'zoo' (python -m rl_zoo3.train ...) or a command with {python} {run_dir} {method} {seed} {algo} "
-        "{env_id} {n_timesteps} {trial_number} fields, e.g. to wrap the run for a cluster",
+        "{env_id} {n_timesteps} {trial_number} {checkpoint_dir} fields, e.g. to wrap the run for a cluster",
     )
     return parser
 
@@ -519,8 +633,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.status:
         print(status(study))
         return 0
+    checkpoint_root = None
+    if (args.checkpoint_dir or "").lower() != "none":
+        checkpoint_root = os.path.abspath(args.checkpoint_dir or os.path.join(sweep_dir, "checkpoints"))
     if args.worker:
-        work(study, sweep_dir, args.command_template, args.poll_interval)
+        work(study, sweep_dir, args.command_template, args.poll_interval, checkpoint_root)
         return 0
     if args.snapshot_code:
         print(f"[sweep] trials run on the code snapshot {snapshot_code(sweep_dir)}", flush=True)
@@ -536,7 +653,7 @@ def main(argv: list[str] | None = None) -> int:
     worker_argv = [sys.executable, "-m", "sb3_qtopt.experiments.sweep", "--worker", "--protocol", args.protocol]
     worker_argv += ["--sweep-dir", sweep_dir, "--study-name", study_name, "--command-template", args.command_template]
     worker_argv += ["--heartbeat-interval", str(args.heartbeat_interval), "--grace-period", str(args.grace_period)]
-    worker_argv += ["--poll-interval", str(args.poll_interval)]
+    worker_argv += ["--poll-interval", str(args.poll_interval), "--checkpoint-dir", checkpoint_root or "none"]
     if args.storage is not None:
         worker_argv += ["--storage", args.storage]
     workers = [subprocess.Popen(worker_argv, preexec_fn=_set_parent_death_signal) for _ in range(args.n_workers)]

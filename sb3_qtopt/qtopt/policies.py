@@ -283,6 +283,9 @@ class QtOptPolicy(BasePolicy):
         when scores are close; the returned score of the chosen action is recomputed in float32)
     """
 
+    #: Seed of the CEM samples of ``predict(..., deterministic=True)`` (see :meth:`cem_select`)
+    DETERMINISTIC_CEM_SEED: int = 0
+
     critic: ContinuousCritic
     critic_target: ContinuousCritic
     _action_low: th.Tensor
@@ -423,6 +426,7 @@ class QtOptPolicy(BasePolicy):
         features: th.Tensor,
         action_selection: str | None = None,
         generator: th.Generator | None = None,
+        deterministic: bool = False,
     ) -> tuple[th.Tensor, th.Tensor]:
         """
         CEM search for the action maximizing ``min_{i in selection} Q_i(s, a)`` given precomputed features.
@@ -431,8 +435,16 @@ class QtOptPolicy(BasePolicy):
         :param features: Features of the states, shape ``(batch, features_dim)``, computed once
         :param action_selection: Override of ``self.action_selection``
         :param generator: Optional ``torch.Generator`` for CEM sampling
+        :param deterministic: Search with the fixed samples of :meth:`deterministic_generator` shared by
+            all states (common random numbers): the same state always gets the same action, whatever the
+            global RNG state, the other states of the batch or the call history (SB3's
+            ``predict(deterministic=True)`` contract, issue #11); ``generator`` must then be ``None``
         :return: actions in [-1, 1] of shape ``(batch, action_dim)`` and their scores of shape ``(batch,)``
         """
+        if deterministic:
+            if generator is not None:
+                raise ValueError("cem_select: pass either generator or deterministic=True, not both")
+            generator = self.deterministic_generator(features.device)
         indices = self.selection_critic_indices(action_selection)
         head = SplitQHead(critic, features, indices, dtype=CEM_DTYPES[self.cem_dtype])
 
@@ -450,6 +462,7 @@ class QtOptPolicy(BasePolicy):
             n_iterations=self.cem_iterations,
             output=self.cem_output,
             generator=generator,
+            common_noise=deterministic,
         )
         if self.cem_dtype == "float32":
             return result
@@ -458,14 +471,25 @@ class QtOptPolicy(BasePolicy):
             :, 0
         ]
 
+    @classmethod
+    def deterministic_generator(cls, device: th.device | str = "cpu") -> th.Generator:
+        """
+        A new ``torch.Generator`` seeded with :attr:`DETERMINISTIC_CEM_SEED`: the CEM samples of deterministic search.
+
+        :param device: Device of the generator (that of the features)
+        :return: the generator
+        """
+        return th.Generator(device=device).manual_seed(cls.DETERMINISTIC_CEM_SEED)
+
     def forward(self, obs: PyTorchObs, deterministic: bool = False) -> th.Tensor:
         return self._predict(obs, deterministic=deterministic)
 
     def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
-        # CEM is stochastic either way; ``deterministic`` only switches epsilon-greedy off, in QtOpt.predict
+        # deterministic: CEM with fixed common random numbers (a function of the observation only);
+        # otherwise CEM samples from torch's global RNG. Epsilon-greedy exploration is in QtOpt.predict.
         with th.inference_mode():
             features = critic_features(self.critic, preprocess_critic_obs(self.critic, observation))
-            actions, _ = self.cem_select(self.critic, features)
+            actions, _ = self.cem_select(self.critic, features, deterministic=deterministic)
         return actions.clone()
 
     def set_training_mode(self, mode: bool) -> None:

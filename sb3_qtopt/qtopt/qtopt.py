@@ -13,6 +13,7 @@ from stable_baselines3.common.utils import LinearSchedule, get_parameters_by_nam
 from torch.nn import functional as F
 from torch.profiler import record_function
 
+from sb3_qtopt.checks import check_fraction, check_int
 from sb3_qtopt.qtopt.policies import (
     CnnPolicy,
     MlpPolicy,
@@ -31,16 +32,6 @@ SelfQtOpt = TypeVar("SelfQtOpt", bound="QtOpt")
 TARGET_POLICIES = ("target", "online")
 # Arguments QtOpt hands to the policy itself; giving them in policy_kwargs too would be ambiguous
 _POLICY_ARGS = ("cem_samples", "cem_elites", "cem_iterations", "cem_output", "action_selection", "cem_dtype")
-
-
-def _check_positive_int(name: str, value: Any) -> None:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-        raise ValueError(f"{name} must be a positive integer, got {value!r}")
-
-
-def _check_fraction(name: str, value: Any) -> None:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 <= value <= 1.0:
-        raise ValueError(f"{name} must be a number in [0, 1], got {value!r}")
 
 
 class QtOpt(OffPolicyAlgorithm):
@@ -103,7 +94,9 @@ class QtOpt(OffPolicyAlgorithm):
         ``net_arch`` is a list of critic layers or a TD3-style dict whose ``"qf"`` entry is used)
     :param verbose: Verbosity level: 0 for no output, 1 for info messages (such as device or wrappers used), 2 for
         debug messages
-    :param seed: Seed for the pseudo random generators (CEM samples come from torch's global RNG, seeded by it)
+    :param seed: Seed for the pseudo random generators (the CEM samples of exploration and of the TD target come
+        from torch's global RNG, seeded by it; ``predict(deterministic=True)`` uses fixed samples, see
+        :meth:`sb3_qtopt.qtopt.policies.QtOptPolicy.cem_select`)
     :param device: Device (cpu, cuda, ...) on which the code should be run.
         Setting it to auto, the code will be run on the GPU if possible.
     :param _init_setup_model: Whether or not to build the network at the creation of the instance
@@ -161,16 +154,15 @@ class QtOpt(OffPolicyAlgorithm):
         validate_action_search_arguments(cem_samples, cem_elites, cem_iterations, cem_output, action_selection, cem_dtype)
         if target_policy not in TARGET_POLICIES:
             raise ValueError(f"target_policy must be one of {TARGET_POLICIES}, got {target_policy!r}")
-        _check_positive_int("target_update_interval", target_update_interval)
-        _check_positive_int("batch_size", batch_size)
-        _check_positive_int("buffer_size", buffer_size)
-        _check_fraction("exploration_fraction", exploration_fraction)
-        _check_fraction("exploration_initial_eps", exploration_initial_eps)
-        _check_fraction("exploration_final_eps", exploration_final_eps)
-        _check_fraction("tau", tau)
-        _check_fraction("gamma", gamma)
-        if isinstance(learning_starts, bool) or not isinstance(learning_starts, (int, np.integer)) or learning_starts < 0:
-            raise ValueError(f"learning_starts must be a non-negative integer, got {learning_starts!r}")
+        check_int("target_update_interval", target_update_interval, 1)
+        check_int("batch_size", batch_size, 1)
+        check_int("buffer_size", buffer_size, 1)
+        check_fraction("exploration_fraction", exploration_fraction)
+        check_fraction("exploration_initial_eps", exploration_initial_eps)
+        check_fraction("exploration_final_eps", exploration_final_eps)
+        check_fraction("tau", tau)
+        check_fraction("gamma", gamma)
+        check_int("learning_starts", learning_starts, 0)
         if critic_regularizer_kwargs is not None and not isinstance(critic_regularizer_kwargs, dict):
             raise ValueError(f"critic_regularizer_kwargs must be a dict or None, got {critic_regularizer_kwargs!r}")
         clashes = sorted(set(policy_kwargs or {}) & set(_POLICY_ARGS))
@@ -377,6 +369,10 @@ class QtOpt(OffPolicyAlgorithm):
     ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
         """
         CEM maximizer of the critics, with epsilon-greedy exploration unless ``deterministic``.
+
+        ``deterministic=True`` returns the same action for the same observation on every call, whatever
+        the global RNG state (the CEM then uses fixed common random numbers); otherwise the CEM samples
+        come from torch's global RNG.
 
         With several observations (n_envs > 1), each one is replaced by a uniformly random action
         independently with probability ``exploration_rate``.
