@@ -28,7 +28,7 @@ from sb3_qtopt import QtOpt
 from sb3_qtopt.experiments.callbacks import TaskEvalCallback
 from sb3_qtopt.experiments.checkpoint import TrialCheckpointCallback, latest_checkpoint
 
-TIME_COLUMNS = ("wall_time_s", "eval_time_total_s")
+TIME_COLUMNS = ("wall_time_s", "cpu_time_s", "eval_time_total_s")
 STEPS, CHECKPOINT_FREQ, ABORT_AT = 300, 100, 230
 
 

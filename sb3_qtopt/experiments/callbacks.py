@@ -38,6 +38,7 @@ from sb3_qtopt.experiments.values import critic_values
 SUMMARY_COLUMNS = (
     "timesteps",
     "wall_time_s",
+    "cpu_time_s",
     "eval_time_total_s",
     "n_episodes",
     "mean_return",
@@ -171,6 +172,7 @@ class TaskEvalCallback(BaseCallback):
         self._next_eval = 0
         self._last_eval_timestep: int | None = None
         self._start_time = 0.0
+        self._start_cpu_time = 0.0
         self._eval_time_total = 0.0
         self._final_done = False
         self.csv_path = ""
@@ -227,6 +229,7 @@ class TaskEvalCallback(BaseCallback):
         self.episodes_csv_path = os.path.join(log_path, self.episodes_csv_name)
         self.final_csv_path = os.path.join(log_path, self.final_csv_name)
         self._start_time = time.time()
+        self._start_cpu_time = time.process_time()
         self._eval_time_total = 0.0
         # Continue-training safe: the next evaluation is the next multiple of eval_freq. BaseCallback only
         # copies num_timesteps from the model in on_step, so read it here.
@@ -337,6 +340,9 @@ class TaskEvalCallback(BaseCallback):
         summary: dict[str, float] = {
             "timesteps": self.num_timesteps,
             "wall_time_s": time.time() - self._start_time,
+            # CPU time of this process (all its threads): unlike wall-clock time, hardly changed by other
+            # jobs sharing the machine
+            "cpu_time_s": time.process_time() - self._start_cpu_time,
             "eval_time_total_s": self._eval_time_total,
             "n_episodes": len(returns_arr),
             "mean_return": float(np.mean(returns_arr)),
@@ -415,6 +421,7 @@ class TaskEvalCallback(BaseCallback):
             "last_eval_timestep": self._last_eval_timestep,
             "eval_time_total": self._eval_time_total,
             "elapsed": time.time() - self._start_time,
+            "cpu_elapsed": time.process_time() - self._start_cpu_time,
             "evaluations": list(self.evaluations),
             "final_done": self._final_done,
             "files": files,
@@ -426,6 +433,7 @@ class TaskEvalCallback(BaseCallback):
         self._last_eval_timestep = state["last_eval_timestep"]
         self._eval_time_total = float(state["eval_time_total"])
         self._start_time = time.time() - float(state["elapsed"])
+        self._start_cpu_time = time.process_time() - float(state["cpu_elapsed"])
         self.evaluations = list(state["evaluations"])
         self._final_done = bool(state["final_done"])
         for key, path in self._csv_paths().items():
