@@ -125,7 +125,7 @@ def _dummy_vec_env(model: BaseAlgorithm) -> DummyVecEnv:
 
 
 def _monitor(env: Any) -> Monitor | None:
-    monitor = _monitor(env)
+    monitor = unwrap_wrapper(env, Monitor)
     return monitor if isinstance(monitor, Monitor) else None
 
 
