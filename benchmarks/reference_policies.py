@@ -18,7 +18,7 @@ import json
 import time
 from pathlib import Path
 
-from excavation_env.policies import POLICIES, evaluate_policy
+from excavation_env.policies import POLICIES, evaluate_excavation
 
 
 def markdown_table(rows: list[dict], command: str) -> str:
@@ -30,7 +30,7 @@ def markdown_table(rows: list[dict], command: str) -> str:
         lines.append(
             f"| {r['policy']} | {r['n_episodes']} | {r['mean_return']:.2f} ± {r['std_return']:.2f} "
             f"| {r['mean_task_progress']:.3f} ± {r['std_task_progress']:.3f} | {r['success_rate']:.2f} "
-            f"| {r['mean_length']:.1f} |"
+            f"| {r['mean_ep_length']:.1f} |"
         )
     return "\n".join(lines) + f"\n\nProduced by `{command}`.\n"
 
@@ -50,7 +50,7 @@ def main() -> None:
     for name in args.policies:
         start = time.perf_counter()
         policy_kwargs = {"n_candidates": args.greedy_candidates} if name == "greedy" else {}
-        result = evaluate_policy(name, args.episodes, args.seed, policy_kwargs, **args.env_kwargs)
+        result = evaluate_excavation(name, args.episodes, args.seed, policy_kwargs, **args.env_kwargs)
         if name == "greedy":
             result["policy"] = f"greedy (K={args.greedy_candidates})"
         result["wall_time_s"] = time.perf_counter() - start
@@ -58,7 +58,7 @@ def main() -> None:
         print(
             f"{name:9s} return {result['mean_return']:6.2f} ± {result['std_return']:5.2f}  "
             f"progress {result['mean_task_progress']:.3f} ± {result['std_task_progress']:.3f}  "
-            f"success {result['success_rate']:.2f}  length {result['mean_length']:5.1f}  "
+            f"success {result['success_rate']:.2f}  length {result['mean_ep_length']:5.1f}  "
             f"({result['wall_time_s']:.0f} s)"
         )
     command = "python benchmarks/reference_policies.py " + " ".join(

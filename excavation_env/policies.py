@@ -1,4 +1,4 @@
-"""Reference policies for ``Excavation-v0`` and a one-call evaluation helper.
+"""Reference policies for ``Excavation-v0`` and a one-call evaluation on seeded landscapes.
 
 - :class:`RandomPolicy`: uniform random arcs.
 - :class:`ScriptedPolicy`: what an engineer would script from the depth image: radial strips from one
@@ -7,10 +7,23 @@
 - :class:`GreedyPolicy`: a one-step planner that tries ``n_candidates`` random arcs on snapshots of the
   simulator (``get_state``/``set_state``) and executes the one that fills the bucket most.
 
-All take the env (wrapped or not) and a seed, and give an action for an observation with ``predict``::
+**The interface** (issue #11), the same as Stable-Baselines3's, so a reference policy goes wherever an
+SB3 model goes (without this package importing SB3):
 
-    from excavation_env.policies import evaluate_policy
-    evaluate_policy("scripted", n_episodes=100, seed=0)  # -> {"mean_return": ..., "success_rate": ...}
+- ``Policy(env, seed=None, **options)``: a policy is bound to one env (wrapped or not): it may read its
+  configuration or plan on its simulator. ``seed`` seeds the policy's own generator (``self.rng``).
+- ``policy.predict(observation, state=None, episode_start=None, deterministic=False) -> (action, state)``:
+  the action for one observation of that env (float32, shape ``(3,)``, in ``[-1, 1]``) and the
+  recurrent state, which these policies do not use (they return ``state`` unchanged). ``deterministic``
+  is accepted for SB3's signature; it changes nothing here (the random and greedy policies always draw
+  from their own seeded generator, the scripted one is deterministic).
+- A new policy subclasses :class:`ReferencePolicy` and implements ``act(observation) -> action``.
+
+:func:`evaluate_excavation` runs any such policy (or an SB3 model) through the one evaluation loop,
+:func:`excavation_env.evaluation.run_episodes`::
+
+    from excavation_env.policies import evaluate_excavation
+    evaluate_excavation("scripted", n_episodes=100, seed=0)  # -> {"mean_return": ..., "success_rate": ...}
 """
 
 from __future__ import annotations
@@ -23,6 +36,7 @@ import numpy as np
 
 from excavation_env import geometry as geo
 from excavation_env.bucket import arc_sag
+from excavation_env.evaluation import episode_record, run_episodes, summarize
 from excavation_env.excavation import ExcavationEnv
 
 
@@ -46,11 +60,25 @@ class ReferencePolicy:
         self.env = _unwrap(env)
         self.rng = np.random.default_rng(seed)
 
-    def reset(self) -> None:
-        """Called at the start of every episode (the reference policies keep no episode state)."""
+    def predict(
+        self,
+        observation: np.ndarray,
+        state: Any = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = False,
+    ) -> tuple[np.ndarray, Any]:
+        """SB3's signature: the action for one observation of the env, and ``state`` unchanged.
 
-    def predict(self, observation: np.ndarray) -> np.ndarray:
-        """The action (float32, shape ``(3,)``, in ``[-1, 1]``) for ``observation``."""
+        :param observation: one observation of the env this policy is bound to (no batch axis).
+        :param state: the recurrent state; unused, returned as is.
+        :param episode_start: whether an episode starts; unused (the policies keep no episode state).
+        :param deterministic: accepted for SB3's signature; unused (see the module docstring).
+        :return: ``(action, state)``, the action float32 of shape ``(3,)`` in ``[-1, 1]``.
+        """
+        return self.act(observation), state
+
+    def act(self, observation: np.ndarray) -> np.ndarray:
+        """The action (float32, shape ``(3,)``, in ``[-1, 1]``) for ``observation``: what subclasses implement."""
         raise NotImplementedError
 
 
@@ -63,7 +91,7 @@ class RandomPolicy(ReferencePolicy):
 
     name = "random"
 
-    def predict(self, observation: np.ndarray) -> np.ndarray:
+    def act(self, observation: np.ndarray) -> np.ndarray:
         return self.rng.uniform(-1.0, 1.0, 3).astype(np.float32)
 
 
@@ -117,7 +145,7 @@ class ScriptedPolicy(ReferencePolicy):
         self._rows = np.clip(rows, 0, height - 1)
         self._cols = np.clip(cols, 0, width - 1)
 
-    def predict(self, observation: np.ndarray) -> np.ndarray:
+    def act(self, observation: np.ndarray) -> np.ndarray:
         cfg = self.env.config
         pixels = np.asarray(observation).reshape(cfg.image_size).astype(np.float64)
         heights = np.where(pixels > 0, (pixels - 1.0) * (geo.HEIGHT_RANGE / 254.0), 0.0)
@@ -166,7 +194,7 @@ class GreedyPolicy(ReferencePolicy):
             raise ValueError(f"`n_candidates` must be a positive int, got {n_candidates!r}")
         self.n_candidates = int(n_candidates)
 
-    def predict(self, observation: np.ndarray) -> np.ndarray:
+    def act(self, observation: np.ndarray) -> np.ndarray:
         candidates = self.rng.uniform(-1.0, 1.0, (self.n_candidates, 3)).astype(np.float32)
         fills = [self.env.predict_fill(action) for action in candidates]
         return candidates[int(np.argmax(fills))]
@@ -186,26 +214,31 @@ def make_policy(name: str, env: gym.Env, seed: int | None = None, **kwargs: Any)
     return POLICIES[name](env, seed, **kwargs)
 
 
-def evaluate_policy(
+def evaluate_excavation(
     policy: str | Callable[..., Any] | Any = "scripted",
     n_episodes: int = 100,
     seed: int = 0,
     policy_kwargs: dict[str, Any] | None = None,
+    return_episodes: bool = False,
     **env_kwargs: Any,
 ) -> dict[str, Any]:
-    """Run ``n_episodes`` episodes (reset seeds ``seed, seed + 1, ...``) and summarise them.
+    """Run ``n_episodes`` deterministic episodes on ``Excavation-v0`` (reset seeds ``seed, seed + 1, ...``), summarised.
+
+    Named so as not to clash with SB3's ``evaluate_policy`` (which evaluates on a ``VecEnv`` without
+    per-episode seeds); the episodes are those of :func:`excavation_env.evaluation.run_episodes`.
 
     :param policy: a reference policy name, a factory ``f(env, seed) -> policy`` (e.g. a
-        :class:`ReferencePolicy` subclass), or an object with ``predict(observation)`` returning an action
-        or an ``(action, state)`` pair (SB3 models; then ``deterministic=True`` is passed).
+        :class:`ReferencePolicy` subclass), or an object with SB3's ``predict`` (an SB3 model), called with
+        ``deterministic=True``.
     :param n_episodes: number of episodes.
     :param seed: seed of the first episode (and of the policy's own generator).
     :param policy_kwargs: extra arguments of a reference policy given by name (e.g. ``{"n_candidates": 128}``).
+    :param return_episodes: also return the per-episode numbers under ``"episodes"`` (a list of
+        :func:`excavation_env.evaluation.episode_record` dicts).
     :param env_kwargs: keyword arguments of ``Excavation-v0``.
-    :return: ``mean_return``, ``std_return``, ``mean_task_progress``, ``std_task_progress``,
-        ``success_rate``, ``mean_length`` and ``n_episodes``, plus ``policy`` (its name).
+    :return: the keys of :data:`excavation_env.evaluation.SUMMARY_KEYS` plus ``policy`` (its name).
     """
-    if not isinstance(n_episodes, (int, np.integer)) or n_episodes < 1:
+    if isinstance(n_episodes, bool) or not isinstance(n_episodes, (int, np.integer)) or n_episodes < 1:
         raise ValueError(f"`n_episodes` must be a positive int, got {n_episodes!r}")
     env = ExcavationEnv(**env_kwargs)
     if isinstance(policy, str):
@@ -221,45 +254,12 @@ def evaluate_policy(
         name = getattr(actor, "name", type(actor).__name__)
     else:
         raise TypeError(f"`policy` must be a name, a factory or an object with predict(), got {policy!r}")
-    predict_kwargs = {"deterministic": True} if _accepts_deterministic(actor) else {}
-    returns, progress, success, lengths = [], [], [], []
-    for episode in range(n_episodes):
-        obs, info = env.reset(seed=seed + episode)
-        if hasattr(actor, "reset"):
-            actor.reset()
-        total, steps, done = 0.0, 0, False
-        while not done:
-            action = actor.predict(obs, **predict_kwargs)
-            if isinstance(action, tuple):  # SB3 models return (action, state)
-                action = action[0]
-            obs, reward, terminated, truncated, info = env.step(np.asarray(action, dtype=np.float32))
-            total += float(reward)
-            steps += 1
-            done = terminated or truncated
-        returns.append(total)
-        progress.append(info["task_progress"])
-        success.append(info["is_success"])
-        lengths.append(steps)
+    episodes = run_episodes(actor, env, range(seed, seed + int(n_episodes)), deterministic=True)
     env.close()
-    return {
-        "policy": name,
-        "n_episodes": int(n_episodes),
-        "mean_return": float(np.mean(returns)),
-        "std_return": float(np.std(returns)),
-        "mean_task_progress": float(np.mean(progress)),
-        "std_task_progress": float(np.std(progress)),
-        "success_rate": float(np.mean(success)),
-        "mean_length": float(np.mean(lengths)),
-    }
-
-
-def _accepts_deterministic(actor: Any) -> bool:
-    import inspect
-
-    try:
-        return "deterministic" in inspect.signature(actor.predict).parameters
-    except (TypeError, ValueError):
-        return False
+    result: dict[str, Any] = {"policy": name, **summarize(episodes)}
+    if return_episodes:
+        result["episodes"] = [episode_record(episode) for episode in episodes]
+    return result
 
 
 __all__ = [
@@ -268,6 +268,6 @@ __all__ = [
     "RandomPolicy",
     "ReferencePolicy",
     "ScriptedPolicy",
-    "evaluate_policy",
+    "evaluate_excavation",
     "make_policy",
 ]

@@ -1,18 +1,28 @@
-"""report: tables, IQM, curves and the markdown page from a synthetic, partially finished sweep."""
+"""report: tables, intervals, time to a task progress, final evaluation, curves and the markdown page,
+from a synthetic, partially finished sweep; the headless plotting command."""
 
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
 
-from sb3_qtopt.experiments import report
+from sb3_qtopt.experiments import plots, report, stats
 from sb3_qtopt.experiments.callbacks import EPISODE_COLUMNS, SUMMARY_COLUMNS
+from sb3_qtopt.experiments.runs import discover_runs, load_evaluations
 
 N_EPISODES = 4
+
+
+def _read_page(path: Path) -> str:
+    """The Markdown page with the tables' column padding collapsed (``to_markdown`` pads cells to equal widths)."""
+    return re.sub(r" +", " ", path.read_text())
+
+
 STEPS = (1000, 2000, 3000)
 
 
@@ -20,15 +30,33 @@ def _episode_returns(method_index: int, seed: int, step: int) -> np.ndarray:
     return np.arange(N_EPISODES) + 10.0 * method_index + seed + step / 1000.0
 
 
+N_FINAL = 6
+FINAL_SEED = 3_000_000
+
+
+def _final_success(method_index: int, seed: int) -> np.ndarray:
+    """Final-evaluation successes of a run: the first ``method_index + seed`` of the N_FINAL landscapes."""
+    return (np.arange(N_FINAL) < method_index + seed).astype(float)
+
+
 def _write_run(
-    sweep: Path, method: str, method_index: int, seed: int, trial: int, complete: bool, steps: tuple[int, ...]
+    sweep: Path,
+    method: str,
+    method_index: int,
+    seed: int,
+    trial: int,
+    complete: bool,
+    steps: tuple[int, ...],
+    final: bool = False,
+    offset: float = 0.0,
 ) -> None:
+    """A run's CSVs as TaskEvalCallback writes them; ``offset`` shifts every return (a stale attempt's rows)."""
     seed_dir = sweep / "runs" / method / f"seed{seed}"
     folder = seed_dir / f"trial{trial}" / "algo" / "Excavation-v0_1"
     folder.mkdir(parents=True)
     summaries, episodes = [], []
     for k, step in enumerate(steps):
-        returns = _episode_returns(method_index, seed, step)
+        returns = _episode_returns(method_index, seed, step) + offset
         progress = np.clip(returns / 40.0, 0, 1)
         for i, (ret, prog) in enumerate(zip(returns, progress, strict=True)):
             episodes.append(
@@ -49,6 +77,7 @@ def _write_run(
             {
                 "timesteps": step,
                 "wall_time_s": 100.0 * (k + 1),
+                "cpu_time_s": 90.0 * (k + 1),
                 "eval_time_total_s": 10.0 * (k + 1),
                 "n_episodes": N_EPISODES,
                 "mean_return": returns.mean(),
@@ -65,6 +94,28 @@ def _write_run(
                 "q_states_discounted_return": 4.0,
             }
         )
+    if final:
+        successes = _final_success(method_index, seed)
+        for i, success in enumerate(successes):
+            episodes.append(
+                {
+                    "timesteps": steps[-1],
+                    "kind": "final",
+                    "episode": i,
+                    "seed": FINAL_SEED + i,
+                    "return": 10.0 + 10.0 * success,
+                    "discounted_return": 5.0,
+                    "task_progress": 0.5 + 0.45 * success,
+                    "is_success": success,
+                    "length": 20,
+                    "q_estimate": "",
+                }
+            )
+        final_row = {**summaries[-1], "n_episodes": N_FINAL, "success_rate": successes.mean()}
+        final_row.update(
+            mean_return=float(np.mean(10.0 + 10.0 * successes)), mean_task_progress=float(np.mean(0.5 + 0.45 * successes))
+        )
+        pd.DataFrame([final_row], columns=list(SUMMARY_COLUMNS)).to_csv(folder / "task_eval_final.csv", index=False)
     pd.DataFrame(summaries, columns=list(SUMMARY_COLUMNS)).to_csv(folder / "task_eval.csv", index=False)
     pd.DataFrame(episodes, columns=list(EPISODE_COLUMNS)).to_csv(folder / "task_eval_episodes.csv", index=False)
     if complete:
@@ -74,7 +125,7 @@ def _write_run(
             "run_dir": f"trial{trial}",
             "wall_time_s": 400.0,
             "final_return": summaries[-1]["mean_return"],
-            "spec": {"protocol": "cpu", "env_kwargs_repr": {"image_size": "(36, 44)"}},
+            "spec": {"protocol": "cpu_long" if final else "cpu", "env_kwargs_repr": {"image_size": "(36, 44)"}},
         }
         (seed_dir / "complete.json").write_text(json.dumps(marker))
 
@@ -93,14 +144,20 @@ def sweep_dir(tmp_path: Path) -> Path:
     return sweep
 
 
-def test_report_on_partial_sweep(sweep_dir: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+#: success per final-evaluation landscape of the fake reference policies
+REFERENCE_SUCCESS = {"random": np.zeros(N_FINAL), "scripted": np.ones(N_FINAL), "greedy": np.arange(N_FINAL) % 2.0}
+
+
+def _fake_reference_policies(monkeypatch: pytest.MonkeyPatch) -> list[tuple[str, int, int]]:
     calls: list[tuple[str, int, int]] = []
 
-    def fake_evaluate_policy(name: str, n_episodes: int, seed: int, **env_kwargs: object) -> dict:
+    def fake_evaluate_excavation(
+        name: str, n_episodes: int, seed: int, return_episodes: bool = False, **env_kwargs: object
+    ) -> dict:
         calls.append((name, n_episodes, seed))
         assert env_kwargs == {"image_size": (36, 44)}  # the sweep's env kwargs
         value = {"random": 1.0, "scripted": 20.0, "greedy": 12.0}[name]
-        return {
+        result = {
             "policy": name,
             "n_episodes": n_episodes,
             "mean_return": value,
@@ -108,12 +165,32 @@ def test_report_on_partial_sweep(sweep_dir: Path, tmp_path: Path, monkeypatch: p
             "mean_task_progress": value / 25,
             "std_task_progress": 0.01,
             "success_rate": 0.0,
-            "mean_length": 5.0,
+            "mean_ep_length": 5.0,
         }
+        if return_episodes:
+            success = REFERENCE_SUCCESS[name][:n_episodes]
+            result["episodes"] = [
+                {
+                    "seed": seed + i,
+                    "return": value,
+                    "discounted_return": value,
+                    "task_progress": 0.9,
+                    "is_success": ok,
+                    "length": 5,
+                }
+                for i, ok in enumerate(success)
+            ]
+        return result
 
     import excavation_env.policies
 
-    monkeypatch.setattr(excavation_env.policies, "evaluate_policy", fake_evaluate_policy)
+    monkeypatch.setattr(excavation_env.policies, "evaluate_excavation", fake_evaluate_excavation)
+    return calls
+
+
+def test_report_on_partial_sweep(sweep_dir: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+
+    calls = _fake_reference_policies(monkeypatch)
     out = tmp_path / "results"
     argv = [str(sweep_dir), "--out", str(out), "--reference-episodes", "3", "--no-qmap"]
     assert report.main(argv) == 0
@@ -141,7 +218,7 @@ def test_report_on_partial_sweep(sweep_dir: Path, tmp_path: Path, monkeypatch: p
     # Fig. 8-10 compare Qt-Opt variants of which only one has runs: not drawn, and said so.
     assert not [p for p in out.glob("curves_fig*.png")]
 
-    text = (out / "README.md").read_text()
+    text = _read_page(out / "README.md")
     assert "Runs: 5 of 12 expected complete" in text
     assert "partial: td3/seed2 (trial 9) reached 2000 steps" in text
     for key in ("qtopt/seed0", "sac/seed2", "td3/seed2"):
@@ -161,7 +238,170 @@ def test_report_on_empty_sweep_says_everything_is_missing(tmp_path: Path) -> Non
     (tmp_path / "sweep").mkdir()
     out = tmp_path / "out"
     assert report.main([str(tmp_path / "sweep"), "--out", str(out), "--reference-episodes", "0", "--no-qmap"]) == 0
-    text = (out / "README.md").read_text()
+    text = _read_page(out / "README.md")
     assert "Runs: 0 of 12 expected complete" in text
     with pytest.raises(ValueError, match="not a folder"):
         report.main([str(tmp_path / "nope"), "--out", str(out)])
+
+
+def test_a_complete_run_is_read_from_its_finishing_attempt_only(tmp_path: Path) -> None:
+    sweep = tmp_path / "sweep"
+    # trial 2 was killed after two evaluations and resumed as trial 6, which finished: its CSVs hold every row;
+    # trial 2's rows (shifted by +100 here) must not be read
+    _write_run(sweep, "qtopt", 1, 0, trial=2, complete=False, steps=STEPS[:2], offset=100.0)
+    _write_run(sweep, "qtopt", 1, 0, trial=6, complete=True, steps=STEPS)
+    # and a later attempt that did not finish (e.g. failed as stale while trial 6 still ran): complete.json decides
+    _write_run(sweep, "qtopt", 1, 0, trial=9, complete=False, steps=STEPS[:1], offset=200.0)
+    # partial: killed (trial 3, two evaluations), retry running (trial 8, one evaluation so far): the newest is read
+    _write_run(sweep, "sac", 3, 1, trial=3, complete=False, steps=STEPS[:2])
+    _write_run(sweep, "sac", 3, 1, trial=8, complete=False, steps=STEPS[:1], offset=100.0)
+    runs = discover_runs(str(sweep))
+    assert [(r.method, r.status, r.trial) for r in runs] == [("qtopt", "complete", 6), ("sac", "partial", 8)]
+    evaluations, episodes, finals = load_evaluations(runs)
+    qtopt = evaluations[evaluations.method == "qtopt"]
+    assert list(qtopt.timesteps) == list(STEPS)
+    np.testing.assert_allclose(qtopt.mean_return, [_episode_returns(1, 0, s).mean() for s in STEPS])
+    assert len(episodes[episodes.method == "qtopt"]) == len(STEPS) * N_EPISODES and finals.empty
+
+
+def test_time_to_progress_takes_the_first_evaluation_at_the_level_and_says_never() -> None:
+    rows = []
+    for seed, progress in ((0, [0.3, 0.55, 0.85, 0.7]), (1, [0.6, 0.4, 0.6, 0.8]), (2, [0.1, 0.2, 0.3, 0.4])):
+        for k, value in enumerate(progress):
+            rows.append(
+                {"method": "qtopt", "seed": seed, "timesteps": 100 * (k + 1), "mean_task_progress": value}
+                | {"wall_time_s": 36.0 * (k + 1) * (seed + 1), "cpu_time_s": 18.0 * (k + 1)}
+            )
+    evaluations = pd.DataFrame(rows)
+    run_df = pd.DataFrame({"method": ["qtopt"] * 3, "seed": [0, 1, 2], "status": ["complete"] * 3})
+    table = stats.time_to_progress(run_df, evaluations, ["qtopt", "sac"]).set_index(["method", "threshold"])
+    half = table.loc[("qtopt", 0.5)]
+    # seed 0 at 200 steps, seed 1 at 100 (not its later dip), seed 2 never
+    assert (half.n_seeds, half.n_reached) == (3, 2)
+    assert half.steps == pytest.approx(150.0)
+    assert half.wall_h == pytest.approx((72.0 + 72.0) / 2 / 3600) and half.cpu_h == pytest.approx((36.0 + 18.0) / 2 / 3600)
+    high = table.loc[("qtopt", 0.8)]
+    assert (high.n_reached, high.steps) == (2, 350.0)  # seed 1 reaches 0.8 exactly at 400 steps
+    assert table.loc[("sac", 0.5)].n_seeds == 0 and np.isnan(table.loc[("sac", 0.5)].steps)
+    with pytest.raises(ValueError, match="thresholds"):
+        stats.time_to_progress(run_df, evaluations, ["qtopt"], thresholds=(80.0,))
+
+
+def test_interval_estimates_are_reproducible_leave_the_global_rng_alone_and_match_the_fallback(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    scores = np.random.default_rng(0).normal(10.0, 2.0, size=(3, 40))
+    np.random.seed(123)  # noqa: NPY002
+    before = np.random.get_state()[1].copy()  # noqa: NPY002
+    first = stats.interval_estimate(scores, "mean", task_bootstrap=True)
+    assert np.array_equal(np.random.get_state()[1], before)  # noqa: NPY002
+    np.random.rand()  # noqa: NPY002 - another global state: the interval must not change
+    assert stats.interval_estimate(scores, "mean", task_bootstrap=True) == first
+    point, low, high, how = first
+    assert how == "rliable" and point == pytest.approx(scores.mean()) and low < point < high
+    # resampling the landscapes too widens the interval of the mean over runs only
+    _, run_low, run_high, _ = stats.interval_estimate(scores, "mean", task_bootstrap=False)
+    assert high - low > run_high - run_low
+    # without a working rliable bootstrap, the numpy one gives nearly the same interval
+    import rliable.library
+
+    def broken(*args: object, **kwargs: object) -> None:
+        raise TypeError("arch too new")
+
+    monkeypatch.setattr(rliable.library, "get_interval_estimates", broken)
+    fallback = stats.interval_estimate(scores, "mean", task_bootstrap=True)
+    assert fallback[0] == point and fallback[3].endswith("numpy bootstrap")
+    assert fallback[1] == pytest.approx(low, abs=0.15) and fallback[2] == pytest.approx(high, abs=0.15)
+    iqm = stats.interval_estimate(scores, "iqm")
+    assert iqm[0] == pytest.approx(np.sort(scores.ravel())[30:90].mean())
+    with pytest.raises(ValueError, match="aggregate"):
+        stats.interval_estimate(scores, "median")
+    with pytest.raises(ValueError, match="scores"):
+        stats.interval_estimate(np.zeros(5))
+
+
+def test_report_of_a_long_sweep_shows_the_final_evaluation_beside_the_reference_policies(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    sweep = tmp_path / "sweep"
+    for index, method in enumerate(("qtopt_maxmin_cat", "qtopt", "td3", "sac")):
+        for seed in (0, 1):
+            _write_run(sweep, method, index, seed, trial=10 * index + seed, complete=True, steps=STEPS, final=True)
+    calls = _fake_reference_policies(monkeypatch)
+    out = tmp_path / "results"
+    argv = [str(sweep), "--out", str(out), "--reference-episodes", "3", "--no-qmap", "--seeds", "0", "1"]
+    assert report.main(argv) == 0
+    # the reference policies ran on the final evaluation's landscapes (and on the periodic ones, 3 episodes)
+    assert {(n, e, s) for n, e, s in calls} == {
+        (n, e, s) for n in ("random", "scripted", "greedy") for e, s in ((3, 1_000_000), (N_FINAL, FINAL_SEED))
+    }
+
+    final = pd.read_csv(out / "final.csv").set_index("method")
+    for index, method in enumerate(("qtopt_maxmin_cat", "qtopt", "td3", "sac")):
+        successes = np.stack([_final_success(index, seed) for seed in (0, 1)]) * 100
+        row = final.loc[method]
+        assert (row.n_seeds, row.n_episodes) == (2, N_FINAL)
+        assert row.success == pytest.approx(successes.mean())
+        assert row.success_low <= row.success <= row.success_high
+        assert row["return"] == pytest.approx(np.mean(10.0 + 10.0 * successes / 100))
+    assert final.loc["scripted", "success"] == 100.0 and final.loc["random", "success"] == 0.0
+    assert final.loc["greedy", "success"] == pytest.approx(50.0) and final.loc["greedy", "n_seeds"] == 1
+    assert final.loc["greedy", "success_low"] < 50.0 < final.loc["greedy", "success_high"]  # landscapes resampled
+
+    runs = pd.read_csv(out / "runs.csv").set_index(["method", "seed"])
+    assert runs.loc[("sac", 1), "final_success_rate"] == pytest.approx(_final_success(3, 1).mean())
+
+    text = _read_page(out / "README.md")
+    assert "Protocol `cpu_long`" in text
+    assert "## Final evaluation on unseen landscapes" in text and "seeds 3,000,000 to 3,000,005" in text
+    assert "| scripted policy" in text and "100.0 [100.0, 100.0]" in text
+    assert "| 33 / 50 " in text and "| 50 / 67 " in text  # td3's and sac's success per seed
+    # time to a progress: td3's synthetic progress (0.56) is at 50% from the first evaluation, sac's (0.81) at
+    # 80%; qtopt_maxmin_cat's (0.06) never gets there
+    times = pd.read_csv(out / "progress_times.csv").set_index(["method", "threshold"])
+    assert times.loc[("td3", 0.5), "steps"] == 1000.0 and times.loc[("td3", 0.5), "cpu_h"] == pytest.approx(90.0 / 3600)
+    assert times.loc[("td3", 0.8), "n_reached"] == 0 and times.loc[("sac", 0.8), "n_reached"] == 2
+    assert times.loc[("qtopt_maxmin_cat", 0.5), "n_reached"] == 0
+    assert "## Time to reach a task progress" in text and "never" in text
+    # Fig. 11 for every method with Q estimates, and its numbers
+    assert (out / "q_estimates.png").read_bytes()[:4] == b"\x89PNG"
+    gaps = pd.read_csv(out / "q_gaps.csv").set_index("method")
+    assert set(gaps.index) == {"qtopt_maxmin_cat", "qtopt", "td3", "sac"}
+    assert gaps.loc["qtopt", "gap"] == pytest.approx((5.0 + 2) - 4.0)  # Q of the last evaluation - discounted return
+
+
+def test_report_keeps_earlier_diagnostics_when_the_models_are_not_in_the_checkout(sweep_dir: Path, tmp_path: Path) -> None:
+    out = tmp_path / "results"
+    out.mkdir()
+    pd.DataFrame(
+        [{"method": "td3", "seed": 0, "at_bounds": 1.0, "action_std_over_states": 0.0, "first_action": "[-1. 1. 1.]"}]
+    ).to_csv(out / "actions.csv", index=False)
+    (out / report.QMAP_NAME).write_bytes(b"\x89PNG fake")
+    (out / report.QMAP_COMMAND).write_text(json.dumps({"seed": 0, "command": "python -m sb3_qtopt.experiments.qmap m.zip"}))
+    assert report.main([str(sweep_dir), "--out", str(out), "--reference-episodes", "0"]) == 0
+    text = _read_page(out / "README.md")
+    assert "| td3 " in text.split("## Actions of the final policies")[1] and "kept from an earlier report" in text
+    assert f"]({report.QMAP_NAME})" in text and "Made by `python -m sb3_qtopt.experiments.qmap m.zip`" in text
+
+
+def test_plots_command_writes_files_on_a_headless_machine(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    run = tmp_path / "logs" / "qtopt" / "Excavation-v0_1"
+    run.mkdir(parents=True)
+    lengths = np.full(12, 20)
+    monitor = pd.DataFrame({"r": np.linspace(1, 12, 12), "l": lengths, "t": np.arange(12.0)})
+    (run / "0.monitor.csv").write_text('#{"t_start": 0.0, "env_id": "Excavation-v0"}\n' + monitor.to_csv(index=False))
+    summary = pd.DataFrame(
+        {"timesteps": [100, 200], "mean_return": [1.0, 2.0], "mean_task_progress": [0.1, 0.2], "success_rate": [0.0, 0.5]}
+    )
+    summary.to_csv(run / "task_eval.csv", index=False)
+    out = tmp_path / "plots"
+    argv = ["-a", "qtopt", "-e", "Excavation-v0", "-f", str(tmp_path / "logs"), "--out", str(out), "-w", "5"]
+    assert plots.main(argv) == 0
+    printed = capsys.readouterr().out.split()
+    for name in ("train_reward_qtopt_Excavation-v0.png", "task_eval_qtopt_Excavation-v0.png"):
+        assert (out / name).read_bytes()[:4] == b"\x89PNG" and str(out / name) in printed
+    import matplotlib
+
+    assert matplotlib.get_backend().lower() == "agg"
+    with pytest.raises(ValueError, match="No run folders"):
+        plots.main(["-a", "td3", "-e", "Excavation-v0", "-f", str(tmp_path / "logs")])

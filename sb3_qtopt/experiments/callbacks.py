@@ -31,6 +31,7 @@ from stable_baselines3.common.vec_env import (
     unwrap_vec_normalize,
 )
 
+from excavation_env.evaluation import Episode, episode_record, run_episodes, summarize
 from sb3_qtopt.checks import check_int
 from sb3_qtopt.experiments.values import critic_values
 
@@ -254,60 +255,45 @@ class TaskEvalCallback(BaseCallback):
         vec_normalize = unwrap_vec_normalize(self.training_env)
         return observation if vec_normalize is None else vec_normalize.normalize_obs(observation)
 
-    def _rollout(self, seed: int) -> tuple[float, float, dict[str, Any], int]:
-        """One episode of the policy from ``reset(seed=seed)`` on the evaluation env.
+    def _episodes(self, first_seed: int, n_episodes: int) -> list[Episode]:
+        """Episodes of the policy from ``reset(seed=first_seed + i)`` on the evaluation env.
 
-        Hand-rolled rather than SB3's ``evaluate_policy`` because every episode is reset with its own
-        seed: evaluation ``i`` of every run and every method starts from the same landscape
-        ``reset(seed=eval_seed + i)``, the landscapes ``excavation_env.policies.evaluate_policy(seed=eval_seed)``
-        evaluates the reference policies on.
+        The package's one evaluation loop (:func:`excavation_env.evaluation.run_episodes`, issue #11),
+        the one the env's reference policies are evaluated with on the same landscapes: SB3's
+        ``evaluate_policy`` cannot reset each episode with its own seed.
         """
         assert self.eval_env is not None
-        gamma = float(getattr(self.model, "gamma", 1.0))
-        observation, info = self.eval_env.reset(seed=seed)
-        total, discounted, discount, length = 0.0, 0.0, 1.0, 0
-        done = False
-        while not done:
-            action, _ = self.model.predict(self._normalize(observation), deterministic=self.deterministic)
-            observation, reward, terminated, truncated, info = self.eval_env.step(action)
-            total += float(reward)
-            discounted += discount * float(reward)
-            discount *= gamma
-            length += 1
-            done = terminated or truncated
-        return total, discounted, info, length
+        return run_episodes(
+            self.model,
+            self.eval_env,
+            range(first_seed, first_seed + n_episodes),
+            deterministic=self.deterministic,
+            gamma=float(getattr(self.model, "gamma", 1.0)),
+            preprocess=self._normalize,
+        )
+
+    def _episode_rows(self, kind: str, episodes: list[Episode], q_estimates: Any = None) -> list[dict[str, Any]]:
+        return [
+            {
+                "timesteps": self.num_timesteps,
+                "kind": kind,
+                "episode": i,
+                **episode_record(episode),
+                "q_estimate": "" if q_estimates is None else float(q_estimates[i]),
+            }
+            for i, episode in enumerate(episodes)
+        ]
 
     # ------------------------------------------------------------- evaluation
     def _evaluate(self, final: bool = False) -> dict[str, float]:
         """One evaluation: the periodic one, or (``final``) the final one on its own landscapes."""
         assert self.eval_env is not None
         start = time.time()
-        episode_rows: list[dict[str, Any]] = []
-        returns, progress, success, lengths = [], [], [], []
         n_episodes, first_seed = (
             (self.final_n_eval_episodes, self.final_eval_seed) if final else (self.n_eval_episodes, self.eval_seed)
         )
-        for i in range(n_episodes):
-            total, discounted, info, length = self._rollout(first_seed + i)
-            returns.append(total)
-            progress.append(float(info.get("task_progress", np.nan)))
-            success.append(float(info.get("is_success", np.nan)))
-            lengths.append(length)
-            episode_rows.append(
-                {
-                    "timesteps": self.num_timesteps,
-                    "kind": "final" if final else "eval",
-                    "episode": i,
-                    "seed": first_seed + i,
-                    "return": total,
-                    "discounted_return": discounted,
-                    "task_progress": progress[-1],
-                    "is_success": success[-1],
-                    "length": length,
-                    "q_estimate": "",
-                }
-            )
-        returns_arr = np.asarray(returns, dtype=float)
+        episodes = self._episodes(first_seed, n_episodes)
+        episode_rows = self._episode_rows("final" if final else "eval", episodes)
 
         q = {"q_estimate": np.nan, "q_min": np.nan, "q1": np.nan}
         q_return, q_discounted = np.nan, np.nan
@@ -315,26 +301,10 @@ class TaskEvalCallback(BaseCallback):
             values = critic_values(self.model, self._normalize(self._q_observations))
             q = {key: float(np.mean(values[key])) for key in q}
             if self.q_rollouts:
-                totals, discounteds = [], []
-                for i in range(self.n_q_states):
-                    total, discounted, info, length = self._rollout(self.q_seed + i)
-                    totals.append(total)
-                    discounteds.append(discounted)
-                    episode_rows.append(
-                        {
-                            "timesteps": self.num_timesteps,
-                            "kind": "q_state",
-                            "episode": i,
-                            "seed": self.q_seed + i,
-                            "return": total,
-                            "discounted_return": discounted,
-                            "task_progress": float(info.get("task_progress", np.nan)),
-                            "is_success": float(info.get("is_success", np.nan)),
-                            "length": length,
-                            "q_estimate": float(values["q_estimate"][i]),
-                        }
-                    )
-                q_return, q_discounted = float(np.mean(totals)), float(np.mean(discounteds))
+                q_episodes = self._episodes(self.q_seed, self.n_q_states)
+                episode_rows += self._episode_rows("q_state", q_episodes, values["q_estimate"])
+                q_return = float(np.mean([e.total_return for e in q_episodes]))
+                q_discounted = float(np.mean([e.discounted_return for e in q_episodes]))
 
         self._eval_time_total += time.time() - start
         summary: dict[str, float] = {
@@ -344,13 +314,7 @@ class TaskEvalCallback(BaseCallback):
             # jobs sharing the machine
             "cpu_time_s": time.process_time() - self._start_cpu_time,
             "eval_time_total_s": self._eval_time_total,
-            "n_episodes": len(returns_arr),
-            "mean_return": float(np.mean(returns_arr)),
-            "std_return": float(np.std(returns_arr)),
-            "mean_task_progress": float(np.mean(progress)),
-            "std_task_progress": float(np.std(progress)),
-            "success_rate": float(np.mean(success)),
-            "mean_ep_length": float(np.mean(lengths)),
+            **summarize(episodes),
             "n_q_states": self.n_q_states,
             **q,
             "q_states_return": q_return,

@@ -26,6 +26,7 @@ import numpy as np
 import torch as th
 from stable_baselines3.common.base_class import BaseAlgorithm
 
+from excavation_env.evaluation import run_episode
 from sb3_qtopt.qtopt.policies import critic_features, preprocess_critic_obs, split_head_q_values
 
 
@@ -76,15 +77,13 @@ def q_map(
 
 
 def rollout_state(model: BaseAlgorithm, env: gym.Env, seed: int, steps: int) -> tuple[np.ndarray, int]:
-    """Observation after ``reset(seed)`` and up to ``steps`` deterministic policy steps (and steps taken)."""
-    observation, _ = env.reset(seed=seed)
-    for taken in range(steps):
-        action, _ = model.predict(observation, deterministic=True)
-        next_observation, _, terminated, truncated, _ = env.step(action)
-        if terminated or truncated:
-            return observation, taken  # keep the last non-terminal state
-        observation = next_observation
-    return observation, steps
+    """Observation after ``reset(seed)`` and up to ``steps`` deterministic policy steps (and steps taken).
+
+    If the episode ends before, the last state before its end is kept. The steps are those of the
+    package's one evaluation loop, :func:`excavation_env.evaluation.run_episode`.
+    """
+    episode = run_episode(model, env, seed, deterministic=True, max_steps=steps)
+    return episode.last_observation, episode.length - 1 if episode.ended else episode.length
 
 
 def load_model(path: str, algo: str | None = None) -> BaseAlgorithm:

@@ -1,0 +1,157 @@
+"""Find the runs of a sweep and load their evaluation CSVs (the loading part of the report, issue #11).
+
+A sweep (:mod:`sb3_qtopt.experiments.sweep`) writes ``<sweep_dir>/runs/<method>/seed<k>/trial<N>/``, the
+RL Zoo log folder of one attempt at (method, seed). A run is *complete* when ``complete.json`` exists
+next to the attempts: it names the attempt that finished, and only that attempt's CSV files are read.
+Attempts that were killed and resumed from a checkpoint (:mod:`sb3_qtopt.experiments.checkpoint`) leave
+earlier ``trial<N>/`` folders with partial CSVs; they are ignored, because the resumed attempt's CSVs
+hold every row (the checkpoint carries the rows written until then). Without ``complete.json`` the run
+is *partial* (running, or killed and waiting for its retry): its newest attempt with evaluation rows is
+read.
+
+Each attempt folder holds the CSVs of :class:`~sb3_qtopt.experiments.callbacks.TaskEvalCallback`:
+``task_eval.csv`` (one row per evaluation), ``task_eval_episodes.csv`` (one row per episode: kinds
+``eval``, ``q_state`` and ``final``) and, with a final evaluation, ``task_eval_final.csv``.
+"""
+
+from __future__ import annotations
+
+import ast
+import glob
+import json
+import os
+from dataclasses import dataclass, field
+from typing import Any
+
+import pandas as pd
+
+from sb3_qtopt.experiments.protocols import PROTOCOLS
+
+TAGS = ["method", "seed", "status", "trial"]
+
+
+@dataclass
+class Run:
+    """One (method, seed) of a sweep and where its files are.
+
+    :param method: the method name (:data:`sb3_qtopt.experiments.protocols.METHODS`).
+    :param seed: the training seed.
+    :param status: ``"complete"`` or ``"partial"``.
+    :param trial: the Optuna trial number of the attempt read.
+    :param folder: the folder holding that attempt's ``task_eval.csv``.
+    :param wall_time_s: the wall-clock time of the finishing attempt (complete runs).
+    :param spec: the trial's specification, as stored in ``complete.json``.
+    """
+
+    method: str
+    seed: int
+    status: str
+    trial: int
+    folder: str
+    wall_time_s: float | None = None
+    spec: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def model_path(self) -> str | None:
+        """The saved model of the run, if it is in this checkout (``*.zip`` files are not in git)."""
+        paths = sorted(glob.glob(os.path.join(self.folder, "*.zip")))
+        return paths[0] if paths else None
+
+
+def _trial_number(folder: str) -> int:
+    return int(os.path.basename(folder)[len("trial") :])
+
+
+def discover_runs(sweep_dir: str) -> list[Run]:
+    """Complete and partial runs under ``<sweep_dir>/runs``.
+
+    :param sweep_dir: the sweep folder.
+    :return: one :class:`Run` per (method, seed) that has evaluation rows, sorted by method and seed.
+    """
+    runs = []
+    for seed_dir in sorted(glob.glob(os.path.join(sweep_dir, "runs", "*", "seed*"))):
+        method = os.path.basename(os.path.dirname(seed_dir))
+        seed = int(os.path.basename(seed_dir)[len("seed") :])
+        marker_path = os.path.join(seed_dir, "complete.json")
+        if os.path.exists(marker_path):
+            with open(marker_path) as file:
+                marker = json.load(file)
+            # only the attempt that finished: earlier (killed) attempts hold partial copies of its rows
+            csvs = glob.glob(os.path.join(seed_dir, marker["run_dir"], "**", "task_eval.csv"), recursive=True)
+            if csvs:
+                runs.append(
+                    Run(
+                        method,
+                        seed,
+                        "complete",
+                        int(marker["trial_number"]),
+                        os.path.dirname(csvs[0]),
+                        float(marker["wall_time_s"]),
+                        marker.get("spec", {}),
+                    )
+                )
+                continue
+        # No finished attempt: the newest attempt with evaluation rows, if any.
+        for attempt in sorted(glob.glob(os.path.join(seed_dir, "trial*")), key=_trial_number, reverse=True):
+            csvs = glob.glob(os.path.join(attempt, "**", "task_eval.csv"), recursive=True)
+            if csvs and os.path.getsize(csvs[0]) > 0:
+                runs.append(Run(method, seed, "partial", _trial_number(attempt), os.path.dirname(csvs[0])))
+                break
+    return runs
+
+
+def load_evaluations(runs: list[Run]) -> tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame]:
+    """Every evaluation point, every evaluation episode and every final evaluation of the runs.
+
+    :param runs: the runs (:func:`discover_runs`).
+    :return: ``(summaries, episodes, finals)``: the rows of ``task_eval.csv``, ``task_eval_episodes.csv`` and
+        ``task_eval_final.csv`` of all runs, each tagged with ``method``, ``seed``, ``status``, ``trial``
+        (CSVs written before ``cpu_time_s`` existed lack it: NaN where others have it). The episodes' reset
+        seed is the column ``reset_seed``.
+    """
+    summaries: list[pd.DataFrame] = []
+    episodes: list[pd.DataFrame] = []
+    finals: list[pd.DataFrame] = []
+    for run in runs:
+        tags = {"method": run.method, "seed": run.seed, "status": run.status, "trial": run.trial}
+        summaries.append(pd.read_csv(os.path.join(run.folder, "task_eval.csv")).assign(**tags))
+        for name, frames in (("task_eval_episodes.csv", episodes), ("task_eval_final.csv", finals)):
+            path = os.path.join(run.folder, name)
+            if os.path.exists(path) and os.path.getsize(path) > 0:
+                # an episode's reset seed becomes reset_seed: "seed" is the run's training seed
+                frames.append(pd.read_csv(path).rename(columns={"seed": "reset_seed"}).assign(**tags))
+
+    def frame(frames: list[pd.DataFrame], columns: list[str]) -> pd.DataFrame:
+        return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=[*TAGS, *columns])
+
+    return frame(summaries, ["timesteps"]), frame(episodes, ["timesteps", "kind"]), frame(finals, ["timesteps"])
+
+
+def load_protocol(sweep_dir: str, runs: list[Run], name: str | None = None) -> tuple[str, dict[str, Any]]:
+    """The protocol of a sweep: the definition it was enqueued with (``protocol_<name>.json``), else today's.
+
+    :param sweep_dir: the sweep folder.
+    :param runs: its runs (their specs name the protocol).
+    :param name: the protocol name; None: the one the complete runs name, else the sweep's stored one, else ``cpu``.
+    :return: ``(name, protocol)``.
+    """
+    stored = sorted(glob.glob(os.path.join(sweep_dir, "protocol_*.json")))
+    default_name = os.path.basename(stored[0])[len("protocol_") : -len(".json")] if stored else "cpu"
+    name = name or next((str(r.spec["protocol"]) for r in runs if r.spec.get("protocol")), default_name)
+    path = os.path.join(sweep_dir, f"protocol_{name}.json")
+    if os.path.exists(path):  # the definition the sweep was enqueued with, not today's
+        with open(path) as file:
+            return name, json.load(file)
+    return name, PROTOCOLS.get(name, PROTOCOLS["cpu"])
+
+
+def env_kwargs_of(runs: list[Run], protocol: dict[str, Any]) -> dict[str, Any]:
+    """The env kwargs the runs were trained and evaluated with (from their specs, else the protocol's).
+
+    :param runs: the runs.
+    :param protocol: the sweep's protocol.
+    :return: the kwargs, with JSON's lists turned back into the tuples the runs had.
+    """
+    stored = next((r.spec for r in runs if r.spec), {}).get("env_kwargs_repr")
+    kwargs = {k: ast.literal_eval(v) for k, v in stored.items()} if stored else dict(protocol["env_kwargs"])
+    return {k: tuple(v) if isinstance(v, list) else v for k, v in kwargs.items()}
