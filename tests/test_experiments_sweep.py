@@ -14,13 +14,14 @@ import signal
 import subprocess
 import sys
 import textwrap
+import threading
 import time
 import uuid
 from pathlib import Path
 
 import optuna
 import pytest
-from optuna.trial import TrialState
+from optuna.trial import FrozenTrial, TrialState
 
 from sb3_qtopt.experiments import sweep
 from sb3_qtopt.experiments.protocols import FIGURES, PROTOCOLS
@@ -33,9 +34,13 @@ DUMMY_TRIAL = textwrap.dedent(
     import os, sys, time
     run_dir, method, seed, trial = sys.argv[1:5]
     markers = os.environ["SWEEP_TEST_MARKERS"]
+    if len(sys.argv) > 5:  # the checkpoint folder, and whether an earlier attempt left a checkpoint there
+        checkpoint_dir = sys.argv[5]
+        with open(os.path.join(markers, f"checkpoint-{method}-seed{seed}-trial{trial}"), "w") as file:
+            file.write(f"{checkpoint_dir}\\n{os.path.exists(os.path.join(checkpoint_dir, 'latest'))}")
     with open(os.path.join(markers, f"started-{os.getppid()}-{trial}"), "w") as file:
         file.write(os.environ.get("PYTHONPATH", ""))
-    time.sleep(1.5)
+    time.sleep(float(os.environ.get("SWEEP_TEST_SLEEP", "1.5")))
     os.makedirs(os.path.join(run_dir, "algo", "Env_1"), exist_ok=True)
     with open(os.path.join(run_dir, "algo", "Env_1", "task_eval.csv"), "w") as file:
         file.write(f"timesteps,mean_return\\n10,0.0\\n20,{seed}\\n")
@@ -100,7 +105,7 @@ def test_killed_worker_loses_and_duplicates_nothing(tmp_path: Path, kind: str, c
     assert rerun.returncode == 0, rerun.stderr
     assert "enqueued 0 new trial(s)" in rerun.stdout
 
-    storage = sweep.make_storage(POSTGRES_URL if kind == "postgres" else None, str(sweep_dir), 1, 3)
+    storage = sweep.make_storage(POSTGRES_URL if kind == "postgres" else None, str(sweep_dir))
     study = optuna.load_study(study_name=study_name, storage=storage)
     trials = study.get_trials(deepcopy=False)
     keys = {f"{m}/seed{s}" for m in FIGURES["table1"]["methods"] for s in (0, 1)}
@@ -152,6 +157,191 @@ def test_bad_input_is_rejected(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="protocol"):
         sweep.main(["--protocol", "nope", "--sweep-dir", str(tmp_path), "--n-workers", "0"])
     with pytest.raises(ValueError, match="storage"):
-        sweep.make_storage("not-a-url", str(tmp_path), 1, 3)
-    with pytest.raises(ValueError, match="grace_period"):
-        sweep.make_storage(None, str(tmp_path), 5, 2)
+        sweep.make_storage("not-a-url", str(tmp_path))
+    with pytest.raises(ValueError, match="grace_period=2"):
+        sweep.Heartbeat(5, 2)
+    with pytest.raises(ValueError, match="grace_period=2"):
+        sweep.main(["--sweep-dir", str(tmp_path), "--heartbeat-interval", "5", "--grace-period", "2", "--n-workers", "0"])
+    with pytest.raises(ValueError, match="max_retry"):
+        sweep.Heartbeat(1, 3, max_retry=-1)
+
+
+def _open(kind: str, tmp_path: Path, study_name: str, sampler: optuna.samplers.BaseSampler | None = None) -> optuna.Study:
+    """One worker's view of a shared study: its own storage object, as in its own process."""
+    url = POSTGRES_URL if kind == "postgres" else f"journal:{tmp_path / 'sweep.journal'}"
+    storage = sweep.make_storage(url, str(tmp_path))
+    return optuna.create_study(storage=storage, study_name=study_name, load_if_exists=True, sampler=sampler)
+
+
+@pytest.mark.parametrize("kind", STORAGES)
+def test_stale_trial_is_failed_once_and_retried_max_retry_times(tmp_path: Path, kind: str) -> None:
+    interval, grace = 0.2, 1.5
+    study_name = f"test-{uuid.uuid4().hex[:8]}"
+    study_a = _open(kind, tmp_path, study_name)
+    watcher_a = sweep.Heartbeat(interval, grace, max_retry=1)
+
+    class FailedMeanwhile(optuna.samplers.RandomSampler):
+        """Worker A fails the first trial after worker B has read it RUNNING, before B's own FAIL is stored."""
+
+        def after_trial(self, study: optuna.Study, trial: FrozenTrial, state: TrialState, values: object) -> None:
+            if trial.number == 0:
+                assert watcher_a.fail_stale_trials(study_a) == [0]
+
+    study_b = _open(kind, tmp_path, study_name, sampler=FailedMeanwhile(seed=0))
+    watcher_b = sweep.Heartbeat(interval, grace, max_retry=1)
+    assert sweep.enqueue(study_a, ["td3"], [0], "smoke", read_yaml=False) == ["td3/seed0"]
+    assert study_a.ask().number == 0  # claimed by a worker that dies before its first heartbeat
+
+    assert watcher_a.fail_stale_trials(study_a) == [] and watcher_b.fail_stale_trials(study_b) == []  # first look
+    time.sleep(grace + 0.2)
+    assert watcher_b.fail_stale_trials(study_b) == []  # A failed it first: B's FAIL is rejected, B enqueues nothing
+    trials = study_a.get_trials()
+    assert [t.state for t in trials] == [TrialState.FAIL, TrialState.WAITING]  # exactly one retry
+    assert trials[1].user_attrs["key"] == "td3/seed0" and trials[1].system_attrs["retry_history"] == [0]
+    assert sweep.enqueue(study_a, ["td3"], [0], "smoke", read_yaml=False) == []  # its retry is waiting
+
+    # The retry runs with a heartbeat: never stale, however long it runs.
+    retry = study_a.ask()
+    assert retry.number == 1
+    with watcher_a.beating(retry, on_lost=lambda: None) as lost:
+        deadline = time.monotonic() + 2 * grace
+        while time.monotonic() < deadline:
+            assert watcher_b.fail_stale_trials(study_b) == []
+            time.sleep(interval / 2)
+    assert not lost.is_set()
+    # Its worker dies too: stale once a worker has seen its last beat unchanged for the grace period ...
+    assert watcher_b.fail_stale_trials(study_b) == []
+    time.sleep(grace + 0.2)
+    assert watcher_b.fail_stale_trials(study_b) == [1]
+    # ... and the second interruption exceeds max_retry=1, so no retry is enqueued ...
+    assert [t.state for t in study_a.get_trials()] == [TrialState.FAIL, TrialState.FAIL]
+    # ... and rerunning the command enqueues the key afresh.
+    assert sweep.enqueue(study_a, ["td3"], [0], "smoke", read_yaml=False) == ["td3/seed0"]
+
+
+@pytest.mark.parametrize("kind", STORAGES)
+def test_trial_beating_as_the_previous_version_did_is_alive(tmp_path: Path, kind: str) -> None:
+    """A worker of the previous version (heartbeat: the system attribute "heartbeat") sharing the sweep."""
+    interval, grace = 0.2, 1.5
+    study_name = f"test-{uuid.uuid4().hex[:8]}"
+    study = _open(kind, tmp_path, study_name)
+    sweep.enqueue(study, ["td3"], [0], "smoke", read_yaml=False)
+    number = study.ask().number
+    old_worker = sweep.make_storage(POSTGRES_URL if kind == "postgres" else f"journal:{tmp_path / 'sweep.journal'}", "")
+    trial_id = old_worker.get_trial_id_from_study_id_trial_number(old_worker.get_study_id_from_name(study_name), number)
+    watcher = sweep.Heartbeat(interval, grace)
+    deadline = time.monotonic() + 2 * grace
+    while time.monotonic() < deadline:
+        old_worker.set_trial_system_attr(trial_id, "heartbeat", time.time())
+        assert watcher.fail_stale_trials(study) == []
+        time.sleep(interval)
+    time.sleep(grace + 0.2)  # the old worker died
+    assert watcher.fail_stale_trials(study) == [number]
+
+
+@pytest.mark.parametrize("kind", STORAGES)
+def test_run_stops_when_another_worker_failed_its_trial(
+    tmp_path: Path, kind: str, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    script = tmp_path / "dummy_trial.py"
+    script.write_text(DUMMY_TRIAL)
+    markers = tmp_path / "markers"
+    markers.mkdir()
+    monkeypatch.setenv("SWEEP_TEST_MARKERS", str(markers))
+    monkeypatch.setenv("SWEEP_TEST_SLEEP", "60")
+    study_name = f"test-{uuid.uuid4().hex[:8]}"
+    study = _open(kind, tmp_path, study_name)
+    other_worker = _open(kind, tmp_path, study_name)
+    sweep.enqueue(study, ["td3"], [0], "smoke", read_yaml=False)
+    trial = sweep._claim(study)
+    assert trial is not None
+    template = f"{{python}} {script} {{run_dir}} {{method}} {{seed}} {{trial_number}}"
+    outcome: list[TrialState] = []
+    runner = threading.Thread(
+        target=lambda: outcome.append(
+            sweep.run_trial(study, trial, str(tmp_path / "sweep"), template, None, sweep.Heartbeat(0.2, 1.5))
+        )
+    )
+    runner.start()
+    deadline = time.monotonic() + 30
+    while not list(markers.glob("started-*")):
+        assert time.monotonic() < deadline, "the trial never started"
+        time.sleep(0.05)
+    other_worker.tell(trial.number, state=TrialState.FAIL)  # e.g. after this machine stalled
+    runner.join(timeout=30)
+    assert not runner.is_alive(), "the run was not stopped"
+    assert outcome == [TrialState.FAIL]
+    assert "run stopped" in capsys.readouterr().out
+    assert not list(markers.glob("done-*"))
+    assert not (tmp_path / "sweep" / "runs" / "td3" / "seed0" / "complete.json").exists()
+
+
+def test_sweep_started_by_the_previous_version_is_resumed(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``tests/data/legacy_sweep.journal`` was written by the previous sweep module (commit 82e3577, system
+    attribute heartbeats) on ``--protocol smoke --methods table1 --seeds 0``, its workers SIGKILLed: #0
+    qtopt_maxmin_cat COMPLETE, #1 qtopt FAIL (stale) with its retry #4 WAITING, #2 td3 RUNNING (stale),
+    #3 sac WAITING. The same command resumes it: the stale trial is failed and retried from its checkpoint
+    folder, the complete one is not run again, nothing runs twice."""
+    sweep_dir = tmp_path / "sweep"
+    sweep_dir.mkdir()
+    (sweep_dir / "sweep.journal").write_bytes((REPO / "tests" / "data" / "legacy_sweep.journal").read_bytes())
+    checkpoint = sweep_dir / "checkpoints" / "td3" / "seed0"  # the stale trial's checkpoint
+    checkpoint.mkdir(parents=True)
+    (checkpoint / "latest").write_text("step_150\n")
+    script = tmp_path / "dummy_trial.py"
+    script.write_text(DUMMY_TRIAL)
+    markers = tmp_path / "markers"
+    markers.mkdir()
+    common = [
+        "--protocol", "smoke", "--methods", "table1", "--seeds", "0", "--sweep-dir", str(sweep_dir),
+        "--heartbeat-interval", "1", "--grace-period", "3", "--poll-interval", "0.5",
+        "--command-template", f"{{python}} {script} {{run_dir}} {{method}} {{seed}} {{trial_number}} {{checkpoint_dir}}",
+    ]  # fmt: skip
+    monkeypatch.setenv("SWEEP_TEST_MARKERS", str(markers))
+    monkeypatch.setenv("SWEEP_TEST_SLEEP", "0.2")
+    # The command's two steps (enqueue, then work) in this process
+    assert sweep.main([*common, "--n-workers", "0"]) == 0
+    assert sweep.main([*common, "--worker"]) == 0
+    out = capsys.readouterr().out
+    assert "enqueued 0 new trial(s)" in out
+    assert "trial 2 td3/seed0: no heartbeat, failed as stale" in out
+
+    study = optuna.load_study(study_name="sweep-smoke", storage=sweep.make_storage(None, str(sweep_dir)))
+    trials = study.get_trials()
+    assert [t.state for t in trials] == [TrialState.COMPLETE, TrialState.FAIL, TrialState.FAIL] + [TrialState.COMPLETE] * 3
+    assert [t.user_attrs["key"] for t in trials] == [
+        "qtopt_maxmin_cat/seed0", "qtopt/seed0", "td3/seed0", "sac/seed0", "qtopt/seed0", "td3/seed0"
+    ]  # fmt: skip
+    assert trials[4].system_attrs["retry_history"] == [1] and trials[5].system_attrs["retry_history"] == [2]
+    # Exactly the three unfinished keys ran, once each; the stale one from its checkpoint folder.
+    done = sorted(p.name for p in markers.glob("done-*"))
+    assert done == ["done-qtopt-seed0-trial4", "done-sac-seed0-trial3", "done-td3-seed0-trial5"]
+    assert (markers / "checkpoint-td3-seed0-trial5").read_text() == f"{checkpoint}\nTrue"
+    assert not checkpoint.exists()  # deleted once the trial is complete
+    assert not (sweep_dir / "runs" / "qtopt_maxmin_cat" / "seed0").exists()  # the complete trial was not rerun
+
+
+def test_claim_fails_the_empty_trial_ask_creates_when_the_queue_emptied_meanwhile(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    study_name = f"test-{uuid.uuid4().hex[:8]}"
+    study_a, study_b = _open("journal", tmp_path, study_name), _open("journal", tmp_path, study_name)
+    sweep.enqueue(study_a, ["td3"], [0], "smoke", read_yaml=False)
+    get_trials = study_b.get_trials
+
+    def a_claims_after_b_looked(deepcopy: bool = True, states: tuple[TrialState, ...] | None = None) -> list[FrozenTrial]:
+        trials = get_trials(deepcopy=deepcopy, states=states)
+        assert study_a.ask().number == 0
+        return trials
+
+    monkeypatch.setattr(study_b, "get_trials", a_claims_after_b_looked)
+    assert sweep._claim(study_b) is None  # B saw trial 0 waiting, but A popped it
+    monkeypatch.undo()
+    trials = study_a.get_trials()
+    assert [t.state for t in trials] == [TrialState.RUNNING, TrialState.FAIL]
+    assert trials[1].user_attrs == {"empty_claim": True}
+    assert sweep.status(study_a).splitlines()[1].startswith("(empty claim)")
+    assert sweep._claim(study_b) is None  # nothing waiting: no trial is created
+    assert len(study_a.get_trials()) == 2

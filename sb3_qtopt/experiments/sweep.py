@@ -8,26 +8,30 @@ Usage::
 
 Each (method, seed) is one Optuna trial, enqueued idempotently in ``WAITING`` state and carrying its full
 specification (algo, hyperparameters, env kwargs, steps) in its user attributes, so any worker with the
-package installed can run it. A worker claims the next ``WAITING`` trial atomically (the storage's
-``WAITING -> RUNNING`` transition succeeds for exactly one worker), runs one RL Zoo training run
-(``python -m rl_zoo3.train ...``) in a subprocess, and reports ``COMPLETE`` (value: final evaluation
-return) or ``FAIL``.
+package installed can run it. A worker claims the next ``WAITING`` trial with :meth:`optuna.Study.ask`,
+which pops it atomically (the storage's ``WAITING -> RUNNING`` transition succeeds for exactly one
+worker), runs one RL Zoo training run (``python -m rl_zoo3.train ...``) in a subprocess, and reports
+``COMPLETE`` (value: final evaluation return) or ``FAIL`` with :meth:`optuna.Study.tell`. Only public
+Optuna API is used, the same for every storage.
 
-Fault tolerance is Optuna's heartbeat: while a trial runs its worker records a heartbeat every
-``--heartbeat-interval`` seconds; any worker calls :func:`optuna.storages.fail_stale_trials` before each
-claim, which fails trials whose heartbeat is older than ``--grace-period`` and, through
-:class:`optuna.storages.RetryHeartbeatStaleTrialCallback`, enqueues a copy to be run again. So a killed
-worker loses at most its running trial; the training subprocess dies with its worker (Linux
-``PR_SET_PDEATHSIG``) so it cannot finish behind the sweep's back. Finished trials are never run again:
-enqueueing skips keys that are waiting, running or complete, and a claimed trial whose key already has a
-completed (or an older running) trial is dropped. Rerunning the command resumes: it re-enqueues only
-keys with no waiting, running or complete trial (for example a crashed run), then works.
+Fault tolerance is a heartbeat (:class:`Heartbeat`): while a trial runs its worker sets the trial's user
+attribute ``"heartbeat"`` every ``--heartbeat-interval`` seconds; before each claim, and while waiting
+for the last trials, every worker fails (``study.tell(number, state=FAIL)``) the running trials whose
+heartbeat it has seen unchanged for more than ``--grace-period`` seconds (on its own clock), and
+enqueues a copy to be run again with :class:`optuna.storages.RetryHeartbeatStaleTrialCallback` (at most
+``MAX_RETRY`` times per key; a retry resumes from the key's checkpoint). So a killed worker loses at
+most its running trial, and only since its last checkpoint; the training subprocess dies with its
+worker (Linux ``PR_SET_PDEATHSIG``) so it cannot finish behind the sweep's back, and a worker that finds
+its own trial failed by another (after a stall longer than the grace period) stops its run. Finished
+trials are never run again: enqueueing skips keys that are waiting, running or complete, and a claimed
+trial whose key already has a completed (or an older running) trial is dropped. Rerunning the command
+resumes: it re-enqueues only keys with no waiting, running or complete trial (for example a crashed
+run), then works; trials left running by a sweep that was stopped (this module's earlier versions
+included, whose heartbeat was a system attribute) are failed as stale and retried.
 
 Storage: default is an embedded Optuna journal file ``<sweep_dir>/sweep.journal`` (file-locked appends:
-safe for concurrent processes on one machine, no server). Optuna's journal storage has no heartbeat, so
-:class:`HeartbeatJournalStorage` adds one (the last heartbeat time is a trial system attribute). Any
-SQLAlchemy URL (``postgresql://...``, ``sqlite:///...``) uses :class:`optuna.storages.RDBStorage` and
-its native heartbeat.
+safe for concurrent processes on one machine, no server). Any SQLAlchemy URL (``postgresql://...``,
+``sqlite:///...``) uses :class:`optuna.storages.RDBStorage`.
 
 Outputs: ``<sweep_dir>/runs/<method>/seed<seed>/trial<number>/`` is the Zoo's log folder (``-f``) of
 one attempt, with ``stdout.log``; a finished trial writes ``<sweep_dir>/runs/<method>/seed<seed>/
@@ -51,17 +55,15 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
 import optuna
 from optuna.storages import BaseStorage, JournalStorage, RDBStorage, RetryHeartbeatStaleTrialCallback
-
-# The heartbeat interface and thread are what Study.optimize uses; they are not re-exported publicly.
-from optuna.storages._heartbeat import BaseHeartbeat, get_heartbeat_thread
 from optuna.storages.journal import JournalFileBackend
 from optuna.trial import FrozenTrial, TrialState
 
@@ -71,77 +73,27 @@ CHECKPOINT_CALLBACK = "sb3_qtopt.experiments.checkpoint.TrialCheckpointCallback"
 
 KEY_ATTR = "key"
 SPEC_ATTR = "spec"
+#: User attribute of a running trial: Unix time of its last heartbeat (before, a system attribute)
+HEARTBEAT_ATTR = "heartbeat"
+EMPTY_CLAIM_ATTR = "empty_claim"
 DEFAULT_COMMAND = "zoo"
+#: Every interruption of a trial (a killed worker, the end of a session) costs one retry; a retry resumes
+#: from the trial's checkpoint, so a long sweep can afford many
 MAX_RETRY = 20
 _ACTIVE = (TrialState.WAITING, TrialState.RUNNING, TrialState.COMPLETE)
 
 
 # ----------------------------------------------------------------------------------------------- storage
-class HeartbeatJournalStorage(JournalStorage, BaseHeartbeat):
-    """Optuna's journal storage plus the heartbeat interface :class:`~optuna.storages.RDBStorage` has.
+def make_storage(storage: str | None, sweep_dir: str) -> BaseStorage:
+    """The sweep's storage: embedded journal file by default, else an SQLAlchemy URL (RDBStorage).
 
-    A heartbeat is the trial system attribute ``"heartbeat"`` (Unix time), written by the running
-    worker's heartbeat thread; a ``RUNNING`` trial is stale when its last heartbeat (or its start, if it
-    has none yet) is older than ``grace_period`` seconds.
-
-    :param path: journal file (created if missing).
-    :param heartbeat_interval: seconds between heartbeats of a running trial.
-    :param grace_period: seconds without heartbeat after which a running trial is stale.
-    :param heartbeat_stale_trial_callback: called with (study, trial) for each trial failed as stale.
+    :param storage: ``None`` (``<sweep_dir>/sweep.journal``), ``journal:PATH`` or an SQLAlchemy URL.
+    :param sweep_dir: the sweep's folder.
     """
-
-    def __init__(
-        self,
-        path: str,
-        heartbeat_interval: int = 30,
-        grace_period: int = 120,
-        heartbeat_stale_trial_callback: Callable[[optuna.Study, FrozenTrial], None] | None = None,
-    ) -> None:
-        if heartbeat_interval <= 0 or grace_period <= heartbeat_interval:
-            raise ValueError(
-                f"Need 0 < heartbeat_interval < grace_period, got heartbeat_interval={heartbeat_interval}, "
-                f"grace_period={grace_period}"
-            )
-        super().__init__(JournalFileBackend(path))
-        self.path = path
-        self.heartbeat_interval = heartbeat_interval
-        self.grace_period = grace_period
-        self.heartbeat_stale_trial_callback = heartbeat_stale_trial_callback
-
-    def record_heartbeat(self, trial_id: int) -> None:
-        # A trial failed as stale by another worker meanwhile has nothing left to keep alive.
-        with contextlib.suppress(optuna.exceptions.UpdateFinishedTrialError):
-            self.set_trial_system_attr(trial_id, "heartbeat", time.time())
-
-    def _get_stale_trial_ids(self, study_id: int) -> list[int]:
-        now = time.time()
-        stale = []
-        for trial in self.get_all_trials(study_id, deepcopy=False, states=(TrialState.RUNNING,)):
-            last = trial.system_attrs.get("heartbeat")
-            if last is None and trial.datetime_start is not None:
-                last = trial.datetime_start.timestamp()
-            if last is not None and now - float(last) > self.grace_period:
-                stale.append(trial._trial_id)
-        return stale
-
-    def get_heartbeat_interval(self) -> int | None:
-        return self.heartbeat_interval
-
-    def get_heartbeat_stale_trial_callback(self) -> Callable[[optuna.Study, FrozenTrial], None] | None:
-        return self.heartbeat_stale_trial_callback
-
-
-def make_storage(storage: str | None, sweep_dir: str, heartbeat_interval: int, grace_period: int) -> BaseStorage:
-    """The sweep's storage: embedded journal file by default, else an SQLAlchemy URL (RDBStorage)."""
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
-        # Every interruption of a trial (a killed worker, the end of a session) costs one retry; a retry
-        # resumes from the trial's checkpoint, so a long sweep can afford many
-        retry = RetryHeartbeatStaleTrialCallback(max_retry=MAX_RETRY)
     if storage is None or storage.startswith("journal:"):
         path = os.path.join(sweep_dir, "sweep.journal") if storage is None else storage[len("journal:") :]
         os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-        return HeartbeatJournalStorage(path, heartbeat_interval, grace_period, retry)
+        return JournalStorage(JournalFileBackend(path))
     if "://" not in storage:
         raise ValueError(
             f"--storage must be an SQLAlchemy URL (postgresql://..., sqlite:///...) or journal:PATH, got {storage!r}"
@@ -153,20 +105,127 @@ def make_storage(storage: str | None, sweep_dir: str, heartbeat_interval: int, g
         and importlib.util.find_spec("psycopg2") is not None
     ):
         storage = "postgresql+psycopg2://" + storage[len("postgresql://") :]
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
-        return RDBStorage(
-            storage,
-            heartbeat_interval=heartbeat_interval,
-            grace_period=grace_period,
-            heartbeat_stale_trial_callback=retry,
-        )
+    return RDBStorage(storage)
 
 
 def open_study(storage: BaseStorage, study_name: str) -> optuna.Study:
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
-        return optuna.create_study(storage=storage, study_name=study_name, direction="maximize", load_if_exists=True)
+    # The sweep never samples a parameter: every trial is enqueued with its specification.
+    return optuna.create_study(
+        storage=storage,
+        study_name=study_name,
+        direction="maximize",
+        load_if_exists=True,
+        sampler=optuna.samplers.RandomSampler(seed=0),
+    )
+
+
+class Heartbeat:
+    """Which running trials are alive, for any storage, through the public Optuna API.
+
+    While a worker runs a trial it sets the trial's user attribute ``"heartbeat"`` (its Unix time)
+    every ``interval`` seconds (:meth:`beating`). :meth:`fail_stale_trials` fails every ``RUNNING``
+    trial whose heartbeat this object has seen unchanged for more than ``grace_period`` seconds, timed on
+    this process's monotonic clock (no two machines' clocks are compared), and enqueues its retry with
+    :class:`optuna.storages.RetryHeartbeatStaleTrialCallback`. A process that starts watching (a
+    restarted sweep) therefore fails the trials left running ``grace_period`` seconds after its first
+    look. The system attribute ``"heartbeat"`` that the earlier versions of this module wrote counts as a
+    heartbeat too, so the trials of a sweep they started, and their workers if still running, are judged
+    the same way.
+
+    Optuna's own heartbeat exists only for :class:`~optuna.storages.RDBStorage` and only inside
+    :meth:`optuna.Study.optimize`; this one works the same for the journal storage and for a sweep
+    driven by :meth:`optuna.Study.ask` / :meth:`optuna.Study.tell`.
+
+    :param interval: seconds between two heartbeats of a running trial.
+    :param grace_period: seconds without a heartbeat after which a running trial is stale.
+    :param max_retry: how many times a trial and its retries are retried after going stale (``None``:
+        without limit).
+    """
+
+    def __init__(self, interval: float = 30, grace_period: float = 120, max_retry: int | None = MAX_RETRY) -> None:
+        if not 0 < interval < grace_period:
+            raise ValueError(
+                f"Need 0 < heartbeat_interval < grace_period, got heartbeat_interval={interval}, grace_period={grace_period}"
+            )
+        if max_retry is not None and max_retry < 0:
+            raise ValueError(f"max_retry must be None or >= 0, got {max_retry}")
+        self.interval = interval
+        self.grace_period = grace_period
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+            self.retry = RetryHeartbeatStaleTrialCallback(max_retry=max_retry)
+        self._watched: dict[int, tuple[Any, float]] = {}  # trial number -> (beat, monotonic time it was first seen)
+
+    @staticmethod
+    def beat_of(trial: FrozenTrial) -> tuple[Any, Any]:
+        """What changes while ``trial`` is alive: its heartbeat, and the heartbeat of the earlier versions."""
+        return trial.user_attrs.get(HEARTBEAT_ATTR), trial.system_attrs.get(HEARTBEAT_ATTR)
+
+    @contextlib.contextmanager
+    def beating(self, trial: optuna.Trial, on_lost: Callable[[], object]) -> Iterator[threading.Event]:
+        """Record heartbeats of ``trial`` in a thread while the ``with`` block runs.
+
+        If the trial turns out to be finished (another worker failed it as stale, for example after a
+        stall of this machine), the thread calls ``on_lost`` (which stops the training run, so that it
+        cannot run beside its retry) and sets the event it yields.
+
+        :param trial: the running trial, owned by this worker.
+        :param on_lost: called once, from the heartbeat thread, when the trial is found finished.
+        """
+        stop, lost = threading.Event(), threading.Event()
+
+        def beat() -> None:
+            while True:
+                try:
+                    trial.set_user_attr(HEARTBEAT_ATTR, time.time())
+                except optuna.exceptions.UpdateFinishedTrialError:
+                    lost.set()
+                    on_lost()
+                    return
+                except Exception as error:  # e.g. the database restarting: keep beating, the grace period decides
+                    print(f"[sweep] heartbeat of trial {trial.number} failed: {error!r}", file=sys.stderr, flush=True)
+                if stop.wait(self.interval):
+                    return
+
+        thread = threading.Thread(target=beat, name=f"heartbeat-trial{trial.number}", daemon=True)
+        thread.start()
+        try:
+            yield lost
+        finally:
+            stop.set()
+            thread.join()
+
+    def fail_stale_trials(self, study: optuna.Study) -> list[int]:
+        """Fail the running trials of ``study`` that are stale, enqueue their retries; return their numbers.
+
+        Exactly one worker fails a stale trial (the storage rejects the second ``RUNNING -> FAIL``
+        transition, and a trial finished meanwhile by its own worker cannot be failed), so each stale
+        trial is retried once.
+
+        :param study: the sweep's study.
+        """
+        now = time.monotonic()
+        running = study.get_trials(deepcopy=False, states=(TrialState.RUNNING,))
+        self._watched = {number: seen for number, seen in self._watched.items() if number in {t.number for t in running}}
+        failed = []
+        for trial in running:
+            beat = self.beat_of(trial)
+            if trial.number not in self._watched or self._watched[trial.number][0] != beat:
+                self._watched[trial.number] = (beat, now)
+                continue
+            if now - self._watched[trial.number][1] <= self.grace_period:
+                continue
+            try:
+                failed_trial = study.tell(trial.number, state=TrialState.FAIL)
+            except (ValueError, optuna.exceptions.UpdateFinishedTrialError):
+                continue  # finished by its worker, or failed by another worker, meanwhile
+            del self._watched[trial.number]
+            failed.append(trial.number)
+            print(f"[sweep] trial {trial.number} {trial.user_attrs.get(KEY_ATTR)}: no heartbeat, failed as stale", flush=True)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+                self.retry(study, failed_trial)
+        return failed
 
 
 # --------------------------------------------------------------------------------------- trial specs
@@ -421,25 +480,30 @@ def _set_parent_death_signal() -> None:  # pragma: no cover - runs in the child 
         libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG = 1
 
 
-def _claim(study: optuna.Study) -> FrozenTrial | None:
-    """Atomically move the oldest claimable WAITING trial to RUNNING; None if there is none."""
-    storage = study._storage
-    for trial in sorted(study.get_trials(deepcopy=False, states=(TrialState.WAITING,)), key=lambda t: t.number):
-        try:
-            if storage.set_trial_state_values(trial._trial_id, TrialState.RUNNING):
-                return storage.get_trial(trial._trial_id)
-        except optuna.exceptions.UpdateFinishedTrialError:
-            continue
+def _claim(study: optuna.Study) -> optuna.Trial | None:
+    """The oldest ``WAITING`` trial, now ``RUNNING`` and owned by this worker; None if none is waiting.
+
+    :meth:`optuna.Study.ask` pops the oldest waiting trial atomically (the storage's ``WAITING ->
+    RUNNING`` transition succeeds for exactly one worker). When other workers took the last waiting
+    trials between the check and the pop, ``ask`` creates a new, empty trial instead: it is failed at
+    once, marked with the user attribute ``"empty_claim"``.
+    """
+    if not study.get_trials(deepcopy=False, states=(TrialState.WAITING,)):
+        return None
+    trial = study.ask()
+    if KEY_ATTR in trial.user_attrs:
+        return trial
+    trial.set_user_attr(EMPTY_CLAIM_ATTR, True)
+    study.tell(trial, state=TrialState.FAIL)
     return None
 
 
-def _duplicate_of(study: optuna.Study, trial: FrozenTrial) -> FrozenTrial | None:
+def _duplicate_of(study: optuna.Study, number: int, key: str) -> FrozenTrial | None:
     """A complete trial with the same key, or a running one with a smaller number (it wins the tie)."""
-    key = trial.user_attrs.get(KEY_ATTR)
     for other in study.get_trials(deepcopy=False, states=(TrialState.COMPLETE, TrialState.RUNNING)):
-        if other.number == trial.number or other.user_attrs.get(KEY_ATTR) != key:
+        if other.number == number or other.user_attrs.get(KEY_ATTR) != key:
             continue
-        if other.state == TrialState.COMPLETE or other.number < trial.number:
+        if other.state == TrialState.COMPLETE or other.number < number:
             return other
     return None
 
@@ -458,16 +522,30 @@ def final_return(run_dir: str) -> float | None:
 
 
 def run_trial(
-    study: optuna.Study, trial: FrozenTrial, sweep_dir: str, command_template: str, checkpoint_root: str | None = None
+    study: optuna.Study,
+    trial: optuna.Trial,
+    sweep_dir: str,
+    command_template: str,
+    checkpoint_root: str | None = None,
+    heartbeat: Heartbeat | None = None,
 ) -> TrialState:
     """Run one claimed trial to completion in a subprocess, under a heartbeat; report its outcome.
 
     With ``checkpoint_root`` (and a protocol with ``checkpoint_freq``), the run checkpoints to
     ``<checkpoint_root>/<method>/seed<seed>`` and an earlier attempt's checkpoint there is resumed; the
     folder is deleted once the trial is complete.
+
+    :param study: the sweep's study.
+    :param trial: a trial claimed by this worker (:func:`_claim`).
+    :param sweep_dir: the sweep's folder.
+    :param command_template: ``"zoo"`` or a command template (see ``--command-template``).
+    :param checkpoint_root: folder of the trials' checkpoints, or None for none.
+    :param heartbeat: the heartbeat settings; default :class:`Heartbeat`'s.
     """
-    storage = study._storage
-    spec = _spec_from_attrs(trial.user_attrs)
+    heartbeat = heartbeat or Heartbeat()
+    attrs = trial.user_attrs  # read once: the heartbeat thread adds to the trial's attributes
+    key = attrs[KEY_ATTR]
+    spec = _spec_from_attrs(attrs)
     trial_dir = os.path.join(sweep_dir, "runs", spec["method"], f"seed{spec['seed']}")
     run_dir = os.path.join(trial_dir, f"trial{trial.number}")
     os.makedirs(run_dir, exist_ok=True)
@@ -483,8 +561,8 @@ def run_trial(
             "checkpoint_dir": checkpoint_dir or "",
         }
         command = [part.format(**fields) for part in shlex.split(command_template)]
-    for key, attr in (("worker_host", socket.gethostname()), ("worker_pid", os.getpid()), ("run_dir", run_dir)):
-        storage.set_trial_user_attr(trial._trial_id, key, attr)
+    for name, attr in (("worker_host", socket.gethostname()), ("worker_pid", os.getpid()), ("run_dir", run_dir)):
+        trial.set_user_attr(name, attr)
     environment = dict(os.environ)
     code = os.path.join(sweep_dir, "code")
     if os.path.isdir(code):  # see snapshot_code
@@ -492,38 +570,43 @@ def run_trial(
     if spec["num_threads"] > 0:
         environment.update({"OMP_NUM_THREADS": str(spec["num_threads"]), "MKL_NUM_THREADS": str(spec["num_threads"])})
     start = time.time()
-    print(f"[sweep] trial {trial.number} {trial.user_attrs[KEY_ATTR]}: {shlex.join(command)}", flush=True)
-    with get_heartbeat_thread(trial._trial_id, storage), open(os.path.join(run_dir, "stdout.log"), "ab") as log:
+    print(f"[sweep] trial {trial.number} {key}: {shlex.join(command)}", flush=True)
+    with open(os.path.join(run_dir, "stdout.log"), "ab") as log:
         process = subprocess.Popen(
             command, stdout=log, stderr=subprocess.STDOUT, env=environment, preexec_fn=_set_parent_death_signal
         )
-        try:
-            returncode = process.wait()
-        except BaseException:
-            process.kill()
-            process.wait()
-            raise
+        with heartbeat.beating(trial, on_lost=process.kill) as lost:
+            try:
+                returncode = process.wait()
+            except BaseException:
+                process.kill()
+                process.wait()
+                raise
     wall_time = time.time() - start
+    dropped = f"[sweep] trial {trial.number} was failed by another worker meanwhile; its retry owns the key"
+    if lost.is_set():  # e.g. this machine stalled for longer than the grace period
+        print(f"{dropped}: run stopped", flush=True)
+        return TrialState.FAIL
     value = final_return(run_dir) if returncode == 0 else None
     try:
-        storage.set_trial_user_attr(trial._trial_id, "wall_time_s", wall_time)
-        storage.set_trial_user_attr(trial._trial_id, "returncode", returncode)
+        trial.set_user_attr("wall_time_s", wall_time)
+        trial.set_user_attr("returncode", returncode)
         if value is None:
-            study.tell(trial.number, state=TrialState.FAIL)
+            study.tell(trial, state=TrialState.FAIL)
             print(f"[sweep] trial {trial.number} FAILED (returncode {returncode}), see {run_dir}/stdout.log", flush=True)
             return TrialState.FAIL
         marker = {
             "trial_number": trial.number,
-            "key": trial.user_attrs[KEY_ATTR],
+            "key": key,
             "run_dir": os.path.relpath(run_dir, trial_dir),
             "wall_time_s": wall_time,
             "final_return": value,
-            "spec": trial.user_attrs[SPEC_ATTR],
+            "spec": attrs[SPEC_ATTR],
         }
-        study.tell(trial.number, value)
+        study.tell(trial, value)
     except (ValueError, optuna.exceptions.UpdateFinishedTrialError):
-        # Failed as stale by another worker meanwhile (e.g. a stalled heartbeat): its retry owns the key.
-        print(f"[sweep] trial {trial.number} was failed by another worker meanwhile; result dropped", flush=True)
+        # Failed as stale between the run's end and now
+        print(f"{dropped}: result dropped", flush=True)
         return TrialState.FAIL
     tmp = os.path.join(trial_dir, f".complete.json.{os.getpid()}")
     with open(tmp, "w") as file:
@@ -541,25 +624,33 @@ def work(
     command_template: str = DEFAULT_COMMAND,
     poll_interval: float = 5.0,
     checkpoint_root: str | None = None,
+    heartbeat: Heartbeat | None = None,
 ) -> int:
-    """Worker loop: claim and run trials until none is waiting or running. Returns the number run."""
+    """Worker loop: claim and run trials until none is waiting or running. Returns the number run.
+
+    :param study: the sweep's study.
+    :param sweep_dir: the sweep's folder.
+    :param command_template: ``"zoo"`` or a command template (see ``--command-template``).
+    :param poll_interval: seconds between two looks at the study while others run the last trials.
+    :param checkpoint_root: folder of the trials' checkpoints, or None for none.
+    :param heartbeat: the heartbeat settings; default :class:`Heartbeat`'s.
+    """
+    heartbeat = heartbeat or Heartbeat()
     n_run = 0
     while True:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
-            optuna.storages.fail_stale_trials(study)
+        heartbeat.fail_stale_trials(study)
         trial = _claim(study)
         if trial is None:
             if not study.get_trials(deepcopy=False, states=(TrialState.RUNNING, TrialState.WAITING)):
                 return n_run
             time.sleep(poll_interval)  # others are running: stay to retry theirs if their worker dies
             continue
-        duplicate = _duplicate_of(study, trial)
+        duplicate = _duplicate_of(study, trial.number, trial.user_attrs[KEY_ATTR])
         if duplicate is not None:
-            study._storage.set_trial_user_attr(trial._trial_id, "dropped_as_duplicate_of", duplicate.number)
-            study.tell(trial.number, state=TrialState.FAIL)
+            trial.set_user_attr("dropped_as_duplicate_of", duplicate.number)
+            study.tell(trial, state=TrialState.FAIL)
             continue
-        run_trial(study, trial, sweep_dir, command_template, checkpoint_root)
+        run_trial(study, trial, sweep_dir, command_template, checkpoint_root, heartbeat)
         n_run += 1
 
 
@@ -567,7 +658,7 @@ def status(study: optuna.Study) -> str:
     """A table of the sweep's keys and their trials' states."""
     rows: dict[str, list[str]] = {}
     for trial in sorted(study.get_trials(deepcopy=False), key=lambda t: t.number):
-        key = trial.user_attrs.get(KEY_ATTR, "?")
+        key = trial.user_attrs.get(KEY_ATTR, "(empty claim)" if trial.user_attrs.get(EMPTY_CLAIM_ATTR) else "?")
         value = f"={trial.value:.2f}" if trial.value is not None else ""
         rows.setdefault(key, []).append(f"#{trial.number}:{trial.state.name}{value}")
     counts = {state.name: 0 for state in TrialState}
@@ -626,9 +717,9 @@ def main(argv: list[str] | None = None) -> int:
         raise ValueError(f"--n-workers must be >= 0, got {args.n_workers}")
     sweep_dir = os.path.abspath(args.sweep_dir or os.path.join("logs", "sweeps", args.protocol))
     study_name = args.study_name or f"sweep-{args.protocol}"
+    heartbeat = Heartbeat(args.heartbeat_interval, args.grace_period)
     os.makedirs(sweep_dir, exist_ok=True)
-    storage = make_storage(args.storage, sweep_dir, args.heartbeat_interval, args.grace_period)
-    study = open_study(storage, study_name)
+    study = open_study(make_storage(args.storage, sweep_dir), study_name)
 
     if args.status:
         print(status(study))
@@ -637,7 +728,7 @@ def main(argv: list[str] | None = None) -> int:
     if (args.checkpoint_dir or "").lower() != "none":
         checkpoint_root = os.path.abspath(args.checkpoint_dir or os.path.join(sweep_dir, "checkpoints"))
     if args.worker:
-        work(study, sweep_dir, args.command_template, args.poll_interval, checkpoint_root)
+        work(study, sweep_dir, args.command_template, args.poll_interval, checkpoint_root, heartbeat)
         return 0
     if args.snapshot_code:
         print(f"[sweep] trials run on the code snapshot {snapshot_code(sweep_dir)}", flush=True)
