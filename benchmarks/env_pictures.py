@@ -43,7 +43,7 @@ def episode_frames(policy_name: str, seed: int, n_frames: int = 6) -> tuple[list
     frames, titles = [env.render()], ["start"]
     total, t, done = 0.0, 0, False
     while not done:
-        obs, reward, terminated, truncated, info = env.step(policy.predict(obs))
+        obs, reward, terminated, truncated, info = env.step(policy.predict(obs)[0])
         total += float(reward)
         t += 1
         done = terminated or truncated
@@ -89,7 +89,7 @@ def q_map(path: Path, seed: int = 0, n_grid: int = 13, depths: tuple[float, ...]
     scripted = make_policy("scripted", env)
     obs, _ = env.reset(seed=seed)
     for _ in range(2):
-        obs, *_ = env.step(scripted.predict(obs))
+        obs, *_ = env.step(scripted.predict(obs)[0])
     state_frame = env.render()
     start = env.get_state()
     grid = np.linspace(-1, 1, n_grid)
@@ -101,7 +101,7 @@ def q_map(path: Path, seed: int = 0, n_grid: int = 13, depths: tuple[float, ...]
                 obs, reward, terminated, truncated, _ = env.step(np.array([a1, a2, a3], np.float32))
                 total = float(reward)
                 while not (terminated or truncated):
-                    obs, reward, terminated, truncated, _ = env.step(scripted.predict(obs))
+                    obs, reward, terminated, truncated, _ = env.step(scripted.predict(obs)[0])
                     total += float(reward)
                 values[i, j] = max(values[i, j], total)
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.6), gridspec_kw={"width_ratios": [1.4, 1]})

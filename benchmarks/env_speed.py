@@ -33,7 +33,7 @@ def breakdown(seed: int, image_size: tuple[int, int] = (65, 84), repeats: int = 
     """Median time (us) of the parts of one step, on the first scripted scoop of episode ``seed``."""
     env = excavation_env.ExcavationEnv(image_size=image_size)
     obs, _ = env.reset(seed=seed)
-    action = ScriptedPolicy(env).predict(obs)
+    action = ScriptedPolicy(env).predict(obs)[0]
     start = env.heights.copy()
     work = start.copy()
     # the env's own scoop and settling window (the private helpers step() uses)
@@ -87,7 +87,7 @@ def time_steps(env: gym.Env, policy_name: str, n_steps: int, seed: int) -> dict[
     obs, _ = env.reset(seed=seed)
     reset_ns.append(time.perf_counter_ns() - t0)
     for i in range(n_steps):
-        action = policy.predict(obs)
+        action = policy.predict(obs)[0]
         t0 = time.perf_counter_ns()
         obs, _, terminated, truncated, _ = env.step(action)
         step_ns[i] = time.perf_counter_ns() - t0

@@ -38,7 +38,7 @@ def good_fraction_at(
         obs, info = env.reset(seed=seed)
         done = False
         while not done and info["task_progress"] < progress:
-            obs, _, terminated, truncated, info = env.step(policy.predict(obs))
+            obs, _, terminated, truncated, info = env.step(policy.predict(obs)[0])
             done = terminated or truncated
         if info["task_progress"] < progress:
             continue
@@ -68,7 +68,7 @@ def main() -> None:
         obs, info = env.reset(seed=seed)
         while True:
             before = env.get_state()
-            obs, reward, terminated, truncated, info = env.step(policy.predict(obs))
+            obs, reward, terminated, truncated, info = env.step(policy.predict(obs)[0])
             if terminated or truncated:
                 break
         if info["task_progress"] >= 0.9:

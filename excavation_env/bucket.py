@@ -34,6 +34,9 @@ class ScoopResult:
     :param phi: swing angle (rad).
     :param rows: row window touched by the cut ``(start, stop)``.
     :param cols: column window touched by the cut ``(start, stop)``.
+    :param entry_level: soil level ``z0`` (m) where the bucket entered, the top of the planned arc (0 when
+        the stroke met no soil); the renderer's side profile draws the arc from it.
+    :param sag: penetration depth (sagitta of the planned arc, m).
     """
 
     excavated: float
@@ -43,6 +46,8 @@ class ScoopResult:
     phi: float
     rows: tuple[int, int]
     cols: tuple[int, int]
+    entry_level: float = 0.0
+    sag: float = 0.0
 
 
 def arc_sag(s: np.ndarray, stroke_length: float, sag: float) -> np.ndarray:
@@ -101,7 +106,7 @@ def scoop(
     half_width = width / 2.0
     end = reach - stroke_length
     rows, cols = strip_window(phi, reach, end, half_width)
-    empty = ScoopResult(0.0, 0.0, reach, reach, phi, rows, cols)
+    empty = ScoopResult(0.0, 0.0, reach, reach, phi, rows, cols, 0.0, sag)
     if rows[0] >= rows[1] or cols[0] >= cols[1]:
         return empty
     win = heights[rows[0] : rows[1], cols[0] : cols[1]]
@@ -143,4 +148,4 @@ def scoop(
         prevented = min(blocked_volume, capacity - float(total[-1]))
     win[inside] = h - cut
     excavated = float(cut.sum()) * geo.CELL**2
-    return ScoopResult(excavated, max(prevented, 0.0), reach, max(stop, end), phi, rows, cols)
+    return ScoopResult(excavated, max(prevented, 0.0), reach, max(stop, end), phi, rows, cols, float(z0), sag)

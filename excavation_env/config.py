@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-PILE_SHAPES = ("mounds", "layer", "mixed")
+PILE_SHAPES = ("mounds", "layer", "mixed", "trenches")
 
 # Soil parameters that ``domain_randomization`` may draw per episode, with the default ranges used
 # when ``domain_randomization=True``.
@@ -23,14 +23,17 @@ DEFAULT_RANDOMIZATION: dict[str, tuple[float, float]] = {
 
 # Valid ranges of the numeric parameters: (low, high, include_low, include_high). The upper bounds keep
 # the pile and the bucket inside the ~9 x 7.5 m workspace; a stroke of at least 1.5 m keeps the arc
-# shallower than a semicircle for the deepest penetration (0.6 m). The soil entries also bound the
+# shallower than a semicircle for the deepest penetration (0.6 m). The lower bounds exclude degenerate
+# sizes (#12): a cutting edge at least two cells (0.3 m) wide always covers grid cells, a pile of at
+# least 0.5 m^3, a bucket of at least 0.05 m^3 and a cut of at least 0.05 m below the surface are
+# resolved by the 0.15 m grid, and hardness at most 100x the nominal. The soil entries also bound the
 # ``domain_randomization`` ranges.
 BOUNDS: dict[str, tuple[float, float, bool, bool]] = {
-    "soil_volume": (0.0, 60.0, False, True),
-    "hardness": (0.0, 100.0, False, True),
-    "bucket_capacity": (0.0, 20.0, False, True),
-    "bucket_width": (0.0, 2.5, False, True),
-    "max_cut_depth": (0.0, 2.0, False, True),
+    "soil_volume": (0.5, 60.0, True, True),
+    "hardness": (0.01, 100.0, True, True),
+    "bucket_capacity": (0.05, 20.0, True, True),
+    "bucket_width": (0.3, 2.5, True, True),
+    "max_cut_depth": (0.05, 2.0, True, True),
     "stroke_length": (1.5, 6.0, True, True),
     "angle_of_repose": (5.0, 60.0, False, False),
     "retention_height": (0.0, 2.0, True, True),
@@ -40,6 +43,8 @@ BOUNDS: dict[str, tuple[float, float, bool, bool]] = {
 
 def _check_range(name: str, value: Any, low: float, high: float, include_low: bool = True, include_high: bool = True) -> float:
     """``float(value)`` if it is a finite number in the interval, else a ValueError naming ``name``."""
+    if isinstance(value, (bool, np.bool_)):  # float(True) == 1.0 would pass silently (#12)
+        raise ValueError(f"`{name}` must be a number, got the bool {value!r}")
     try:
         number = float(value)
     except (TypeError, ValueError):
@@ -53,7 +58,7 @@ def _check_range(name: str, value: Any, low: float, high: float, include_low: bo
 
 
 def _check_int(name: str, value: Any, lowest: int) -> int:
-    if not isinstance(value, (int, np.integer)) or isinstance(value, bool):
+    if not isinstance(value, (int, np.integer)) or isinstance(value, (bool, np.bool_)):
         raise ValueError(f"`{name}` must be an int, got {value!r}")
     if value < lowest:
         raise ValueError(f"`{name}` must be >= {lowest}, got {value!r}")
@@ -77,11 +82,15 @@ class ExcavationConfig:
     """Configuration of ``Excavation-v0`` (every field is a ``gym.make`` keyword argument).
 
     :param image_size: ``(H, W)`` of the depth image observation, each at least 8 pixels.
-    :param max_steps: step limit of an episode; the env returns ``truncated=True`` when it is reached.
+    :param max_steps: step limit of a directly constructed env (``ExcavationEnv(...)``), which then returns
+        ``truncated=True`` itself when it is reached; ``None``: no limit of its own. ``gym.make`` builds the
+        env with ``None`` and puts Gymnasium's ``TimeLimit`` (``max_episode_steps``) in charge instead, and
+        refuses ``max_steps`` so that the two limits cannot disagree (#11).
     :param soil_volume: volume (m^3) of the initial pile in the target area (before it settles; the
         settled pile keeps the total volume, a few per cent may slide outside the target area).
     :param pile_shape: ``"mounds"`` (1-3 random overlapping heaps), ``"layer"`` (an uneven layer over
-        the whole target area) or ``"mixed"`` (one of the two, drawn per episode).
+        the whole target area), ``"mixed"`` (one of the two, drawn per episode) or ``"trenches"`` (the
+        layer split into three blocks by two radial trenches; the pile of ``ExcavationOrder-v0``).
     :param hardness: soil hardness (dimensionless, 1 = nominal); the bucket can cut at most
         ``max_cut_depth / hardness`` metres below the soil surface.
     :param angle_of_repose: angle of repose of the soil in degrees, in (5, 60); steeper slopes slump.
@@ -98,7 +107,7 @@ class ExcavationConfig:
     """
 
     image_size: tuple[int, int] = (65, 84)
-    max_steps: int = 40
+    max_steps: int | None = 40
     soil_volume: float = 13.2
     pile_shape: str = "mounds"
     hardness: float = 1.0
@@ -118,7 +127,8 @@ class ExcavationConfig:
             object.__setattr__(self, name, value)
 
         put("image_size", _check_image_size(self.image_size))
-        put("max_steps", _check_int("max_steps", self.max_steps, 1))
+        if self.max_steps is not None:
+            put("max_steps", _check_int("max_steps", self.max_steps, 1))
         put("settle_sweeps", _check_int("settle_sweeps", self.settle_sweeps, 0))
         for name, bounds in BOUNDS.items():
             put(name, _check_range(name, getattr(self, name), *bounds))
@@ -139,9 +149,14 @@ class ExcavationConfig:
             if key not in DEFAULT_RANDOMIZATION:
                 raise ValueError(f"`domain_randomization` key {key!r} is not one of {tuple(DEFAULT_RANDOMIZATION)}")
             try:
-                low, high = (float(b) for b in bounds)
+                low, high = bounds
+                if any(isinstance(b, (bool, np.bool_)) for b in (low, high)):
+                    raise TypeError
+                low, high = float(low), float(high)
             except (TypeError, ValueError):
-                raise ValueError(f"`domain_randomization[{key!r}]` must be a (low, high) pair, got {bounds!r}") from None
+                raise ValueError(
+                    f"`domain_randomization[{key!r}]` must be a (low, high) pair of numbers, got {bounds!r}"
+                ) from None
             if not high >= low:
                 raise ValueError(f"`domain_randomization[{key!r}]` must satisfy low <= high, got {bounds!r}")
             # both ends within the bounds of the plain parameter

@@ -21,6 +21,40 @@ from excavation_env.config import ExcavationConfig
 # Cells around the cut that the per-step settling covers: a 0.4 m wall at 35 degrees slumps ~0.6 m.
 SETTLE_MARGIN = 6
 
+RESET_OPTIONS = ("heights",)  # the keys ``reset(options=...)`` understands
+STATE_KEYS = (
+    "heights",
+    "soil",
+    "steps",
+    "initial_total",
+    "initial_target",
+    "initial_retention",
+    "total_excavated",
+    "last_scoop",
+    "last_info",
+    "rng",
+)
+
+
+def make_registered_env(render_mode: str | None = None, **kwargs: Any) -> ExcavationEnv:
+    """Entry point of the registered ids (``gym.make("Excavation-v0", ...)``).
+
+    The step limit of a registered env is Gymnasium's ``TimeLimit`` (``max_episode_steps``, 40 unless
+    ``gym.make(..., max_episode_steps=N)`` says otherwise), so the env itself is built with
+    ``max_steps=None``. Passing ``max_steps`` here would set a second limit that the ``TimeLimit`` does
+    not know about, so it is refused (#11).
+
+    :param render_mode: as for :class:`ExcavationEnv`.
+    :param kwargs: the parameters of :class:`~excavation_env.config.ExcavationConfig` except ``max_steps``.
+    :return: the env (``gym.make`` adds its wrappers around it).
+    """
+    if "max_steps" in kwargs:
+        raise ValueError(
+            f"`max_steps` is the limit of a directly constructed ExcavationEnv; with gym.make use "
+            f"max_episode_steps={kwargs['max_steps']!r} (Gymnasium's TimeLimit) instead"
+        )
+    return ExcavationEnv(render_mode=render_mode, max_steps=None, **kwargs)
+
 
 class ExcavationEnv(gym.Env[np.ndarray, np.ndarray]):
     """Excavation of a soil pile by an excavator that plans one bucket arc per step.
@@ -31,7 +65,9 @@ class ExcavationEnv(gym.Env[np.ndarray, np.ndarray]):
     the swing angle (+-30 deg), the start reach (4-8 m) and the penetration depth of the arc (0.05-0.6 m);
     out-of-range values are clipped, NaN/inf, a wrong shape or a non-float dtype raise. Reward: the soil
     excavated by the scoop in units of bucket capacity, in [0, 1]. The episode terminates when a scoop
-    fills the bucket less than ``min_fill`` and is truncated after ``max_steps`` steps.
+    fills the bucket less than ``min_fill``. ``gym.make("Excavation-v0")`` truncates it after 40 steps with
+    Gymnasium's ``TimeLimit`` (``max_episode_steps``); a directly constructed env truncates it itself
+    after ``max_steps`` (40) steps, or never with ``max_steps=None`` (see :func:`make_registered_env`).
 
     :param render_mode: ``None``, ``"rgb_array"`` (a numpy-drawn picture) or ``"human"`` (pygame window).
     :param kwargs: the parameters of :class:`excavation_env.config.ExcavationConfig` (``image_size``,
@@ -85,6 +121,12 @@ class ExcavationEnv(gym.Env[np.ndarray, np.ndarray]):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
         """Start an episode on a random landscape (or on ``options["heights"]``, an ``(50, 64)`` array of
         soil heights in metres, for scripted experiments and tests)."""
+        if options is not None:
+            if not isinstance(options, dict):
+                raise TypeError(f"`options` must be a dict or None, got {type(options).__name__}")
+            unknown = sorted(set(options) - set(RESET_OPTIONS), key=str)
+            if unknown:  # a typo would otherwise be ignored silently (#12)
+                raise ValueError(f"Unknown reset option(s) {unknown}; valid options: {list(RESET_OPTIONS)}")
         super().reset(seed=seed)
         cfg = self.config
         soil_params = {"hardness": cfg.hardness, "angle_of_repose": cfg.angle_of_repose, "soil_volume": cfg.soil_volume}
@@ -129,7 +171,7 @@ class ExcavationEnv(gym.Env[np.ndarray, np.ndarray]):
         self._last_scoop = result
         fill = self._fill(result.excavated)
         terminated = fill < cfg.min_fill
-        truncated = self._steps >= cfg.max_steps
+        truncated = cfg.max_steps is not None and self._steps >= cfg.max_steps
         self._last_info = self._info(fill, result.excavated, result.prevented)
         if self.render_mode == "human":
             self.render()
@@ -214,7 +256,17 @@ class ExcavationEnv(gym.Env[np.ndarray, np.ndarray]):
         }
 
     def set_state(self, state: dict[str, Any]) -> None:
-        """Restore a state returned by :meth:`get_state` (the state itself is not modified)."""
+        """Restore a state returned by :meth:`get_state` (the state itself is not modified).
+
+        :param state: a dict with the keys of :data:`STATE_KEYS`, as :meth:`get_state` returns it.
+        :raises TypeError: if ``state`` is not a dict.
+        :raises ValueError: if keys are missing, naming them, or the height map is invalid.
+        """
+        if not isinstance(state, dict):
+            raise TypeError(f"`state` must be a dict from get_state(), got {type(state).__name__}")
+        missing = [key for key in STATE_KEYS if key not in state]
+        if missing:  # not a bare KeyError half-way through the restore (#12)
+            raise ValueError(f"`state` lacks the key(s) {missing}; pass a dict returned by get_state()")
         self._heights = self._check_heights(state["heights"])
         self._soil = dict(state["soil"])
         self._steps = int(state["steps"])

@@ -2,14 +2,16 @@
 
 The frame is a top view of the workspace (far side at the top, the machine at the bottom centre):
 hill-shaded soil heights (pale = bare floor, darker brown = higher soil), black outside the sensor's
-sector, the retention zone tinted blue, the target area outlined in white, the last bucket stroke in red
-(the part dug) and orange (the rest of the planned arc), and on the right two bars: the last bucket fill
-(green) and the task progress (blue, with a white tick at the 90 % success level).
+sector, the retention zone in blue, the target area outlined in white, the last bucket stroke in red
+(the part dug) and orange (the rest of the planned arc). On the right, two labelled bars: the last
+bucket fill (green, white tick at ``min_fill``) and the task progress (blue, white tick at the 90 %
+success level). Below, a status line (step, last reward, progress), a legend of the colours, and a side
+view of the soil along the last stroke with the planned arc in it (#13).
 """
 
 from __future__ import annotations
 
-from functools import lru_cache
+from functools import cache, lru_cache
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -20,10 +22,40 @@ if TYPE_CHECKING:
     from excavation_env.excavation import ExcavationEnv
 
 SCALE = 6  # frame pixels per soil cell
-PANEL = 36  # width of the bar panel (pixels)
+PANEL = 76  # width of the bar panel (pixels)
+PROFILE = 72  # height of the side view along the last stroke (pixels)
+FOOTER = 44 + PROFILE  # status line, legend and side view below the map (pixels)
+PROFILE_R = (2.5, 8.5)  # distances from the swing axis (m) that the side view spans, machine on the left
+PROFILE_Z = 2.0  # height (m) at the top of the side view
 FLOOR = np.array([222, 214, 196], dtype=np.float64)
 SOIL_LOW = np.array([238, 204, 128], dtype=np.float64)
 SOIL_HIGH = np.array([96, 52, 20], dtype=np.float64)
+# The retention zone keeps 30 % of the soil colour under 70 % of this blue: with less blue, pale soil
+# mixed with it read grey (#13).
+RETENTION_BLUE = np.array([40, 110, 235], dtype=np.float32)
+RETENTION_MIX = 0.7
+FILL_RGB = (60, 190, 60)
+PROGRESS_RGB = (60, 110, 230)
+DUG_RGB = (230, 20, 20)
+PLANNED_RGB = (255, 160, 0)
+
+# A 3 x 5 bitmap font for the labels, drawn at 2x. Built in so that rendering needs numpy only (no PIL
+# or pygame font, which would add a dependency and cost milliseconds per frame). Only the characters the
+# frame uses; anything else is drawn as a blank.
+_GLYPHS = {
+    "0": "111101101101111", "1": "010110010010111", "2": "111001111100111", "3": "111001111001111",
+    "4": "101101111001001", "5": "111100111001111", "6": "111100111101111", "7": "111001010010010",
+    "8": "111101111101111", "9": "111101111001111", ".": "000000000000010", "%": "101001010100101",
+    "/": "001001010100100", "-": "000000111000000", ":": "000010000010000", "A": "010101111101101",
+    "B": "110101110101110", "C": "011100100100011", "D": "110101101101110", "E": "111100110100111",
+    "F": "111100110100100", "G": "011100101101011", "I": "111010010010111", "L": "100100100100111",
+    "N": "110101101101101", "O": "010101101101010", "P": "110101110100100", "R": "110101110101101",
+    "S": "011100010001110", "T": "111010010010010", "U": "101101101101111", "W": "101101111111101",
+    "K": "101101110101101", "M": "101111111101101", "H": "101101111101101", "Y": "101101010010010",
+    "V": "101101101101010",
+}  # fmt: skip
+TEXT_SCALE = 2
+CHAR_ADVANCE = 4 * TEXT_SCALE  # 3 columns + 1 of spacing
 
 
 def _axis_weights(n_out: int, n_src: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -68,8 +100,27 @@ def _upsample(heights: np.ndarray, lay: dict[str, np.ndarray]) -> np.ndarray:
     return rows[:, c0] * (1.0 - fc) + rows[:, c1] * fc
 
 
+@cache
+def _glyph(char: str) -> np.ndarray:
+    bits = _GLYPHS.get(char, "0" * 15)
+    mask = np.array([c == "1" for c in bits]).reshape(5, 3)
+    return np.kron(mask, np.ones((TEXT_SCALE, TEXT_SCALE), dtype=bool))
+
+
+def draw_text(frame: np.ndarray, text: str, left: int, top: int, rgb: tuple[int, int, int] = (255, 255, 255)) -> int:
+    """Draw ``text`` (upper case; see ``_GLYPHS``) into ``frame`` in place; returns the x after it."""
+    for char in text.upper():
+        glyph = _glyph(char)
+        h, w = glyph.shape
+        window = frame[top : top + h, left : left + w]
+        window[glyph[: window.shape[0], : window.shape[1]]] = rgb
+        left += CHAR_ADVANCE
+    return left
+
+
 def draw_frame(env: ExcavationEnv) -> np.ndarray:
-    """An ``(300, 420, 3)`` uint8 picture of the current state of ``env``."""
+    """An ``(416, 460, 3)`` uint8 picture of the current state of ``env``: the map, the bar panel on its
+    right, and the status line, legend and side view below."""
     lay = _layout()
     heights = _upsample(np.asarray(env.heights), lay)
     index = np.clip(heights * (254.0 / 1.6), 0.0, 254.0).astype(np.intp) + 1
@@ -81,7 +132,7 @@ def draw_frame(env: ExcavationEnv) -> np.ndarray:
     colour *= shade[..., None]
     flat = colour.reshape(-1, 3)
     retention = lay["retention"]
-    flat[retention] = 0.55 * flat[retention] + 0.45 * np.array([70.0, 120.0, 220.0], np.float32)
+    flat[retention] = (1.0 - RETENTION_MIX) * flat[retention] + RETENTION_MIX * RETENTION_BLUE
     flat[lay["outside"]] = 0.0
     flat[lay["border"]] = 255.0
     last = env.last_scoop
@@ -99,18 +150,79 @@ def draw_frame(env: ExcavationEnv) -> np.ndarray:
         dug = (edge & (along >= last.stop) & (along <= last.reach)) | (
             lateral & ((np.abs(along - last.stop) <= 1.5 * pixel) | (np.abs(along - last.reach) <= 1.5 * pixel))
         )
-        colour[planned] = (255.0, 160.0, 0.0)
-        colour[dug] = (230.0, 20.0, 20.0)
-    frame = np.zeros((colour.shape[0], colour.shape[1] + PANEL, 3), dtype=np.uint8)
-    frame[:, : colour.shape[1]] = np.clip(colour, 0, 255).astype(np.uint8)
+        colour[planned] = PLANNED_RGB
+        colour[dug] = DUG_RGB
+    map_h, map_w = colour.shape[:2]
+    frame = np.zeros((map_h + FOOTER, map_w + PANEL, 3), dtype=np.uint8)
+    frame[:map_h, :map_w] = np.clip(colour, 0, 255).astype(np.uint8)
     info = env._last_info
-    _bar(frame, colour.shape[1] + 4, float(info.get("bucket_fill", 0.0)), (60, 190, 60), tick=env.config.min_fill)
-    _bar(frame, colour.shape[1] + 20, float(info.get("task_progress", 0.0)), (60, 110, 230), tick=0.9)
+    fill = float(info.get("bucket_fill", 0.0))
+    progress = float(info.get("task_progress", 0.0))
+    _bar(frame, map_w + 8, fill, FILL_RGB, tick=env.config.min_fill, label="FILL", bottom=map_h - 8)
+    _bar(frame, map_w + 44, progress, PROGRESS_RGB, tick=0.9, label="PROG", bottom=map_h - 8)
+    # status line: step counter (and the env's own limit, if it has one), last reward, task progress
+    limit = env.config.max_steps
+    step = f"STEP {env._steps}" + (f"/{limit}" if limit is not None else "")
+    status = f"{step}   REWARD {fill:.2f}   PROGRESS {100 * progress:.0f}%"
+    draw_text(frame, status, 8, map_h + 6)
+    x = 8
+    for rgb, name in (
+        (tuple(RETENTION_BLUE.astype(int)), "RETENTION"),
+        ((255, 255, 255), "TARGET"),
+        (DUG_RGB, "DUG"),
+        (PLANNED_RGB, "PLANNED"),
+    ):
+        frame[map_h + 26 : map_h + 36, x : x + 10] = rgb
+        x = draw_text(frame, name, x + 14, map_h + 26) + 10
+    _side_view(frame, env, top=map_h + 44, width=map_w)
     return frame
 
 
-def _bar(frame: np.ndarray, left: int, value: float, rgb: tuple[int, int, int], tick: float) -> None:
-    top, bottom = 8, frame.shape[0] - 8
+def _side_view(frame: np.ndarray, env: ExcavationEnv, top: int, width: int) -> None:
+    """The soil surface (now) in the vertical plane of the last stroke, the retention border (blue line)
+    and the planned arc: red where the bucket dug, orange for the rest."""
+    last = env.last_scoop
+    phi = last.phi if last is not None else 0.0
+    label = "SIDE VIEW ALONG THE LAST STROKE" if last is not None else "SIDE VIEW STRAIGHT AHEAD: NO STROKE YET"
+    draw_text(frame, label, 8, top + 2, (200, 200, 200))
+    plot_top, plot_h = top + 14, PROFILE - 16
+    left, span = 8, width - 16
+    frame[plot_top : plot_top + plot_h, left : left + span] = 30
+    r = PROFILE_R[0] + (np.arange(span) + 0.5) * ((PROFILE_R[1] - PROFILE_R[0]) / span)
+    rows = ((geo.Y_MAX - r * np.cos(phi)) / geo.CELL).astype(np.intp)
+    cols = ((r * np.sin(phi) + geo.X_MAX) / geo.CELL).astype(np.intp)
+    inside = (rows >= 0) & (rows < geo.N_ROWS) & (cols >= 0) & (cols < geo.N_COLS)
+    surface = np.zeros(span)
+    surface[inside] = np.asarray(env.heights)[rows[inside], cols[inside]]
+    scale = plot_h / PROFILE_Z
+    z_of_row = (plot_h - 0.5 - np.arange(plot_h)) / scale  # height (m) at the centre of each plot row
+    soil = z_of_row[:, None] <= surface[None, :]
+    region = frame[plot_top : plot_top + plot_h, left : left + span]
+    region[soil] = SOIL_LOW.astype(np.uint8)
+    border = int((geo.R_RETENTION - PROFILE_R[0]) / (PROFILE_R[1] - PROFILE_R[0]) * span)
+    region[:, border : border + 2] = RETENTION_BLUE.astype(np.uint8)
+    if last is None or last.sag <= 0.0:
+        return
+    from excavation_env.bucket import arc_sag
+
+    stroke = env.config.stroke_length
+    on_arc = (r <= last.reach) & (r >= last.reach - stroke)
+    level = last.entry_level - arc_sag(last.reach - r, stroke, last.sag)
+    y = np.clip(np.rint(plot_h - 1 - level * scale), 0, plot_h - 1).astype(np.intp)
+    for dy in (0, 1):
+        yy = np.clip(y + dy, 0, plot_h - 1)
+        region[yy[on_arc], np.flatnonzero(on_arc)] = PLANNED_RGB
+        dug = on_arc & (r >= last.stop)
+        region[yy[dug], np.flatnonzero(dug)] = DUG_RGB
+
+
+def _bar(frame: np.ndarray, left: int, value: float, rgb: tuple[int, int, int], tick: float, label: str, bottom: int) -> None:
+    """A vertical bar of ``value`` in [0, 1] with a white tick at ``tick``, its label above and its value
+    in per cent below the label."""
+    draw_text(frame, label, left - 8, 6)
+    draw_text(frame, f"{100 * np.clip(value, 0.0, 1.0):.0f}%", left - 8, 20)
+    left += 4
+    top = 36
     span = bottom - top
     frame[top:bottom, left : left + 12] = 60
     filled = round(np.clip(value, 0.0, 1.0) * span)

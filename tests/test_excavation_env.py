@@ -35,13 +35,21 @@ def rollout(env: gym.Env, actions: np.ndarray, seed: int) -> list:
     return out
 
 
-def test_registered_without_time_limit():
+def test_registered_with_gymnasium_time_limit():
+    """#11: the step limit is Gymnasium's TimeLimit, and the env's own limit cannot disagree with it."""
     spec = gym.spec(ENV_ID)
-    assert spec.entry_point == "excavation_env.excavation:ExcavationEnv"
-    assert spec.max_episode_steps is None
+    assert spec.entry_point == "excavation_env.excavation:make_registered_env"
+    assert spec.max_episode_steps == 40
     env = gym.make(ENV_ID)
     assert isinstance(env.unwrapped, ExcavationEnv)
-    assert "TimeLimit" not in str(env)
+    assert isinstance(env, gym.wrappers.TimeLimit) and env.spec.max_episode_steps == 40
+    assert env.unwrapped.config.max_steps is None  # the env sets no second limit
+    assert gym.make(ENV_ID, max_episode_steps=7).spec.max_episode_steps == 7
+    with pytest.raises(ValueError, match=r"max_steps.*max_episode_steps=3"):
+        gym.make(ENV_ID, max_steps=3)
+    # a directly constructed env keeps its own limit (40 by default), or none
+    assert ExcavationEnv().config.max_steps == 40
+    assert ExcavationEnv(max_steps=None).config.max_steps is None
     env.close()
 
 
@@ -138,8 +146,9 @@ def test_reward_and_termination():
     assert env.total_excavated == pytest.approx(env.config.bucket_capacity)
 
 
-def test_truncation_at_max_steps():
-    env = gym.make(ENV_ID, max_steps=3)
+@pytest.mark.parametrize("make", [lambda: gym.make(ENV_ID, max_episode_steps=3), lambda: ExcavationEnv(max_steps=3)])
+def test_truncation_at_max_steps(make):
+    env = make()
     heights = np.ones((geo.N_ROWS, geo.N_COLS))
     env.reset(seed=0, options={"heights": heights})
     flags = []
@@ -147,6 +156,14 @@ def test_truncation_at_max_steps():
         _, _, terminated, truncated, _ = env.step(np.array([(k - 1) * 0.6, 0.5, 1.0], np.float32))
         flags.append((terminated, truncated))
     assert flags == [(False, False), (False, False), (False, True)]
+
+
+def test_no_own_limit_with_max_steps_none():
+    env = ExcavationEnv(max_steps=None, min_fill=0.0, soil_volume=0.5)
+    env.reset(seed=0)
+    for _ in range(45):
+        *_, truncated, _ = env.step(np.zeros(3, np.float32))
+        assert not truncated
 
 
 def test_seeded_determinism_bit_identical():
@@ -359,9 +376,60 @@ def test_rgb_array_render():
     env.step(np.array([0.0, 0.5, 1.0], np.float32))
     after = env.render()
     assert after.shape == before.shape
-    # The stroke is drawn in red, which the landscape palette never uses.
-    red = (after[..., 0] > 200) & (after[..., 1] < 60) & (after[..., 2] < 60)
-    assert red.sum() > 50 and not ((before[..., 0] > 200) & (before[..., 1] < 60) & (before[..., 2] < 60)).any()
+
+    # The stroke is drawn in red, which the landscape palette never uses (the legend's red swatch is
+    # below the map).
+    def red(frame):
+        top = frame[:300, :384]
+        return (top[..., 0] > 200) & (top[..., 1] < 60) & (top[..., 2] < 60)
+
+    assert red(after).sum() > 50 and not red(before).any()
+
+
+def test_rendered_frame_is_labelled_and_the_retention_zone_blue():
+    """#13: a legend, a status line that follows the episode, labelled bars, a blue retention zone."""
+    from excavation_env import render
+
+    env = ExcavationEnv(render_mode="rgb_array")
+    env.reset(seed=0)
+    first = env.render()
+    assert first.shape == (300 + render.FOOTER, 384 + render.PANEL, 3)
+    x, y = 0.0, 2.5  # straight ahead, inside the retention zone
+    row, col = int((geo.Y_MAX - y) / geo.CELL * render.SCALE), int((x + geo.X_MAX) / geo.CELL * render.SCALE)
+    r, g, b = first[row, col].astype(int)
+    assert b > r + 60 and b > g + 30  # reads blue, not grey
+    footer = first[300:]
+    assert (footer.max(axis=2) > 0).sum() > 500  # status line and legend drawn
+    env.step(np.array([0.0, 0.5, 1.0], np.float32))
+    second = env.render()
+    status = slice(300, 300 + 2 * 5 + 6)  # the status line (glyphs 10 px high from row 306)
+    assert not np.array_equal(first[status], second[status])  # step counter, reward and progress changed
+    # the bar labels are drawn above the bars, in the panel
+    assert (second[:30, 384:].max(axis=2) == 255).sum() > 50
+    # the side view shows the planned arc of the stroke (red/orange pixels) only after a stroke
+    side = slice(300 + 44, 300 + render.FOOTER)
+
+    def arc_pixels(frame):
+        view = frame[side, :384].astype(int)
+        return ((view[..., 0] > 200) & (view[..., 2] < 60) & (view[..., 1] < 180)).sum()
+
+    assert arc_pixels(first) == 0 and arc_pixels(second) > 50
+
+
+def test_bitmap_text_draws_known_glyphs_only():
+    from excavation_env.render import draw_text
+
+    frame = np.zeros((20, 60, 3), np.uint8)
+    end = draw_text(frame, "1%", 0, 0)
+    assert end == 16 and frame[..., 0].sum() > 0
+    blank = np.zeros_like(frame)
+    draw_text(blank, "~~", 0, 0)  # unknown characters leave a blank
+    assert not blank.any()
+    ones = np.zeros_like(frame)
+    draw_text(ones, "1", 0, 0)
+    eights = np.zeros_like(frame)
+    draw_text(eights, "8", 0, 0)
+    assert (ones > 0).sum() < (eights > 0).sum()
 
 
 def test_render_without_mode_warns_and_returns_none():
@@ -414,3 +482,168 @@ def test_predict_fill_is_the_reward_of_step_and_changes_nothing():
         assert np.array_equal(after["heights"], before["heights"]) and after["steps"] == before["steps"]
         assert fill == env.step(action)[1]
         env.set_state(before)
+
+
+# ---------------------------------------------------------------- fingerprint of Excavation-v0 (#12, #11)
+# Excavation-v0's dynamics, reward, observations and landscapes must never change (a sweep of results is
+# produced on them). These digests were recorded before the TimeLimit registration, the input checks and
+# the new level were added; any change to what Excavation-v0 returns for a seed and an action sequence
+# fails here. Floats are hashed at 12 significant digits (heights rounded to 1e-10 m), so that the
+# digests do not depend on the last bit of a BLAS or SIMD reduction; uint8 observations are exact.
+def _fmt(value) -> str:
+    if isinstance(value, (bool, np.bool_)):
+        return repr(bool(value))
+    return f"{float(value):.12g}"
+
+
+def _sweep_actions(n: int = 40) -> np.ndarray:
+    k = np.arange(n)
+    return np.stack([np.sin(0.7 * k) * 0.95, np.cos(1.3 * k) * 0.9, 1.0 - 0.6 * (k % 3 == 2)], axis=1).astype(np.float32)
+
+
+def _episode_digest(env: gym.Env, seed: int, kind: str) -> tuple[str, int, bool, bool]:
+    import hashlib
+
+    digest = hashlib.sha256()
+    obs, info = env.reset(seed=seed)
+    digest.update(obs.tobytes())
+    digest.update(np.round(env.unwrapped.heights, 10).tobytes())
+    digest.update(repr(sorted((k, _fmt(v)) for k, v in info.items())).encode())
+    random_actions = np.random.default_rng(seed).uniform(-1, 1, (40, 3)).astype(np.float32)
+    actions = _sweep_actions() if kind == "sweep" else random_actions
+    grid = np.stack(np.meshgrid(np.linspace(-0.9, 0.9, 7), np.linspace(-1, 1, 5), [1.0], indexing="ij"), -1)
+    grid = grid.reshape(-1, 3).astype(np.float32)
+    for step in range(45):
+        if kind == "greedy":  # a deterministic one-step planner over a fixed grid: long episodes
+            action = grid[int(np.argmax([env.unwrapped.predict_fill(a) for a in grid]))]
+        else:
+            action = actions[step % 40]
+        obs, reward, terminated, truncated, info = env.step(action)
+        digest.update(obs.tobytes())
+        items = sorted((k, _fmt(v)) for k, v in info.items())
+        digest.update(repr((step, _fmt(reward), bool(terminated), bool(truncated), items)).encode())
+        if terminated or truncated:
+            break
+    digest.update(np.round(env.unwrapped.heights, 10).tobytes())
+    return digest.hexdigest()[:16], step + 1, bool(terminated), bool(truncated)
+
+
+FINGERPRINTS = [
+    # (gym.make kwargs, reset seed, actions) -> (digest, episode length, terminated, truncated)
+    ({}, 0, "sweep", ("2bd39213b7b74703", 3, True, False)),
+    ({}, 1, "random", ("16b4dae54a52dff5", 2, True, False)),
+    ({"min_fill": 0.0}, 2, "sweep", ("9838bfe65d673427", 40, False, True)),
+    ({"pile_shape": "layer"}, 3, "sweep", ("5b734eb09d032e94", 3, True, False)),
+    ({"pile_shape": "layer", "min_fill": 0.0}, 4, "sweep", ("23003f482135457e", 40, False, True)),
+    ({"pile_shape": "layer"}, 5, "random", ("0d1a6324f18ba997", 2, True, False)),
+    ({"pile_shape": "mixed", "min_fill": 0.0}, 6, "sweep", ("70bb21d68ba23b23", 40, False, True)),
+    ({"pile_shape": "mixed"}, 7, "random", ("c6c61b1867011cfe", 4, True, False)),
+    ({"domain_randomization": True, "min_fill": 0.0}, 8, "sweep", ("fa9cdc8167601016", 40, False, True)),
+    ({}, 9, "greedy", ("c35b8de849296263", 22, True, False)),
+    ({"pile_shape": "layer"}, 10, "greedy", ("ec8a7dd5901b9fe3", 20, True, False)),
+    ({"pile_shape": "mixed", "domain_randomization": True}, 11, "greedy", ("5a2c1eefe1c79011", 22, True, False)),
+]
+
+
+@pytest.mark.parametrize("kwargs, seed, kind, expected", FINGERPRINTS)
+def test_excavation_v0_fingerprint(kwargs, seed, kind, expected):
+    """gym.make (TimeLimit at 40) and a directly constructed env (its own limit of 40) give the recorded
+    episodes: observations, rewards, flags, infos and final heights."""
+    assert _episode_digest(gym.make(ENV_ID, **kwargs), seed, kind) == expected
+    assert _episode_digest(ExcavationEnv(**kwargs), seed, kind) == expected
+
+
+def test_excavation_v0_landscape_fingerprint():
+    """The initial landscapes of seeds 0-9 for every pile shape of Excavation-v0."""
+    import hashlib
+
+    digest = hashlib.sha256()
+    for shape in ("mounds", "layer", "mixed"):
+        env = ExcavationEnv(pile_shape=shape)
+        for seed in range(10):
+            env.reset(seed=seed)
+            digest.update(np.round(env.heights, 10).tobytes())
+    assert digest.hexdigest()[:16] == "038b7cc63fe7a76e"
+
+
+# ---------------------------------------------------------------- bad input (#12)
+@pytest.mark.parametrize(
+    "kwargs, name",
+    [
+        ({"soil_volume": True}, "soil_volume"),
+        ({"hardness": True}, "hardness"),
+        ({"min_fill": np.bool_(False)}, "min_fill"),
+        ({"max_steps": True}, "max_steps"),
+        ({"bucket_width": 1e-6}, "bucket_width"),
+        ({"bucket_width": 0.29}, "bucket_width"),
+        ({"soil_volume": 1e-9}, "soil_volume"),
+        ({"bucket_capacity": 1e-9}, "bucket_capacity"),
+        ({"max_cut_depth": 1e-6}, "max_cut_depth"),
+        ({"hardness": 1e-6}, "hardness"),
+        ({"domain_randomization": {"hardness": (True, 2.0)}}, "domain_randomization"),
+        ({"domain_randomization": {"soil_volume": (1e-9, 2.0)}}, "domain_randomization"),
+    ],
+)
+def test_degenerate_and_boolean_parameters_raise(kwargs, name):
+    with pytest.raises(ValueError, match=name):
+        ExcavationEnv(**kwargs)
+
+
+def test_lower_bounds_are_accepted():
+    env = ExcavationEnv(bucket_width=0.3, soil_volume=0.5, bucket_capacity=0.05, max_cut_depth=0.05, hardness=0.01)
+    env.reset(seed=0)
+    _, reward, *_ = env.step(np.array([0.0, 0.0, 1.0], np.float32))
+    assert 0.0 <= reward <= 1.0
+
+
+def test_unknown_reset_options_raise():
+    env = ExcavationEnv()
+    with pytest.raises(ValueError, match="hieghts"):
+        env.reset(seed=0, options={"hieghts": np.zeros((geo.N_ROWS, geo.N_COLS))})
+    with pytest.raises(TypeError, match="options"):
+        env.reset(seed=0, options=[("heights", None)])
+    env.reset(seed=0, options={})  # empty options are fine
+    env.reset(seed=0, options={"heights": None})  # None means a random landscape, as before
+
+
+def test_set_state_with_missing_keys_names_them():
+    env = ExcavationEnv()
+    env.reset(seed=0)
+    state = env.get_state()
+    before = env.get_state()
+    del state["rng"], state["steps"]
+    with pytest.raises(ValueError, match=r"\['steps', 'rng'\]"):
+        env.set_state(state)
+    with pytest.raises(TypeError, match="state"):
+        env.set_state([1, 2])  # type: ignore[arg-type]
+    # nothing was restored half-way
+    assert np.array_equal(env.heights, before["heights"]) and env.get_state()["steps"] == before["steps"]
+
+
+# ---------------------------------------------------------------- ExcavationOrder-v0 (#12)
+def test_order_level_is_registered_with_its_own_id_and_time_limit():
+    from excavation_env import ORDER_ENV_ID, ORDER_KWARGS
+
+    spec = gym.spec(ORDER_ENV_ID)
+    assert spec.max_episode_steps == 40 and spec.kwargs == ORDER_KWARGS
+    env = gym.make(ORDER_ENV_ID)
+    assert env.unwrapped.config.pile_shape == "trenches"
+    # Excavation-v0 is untouched by the level: its default pile stays "mounds"
+    assert gym.make(ENV_ID).unwrapped.config.pile_shape == "mounds"
+    obs, _ = env.reset(seed=0)
+    assert env.observation_space.contains(obs)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_trenches_split_the_pile_into_separate_blocks(seed):
+    env = ExcavationEnv(pile_shape="trenches")
+    env.reset(seed=seed)
+    # along the arc r = 7 m across the target area, soil thicker than 0.2 m comes in >= 2 separate runs
+    phi = np.radians(np.linspace(-28, 28, 200))
+    x, y = 7.0 * np.sin(phi), 7.0 * np.cos(phi)
+    rows = np.clip(((geo.Y_MAX - y) / geo.CELL).astype(int), 0, geo.N_ROWS - 1)
+    cols = np.clip(((x + geo.X_MAX) / geo.CELL).astype(int), 0, geo.N_COLS - 1)
+    soil_on_arc = env.heights[rows, cols] > 0.2
+    runs = int(soil_on_arc[0]) + int(np.sum(soil_on_arc[1:] & ~soil_on_arc[:-1]))
+    assert runs >= 2
+    assert env.initial_volume == pytest.approx(13.2 + env._initial_retention, rel=0.02)
