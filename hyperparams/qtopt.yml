@@ -7,7 +7,7 @@
 # Values the paper does not give (learning rate, batch size, tau, gamma, epsilon schedule, CAT
 # epsilon) are ours and are the same for TD3 and SAC where they share a meaning.
 
-Excavation-v0:
+Excavation-v0: &excavation
   n_timesteps: !!float 250000
   policy: 'CnnPolicy'
   # The paper's evaluation (Section V-B): every 5,000 steps, 10 episodes without exploration; also
@@ -43,6 +43,9 @@ Excavation-v0:
     adversary: 'max_q'
     virtual_target: 'conservative'
   policy_kwargs: "dict(net_arch=[256, 256])"
+
+# ExcavationOrder-v0 (the level where digging order decides, docs/environment.md): the same settings.
+ExcavationOrder-v0: *excavation
 
 # The settings of benchmarks/pendulum.py (docs/algorithm.md gives its figures over 3 seeds).
 Pendulum-v1:

@@ -3,7 +3,7 @@
 # features + qf net_arch [256, 256], two critics; the actor gets the same layer sizes.
 # Learning rate, batch size, tau, gamma, buffer and learning_starts are those of qtopt.yml.
 
-Excavation-v0:
+Excavation-v0: &excavation
   n_timesteps: !!float 250000
   policy: 'CnnPolicy'
   # The paper's evaluation (Section V-B): every 5,000 steps, 10 episodes without exploration; also
@@ -23,3 +23,6 @@ Excavation-v0:
   gradient_steps: 1
   ent_coef: 'auto'
   policy_kwargs: "dict(net_arch=dict(pi=[256, 256], qf=[256, 256]))"
+
+# ExcavationOrder-v0 (the level where digging order decides, docs/environment.md): the same settings.
+ExcavationOrder-v0: *excavation
