@@ -30,3 +30,22 @@ autodoc_default_options = {"members": True, "show-inheritance": True}
 html_theme = "sphinx_rtd_theme"
 html_static_path = ["_static"]
 suppress_warnings = ["myst.xref_missing"]
+
+
+def _warn_unresolved_project_reference(app, env, node, contnode):
+    """Make a reference from a hand-written page to this project's code that resolves nowhere a warning (an error under -W).
+
+    The pages point at the code through ``{py:meth}`` & co. instead of line numbers; this makes ``make doc``
+    fail when a referenced function is renamed or moved, instead of rendering a dead name. (The API page,
+    generated from the docstrings, is left to Sphinx's defaults.)
+    """
+    target = node.get("reftarget", "").lstrip("~.")
+    if env.docname != "api" and node.get("refdomain") == "py" and target.startswith(("sb3_qtopt.", "excavation_env.")):
+        from sphinx.util import logging
+
+        logging.getLogger(__name__).warning("unresolved reference to %s", target, location=node)
+    return None
+
+
+def setup(app):
+    app.connect("missing-reference", _warn_unresolved_project_reference)

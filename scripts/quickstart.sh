@@ -1,35 +1,36 @@
 #!/usr/bin/env bash
-# The main job, end to end on a fresh machine: set up .venv (scripts/setup_venv.sh), then a short but
-# real QtOpt + maxmin + CAT training on Excavation-v0 through the RL Zoo, evaluated without
-# exploration every EVAL_FREQ steps (10 episodes, TaskEvalCallback), then print the evaluation return,
-# task progress and success rate it reached. Everything is saved under logs/quickstart/:
-# the model, the Zoo's config, and task_eval.csv (one row per evaluation).
-# Sized to finish within 15 minutes on a 2-core CPU machine (setup included): the settings of the
-# CPU protocol of docs/results.md (36x44 depth image, batch 64), for STEPS steps instead of 12k.
+# The main job, end to end on a fresh machine: set up .venv with the `zoo` extra only
+# (scripts/setup_venv.sh zoo: the package, its dependencies and the progress bar), then a short but
+# real QtOpt + maxmin + CAT training on Excavation-v0 through the RL Zoo, with a progress bar (elapsed
+# and remaining time) and an evaluation without exploration every EVAL_FREQ steps (10 episodes,
+# TaskEvalCallback, one line each), then print the evaluation return, task progress and success rate
+# it reached (scripts/eval_table.py) and how long it took. Everything is saved under logs/quickstart/: the model, the Zoo's
+# config, and task_eval.csv (one row per evaluation).
+# Sized for a 2-core CPU machine: the settings of the CPU protocol of docs/results.md (36x44 depth
+# image, batch 64), for STEPS steps instead of 3.5k. Torch runs NUM_THREADS threads (the Zoo's
+# --num-threads; default 1): on a machine whose cores other jobs also use, torch's default of one
+# thread per core is several times slower than one thread (docs/quickstart.md has the figures).
+# Extra arguments go to `python -m rl_zoo3.train`, e.g. `--verbose 1` for SB3's logger table.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 STEPS="${STEPS:-3000}"
 EVAL_FREQ="${EVAL_FREQ:-1000}"
 SEED="${SEED:-0}"
-bash scripts/setup_venv.sh tests
+NUM_THREADS="${NUM_THREADS:-1}"
+start=$SECONDS
+bash scripts/setup_venv.sh zoo
+setup_s=$((SECONDS - start))
 py="${SB3_QTOPT_VENV:-.venv}/bin/python"
+echo "Training QtOpt + maxmin + CAT on Excavation-v0 for $STEPS steps with $NUM_THREADS torch thread(s):"
+start=$SECONDS
+# --eval-freq -1: the Zoo's own EvalCallback is replaced by TaskEvalCallback (as in the sweep)
 "$py" -m rl_zoo3.train --algo qtopt --env Excavation-v0 -n "$STEPS" --seed "$SEED" -f logs/quickstart \
+  --num-threads "$NUM_THREADS" --progress --verbose 0 --eval-freq -1 \
   --env-kwargs image_size:"(36, 44)" \
   -params batch_size:64 learning_starts:500 buffer_size:"$STEPS" exploration_fraction:0.5 \
-  callback:"[{'sb3_qtopt.experiments.callbacks.TaskEvalCallback': dict(eval_freq=$EVAL_FREQ, n_eval_episodes=10, n_q_states=0)}]"
-"$py" - <<'PYTHON'
-import csv
-from pathlib import Path
-
-runs = sorted(Path("logs/quickstart/qtopt").glob("Excavation-v0_*"), key=lambda path: path.stat().st_mtime)
-table = runs[-1] / "task_eval.csv"
-rows = list(csv.DictReader(table.open()))
-print(f"\nEvaluation of {runs[-1]} (10 deterministic episodes each), saved in {table}:")
-print(f"{'steps':>8} {'return':>14} {'task progress':>16} {'success rate':>13}")
-for row in rows:
-    print(
-        f"{int(float(row['timesteps'])):>8} {float(row['mean_return']):>7.2f} +- {float(row['std_return']):<4.2f}"
-        f" {100 * float(row['mean_task_progress']):>9.1f} +- {100 * float(row['std_task_progress']):<4.1f}"
-        f" {100 * float(row['success_rate']):>12.0f}%"
-    )
-PYTHON
+  callback:"[{'sb3_qtopt.experiments.callbacks.TaskEvalCallback': dict(eval_freq=$EVAL_FREQ, n_eval_episodes=10, n_q_states=0)}]" \
+  "$@"
+train_s=$((SECONDS - start))
+"$py" scripts/eval_table.py logs/quickstart
+printf "\nTraining and evaluation took %d min %02d s with %s torch thread(s) (NUM_THREADS); setting up the venv took %d min %02d s.\n" \
+  $((train_s / 60)) $((train_s % 60)) "$NUM_THREADS" $((setup_s / 60)) $((setup_s % 60))
