@@ -5,11 +5,12 @@ All lengths are in metres, volumes in cubic metres and angles in degrees unless 
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
+
+from excavation_env.checks import check_int, check_range
 
 PILE_SHAPES = ("mounds", "layer", "mixed", "trenches")
 
@@ -39,30 +40,6 @@ BOUNDS: dict[str, tuple[float, float, bool, bool]] = {
     "retention_height": (0.0, 2.0, True, True),
     "min_fill": (0.0, 1.0, True, True),
 }
-
-
-def _check_range(name: str, value: Any, low: float, high: float, include_low: bool = True, include_high: bool = True) -> float:
-    """``float(value)`` if it is a finite number in the interval, else a ValueError naming ``name``."""
-    if isinstance(value, (bool, np.bool_)):  # float(True) == 1.0 would pass silently (#12)
-        raise ValueError(f"`{name}` must be a number, got the bool {value!r}")
-    try:
-        number = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"`{name}` must be a number, got {value!r}") from None
-    above = number >= low if include_low else number > low
-    below = number <= high if include_high else number < high
-    if not (math.isfinite(number) and above and below):
-        interval = f"{'[' if include_low else '('}{low:g}, {high:g}{']' if include_high else ')'}"
-        raise ValueError(f"`{name}` must be in {interval}, got {value!r}")
-    return number
-
-
-def _check_int(name: str, value: Any, lowest: int) -> int:
-    if not isinstance(value, (int, np.integer)) or isinstance(value, (bool, np.bool_)):
-        raise ValueError(f"`{name}` must be an int, got {value!r}")
-    if value < lowest:
-        raise ValueError(f"`{name}` must be >= {lowest}, got {value!r}")
-    return int(value)
 
 
 def _check_image_size(size: Any) -> tuple[int, int]:
@@ -128,10 +105,10 @@ class ExcavationConfig:
 
         put("image_size", _check_image_size(self.image_size))
         if self.max_steps is not None:
-            put("max_steps", _check_int("max_steps", self.max_steps, 1))
-        put("settle_sweeps", _check_int("settle_sweeps", self.settle_sweeps, 0))
+            put("max_steps", check_int("max_steps", self.max_steps, 1))
+        put("settle_sweeps", check_int("settle_sweeps", self.settle_sweeps, 0))
         for name, bounds in BOUNDS.items():
-            put(name, _check_range(name, getattr(self, name), *bounds))
+            put(name, check_range(name, getattr(self, name), *bounds))
         if self.pile_shape not in PILE_SHAPES:
             raise ValueError(f"`pile_shape` must be one of {PILE_SHAPES}, got {self.pile_shape!r}")
         put("domain_randomization", self._check_randomization(self.domain_randomization))
@@ -161,8 +138,8 @@ class ExcavationConfig:
                 raise ValueError(f"`domain_randomization[{key!r}]` must satisfy low <= high, got {bounds!r}")
             # both ends within the bounds of the plain parameter
             checked[key] = (
-                _check_range(f"domain_randomization[{key!r}] low", low, *BOUNDS[key]),
-                _check_range(f"domain_randomization[{key!r}] high", high, *BOUNDS[key]),
+                check_range(f"domain_randomization[{key!r}] low", low, *BOUNDS[key]),
+                check_range(f"domain_randomization[{key!r}] high", high, *BOUNDS[key]),
             )
         return checked
 

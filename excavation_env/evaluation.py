@@ -30,6 +30,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from excavation_env.checks import check_int
+
 #: Keys of :func:`summarize` (also the names of these columns in the evaluation CSV files).
 SUMMARY_KEYS = (
     "n_episodes",
@@ -70,12 +72,6 @@ class Episode:
     final_info: dict[str, Any]
 
 
-def _check_seed(name: str, value: Any) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
-        raise ValueError(f"{name} must be a non-negative integer, got {value!r}")
-    return int(value)
-
-
 def run_episode(
     policy: Any,
     env: gym.Env,
@@ -99,11 +95,11 @@ def run_episode(
     :param max_steps: stop after this many steps even if the episode has not ended; None: run to its end.
     :return: the :class:`Episode`.
     """
-    seed = _check_seed("seed", seed)
+    seed = check_int("seed", seed, 0)
     if isinstance(gamma, bool) or not isinstance(gamma, (int, float, np.floating)) or not 0.0 <= gamma <= 1.0:
         raise ValueError(f"gamma must be a number in [0, 1], got {gamma!r}")
     if max_steps is not None:
-        max_steps = _check_seed("max_steps", max_steps)
+        max_steps = check_int("max_steps", max_steps, 0)
     if not callable(getattr(policy, "predict", None)):
         raise ValueError(f"policy must have SB3's predict(observation, state, episode_start, deterministic), got {policy!r}")
     observation, info = env.reset(seed=seed)
