@@ -4,6 +4,8 @@ A regularizer adds a second, separate optimizer step on the critics after the TD
 gradient step (Algorithm 1 of Osa & Aizawa 2022 minimizes the two terms "separately and alternatively").
 """
 
+import math
+from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
 import torch as th
@@ -11,7 +13,7 @@ from gymnasium import spaces
 from stable_baselines3.common.type_aliases import PyTorchObs, ReplayBufferSamples
 
 from sb3_qtopt.input_gradients import FoldInputGradConv2d
-from sb3_qtopt.qtopt.policies import critic_features, critic_q_values
+from sb3_qtopt.qtopt.policies import SeparateFeaturesCritic, critic_features, critic_q_values
 
 if TYPE_CHECKING:
     from sb3_qtopt.qtopt.policies import QtOptPolicy
@@ -105,6 +107,28 @@ def _perturbable_keys(observation_space: spaces.Space) -> list[str] | None:
     raise ValueError(f"CAT perturbs Box observations (or Box entries of a Dict), got {observation_space}")
 
 
+def _reference_size(shape: Any) -> int | None:
+    """Number of elements of ``epsilon_reference_shape`` (a shape or a count), or None; ValueError if invalid."""
+    if shape is None:
+        return None
+    dims = [shape] if isinstance(shape, int) else shape
+    if (
+        isinstance(shape, (str, bytes))
+        or not isinstance(dims, Sequence)
+        or not dims
+        or not all(isinstance(d, int) and not isinstance(d, bool) and d > 0 for d in dims)
+    ):
+        raise ValueError(f"epsilon_reference_shape must be None, a positive int or a shape of positive ints, got {shape!r}")
+    return math.prod(dims)
+
+
+def _rows(obs: PyTorchObs, rows: slice) -> PyTorchObs:
+    """Rows ``rows`` of an observation batch (every entry of a dict)."""
+    if isinstance(obs, dict):
+        return {key: value[rows] for key, value in obs.items()}
+    return obs[rows]
+
+
 class CAT(CriticRegularizer):
     """
     Conservative adversarial training (Osa & Aizawa 2022, Section IV-A, eqs. 17-21, variants eqs. 27-28).
@@ -138,6 +162,13 @@ class CAT(CriticRegularizer):
     :param virtual_target_critic: ``"target"`` (default) or ``"online"`` critics for ``y_reg``
     :param log_q_change: Log ``train/cat_q_change``, the mean of ``Q_i(s + d_i, a) - Q_i(s, a)`` with the
         critics of the regularizer step; costs one extra no-grad forward of the batch
+    :param epsilon_reference_shape: ``None`` (default): ``epsilon`` is the norm of the perturbation. A shape
+        (e.g. ``(1, 65, 84)``) or a number of elements: ``epsilon`` is the norm for an observation of that
+        size, and the norm used is ``epsilon * sqrt(n / n_ref)``, with ``n`` the number of perturbed elements
+        of the policy's observation (all Box entries of a Dict) and ``n_ref`` that of the reference. This keeps
+        the root-mean-square perturbation per element (per pixel) at ``epsilon / sqrt(n_ref)`` whatever the
+        image size: ``epsilon=1.0`` set for 1x65x84 images becomes 0.539 on 1x36x44 ones, instead of a 1.86x
+        larger perturbation per pixel (issue #10, item 4). See :attr:`effective_epsilon`.
     """
 
     def __init__(
@@ -148,6 +179,7 @@ class CAT(CriticRegularizer):
         virtual_target: str = "conservative",
         virtual_target_critic: str = "target",
         log_q_change: bool = True,
+        epsilon_reference_shape: int | Sequence[int] | None = None,
     ):
         if not isinstance(epsilon, (int, float)) or isinstance(epsilon, bool) or not epsilon >= 0:
             raise ValueError(f"epsilon must be a number >= 0, got {epsilon!r}")
@@ -166,11 +198,24 @@ class CAT(CriticRegularizer):
         self.virtual_target_critic = virtual_target_critic
         self.log_q_change = log_q_change
         self._keys: list[str] | None = None
+        self.epsilon_reference_shape = epsilon_reference_shape
+        self._reference_size = _reference_size(epsilon_reference_shape)
+        self._epsilon_scale = 1.0  # sqrt(n / n_ref), set by setup()
 
     def setup(self, policy: "QtOptPolicy") -> None:
         self._keys = _perturbable_keys(policy.observation_space)
         if self._keys is not None and not self._keys:
             raise ValueError("CAT needs at least one Box entry in the Dict observation space to perturb")
+        if self._reference_size is not None:
+            space = policy.observation_space
+            spaces_ = [space] if self._keys is None else [space[key] for key in self._keys]  # type: ignore[index]
+            n_elements = sum(math.prod(s.shape or ()) for s in spaces_)
+            self._epsilon_scale = math.sqrt(n_elements / self._reference_size)
+
+    @property
+    def effective_epsilon(self) -> float:
+        """The norm of the perturbations: ``epsilon``, times ``sqrt(n / n_ref)`` with ``epsilon_reference_shape``."""
+        return self.epsilon if self._reference_size is None else self.epsilon * self._epsilon_scale
 
     # --- helpers on "perturbable parts" of an observation: a list of tensors -----------------------
     def _parts(self, obs: PyTorchObs) -> list[th.Tensor]:
@@ -215,7 +260,7 @@ class CAT(CriticRegularizer):
         :param actions: Actions of the batch, scaled to [-1, 1]
         :param current_q: ``Q_i(s, a)`` of the online critics (only needed by ``adversary="smooth"``;
             computed if not given)
-        :return: ``d[i]`` is the perturbation for critic ``i``; each has per-sample norm ``epsilon``
+        :return: ``d[i]`` is the perturbation for critic ``i``; each has per-sample norm :attr:`effective_epsilon`
         """
         critic = policy.critic
         parts = [p.detach() for p in self._parts(obs)]
@@ -241,7 +286,7 @@ class CAT(CriticRegularizer):
                     diff = (q_i.detach() - current_q[i].detach()).view(-1)
                     first_order = self.xi * self._per_sample_dot(grads, u)
                     grads = self._scale(grads, th.where(diff != 0, diff, first_order))
-                result.append([self.epsilon * g for g in self._unit(grads, fallback=u)])
+                result.append([self.effective_epsilon * g for g in self._unit(grads, fallback=u)])
         return result
 
     def prepare(
@@ -331,6 +376,18 @@ class CAT(CriticRegularizer):
         critic: Any, stacked_obs: PyTorchObs, stacked_actions: th.Tensor, n_critics: int, batch: int
     ) -> th.Tensor:
         """Q_k on rows block k only (one features pass for all blocks): shape (n_critics, batch)."""
+        if isinstance(critic, SeparateFeaturesCritic):
+            # One extractor per critic: extractor k only sees block k
+            blocks = [slice(k * batch, (k + 1) * batch) for k in range(n_critics)]
+            extractors = critic.features_extractors
+            return th.stack(
+                [
+                    critic.q_networks[k](th.cat([extractors[k](_rows(stacked_obs, rows)), stacked_actions[rows]], dim=1)).view(
+                        batch
+                    )
+                    for k, rows in enumerate(blocks)
+                ]
+            )
         features = critic_features(critic, stacked_obs)
         q_input = th.cat([features, stacked_actions], dim=1)
         return th.stack([critic.q_networks[k](q_input[k * batch : (k + 1) * batch]).view(batch) for k in range(n_critics)])

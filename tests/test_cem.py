@@ -42,14 +42,20 @@ def test_mean_lands_between_modes_where_best_does_not():
 
 def test_batched_independent_states_and_multidim():
     n_states, dim = 64, 3
-    centers = th.rand(n_states, dim) * 1.6 - 0.8
+    gen = th.Generator().manual_seed(1)
+    centers = th.rand(n_states, dim, generator=gen) * 1.6 - 0.8
 
     def score(c: th.Tensor) -> th.Tensor:
         return -((c - centers.unsqueeze(1)) ** 2).sum(-1)
 
-    res = cem_maximize(score, -th.ones(dim), th.ones(dim), n_states, 256, 10, 4, generator=th.Generator().manual_seed(1))
+    res = cem_maximize(score, -th.ones(dim), th.ones(dim), n_states, 256, 10, 4, generator=gen)
     assert res.actions.shape == (n_states, dim) and res.scores.shape == (n_states,)
-    assert (res.actions - centers).abs().max() < 0.15
+    # every state converges to its own centre; CEM occasionally collapses early on one state (max error up
+    # to 0.27 over 1000 seeds), so the bounds are on the median and on the fraction of states: over 1000
+    # seeds the median error stays below 0.004 and at least 96 % of the states are within 0.05
+    error = (res.actions - centers).abs().amax(dim=1)
+    assert error.median() < 0.02
+    assert (error < 0.05).float().mean() >= 0.9
 
 
 def test_samples_clipped_to_bounds_and_calls_batched():
@@ -61,30 +67,82 @@ def test_samples_clipped_to_bounds_and_calls_batched():
         return c.sum(-1)  # maximum at the upper corner
 
     res = cem_maximize(
-        score, low, high, 7, n_samples=20, n_elites=3, n_iterations=3, output="best", init_std=th.tensor([5.0, 5.0])
+        score,
+        low,
+        high,
+        7,
+        n_samples=64,
+        n_elites=3,
+        n_iterations=3,
+        output="best",
+        init_std=th.tensor([5.0, 5.0]),
+        generator=th.Generator().manual_seed(0),
     )
     assert len(calls) == 3  # one call per iteration, all states and samples at once
     for c in calls:
-        assert c.shape == (7, 20, 2)
+        assert c.shape == (7, 64, 2)
         assert (c >= low).all() and (c <= high).all()
-    # with a huge std many samples sit on the corner
+    # with a huge std a fifth of the samples sit on the corner (a state misses it in all 64 with probability 1e-6)
     th.testing.assert_close(res.actions, high.expand(7, 2))
 
 
 def test_best_is_best_seen_over_all_iterations():
     calls = []
+    score_gen = th.Generator().manual_seed(0)
 
     def score(c: th.Tensor) -> th.Tensor:
-        s = th.randn(c.shape[:2])
+        s = th.randn(c.shape[:2], generator=score_gen)
         calls.append((c, s))
         return s
 
-    res = cem_maximize(score, LOW, HIGH, 10, 16, 4, 3)
+    res = cem_maximize(score, LOW, HIGH, 10, 16, 4, 3, generator=th.Generator().manual_seed(1))
     all_scores = th.cat([s for _, s in calls], dim=1)
     all_cands = th.cat([c for c, _ in calls], dim=1)
     best_idx = all_scores.argmax(dim=1)
     th.testing.assert_close(res.scores, all_scores.max(dim=1).values)
     th.testing.assert_close(res.actions, all_cands[th.arange(10), best_idx])
+    # the best is not always found in the last iteration (the test can tell "best seen" from "best of the last")
+    assert (best_idx < 2 * 16).any()
+
+
+def elite_score(c: th.Tensor) -> th.Tensor:
+    """A smooth score with its maximum inside the box at (0.3, -0.5)."""
+    return -((c - th.tensor([0.3, -0.5])) ** 2).sum(-1)
+
+
+@pytest.mark.parametrize("output", ["best", "mean"])
+def test_every_iteration_samples_around_the_elites_of_the_previous_one(output):
+    """Iteration k samples clip(mean + std * noise) with mean and std (no Bessel correction) of the elites of
+    iteration k - 1 (the box centre and half width at first); "mean" returns the mean of the last elites."""
+    n_states, n_samples, n_elites, n_iterations = 4, 12, 3, 3
+    calls = []
+
+    def score(c: th.Tensor) -> th.Tensor:
+        calls.append(c.clone())
+        return elite_score(c)
+
+    low, high = th.tensor([-1.0, -2.0]), th.tensor([1.0, 0.0])
+    res = cem_maximize(
+        score, low, high, n_states, n_samples, n_elites, n_iterations, output=output, generator=th.Generator().manual_seed(0)
+    )
+    noise_gen = th.Generator().manual_seed(0)  # the same stream of standard normal samples
+    mean, std = th.tensor([[0.0, -1.0]]).expand(n_states, 2), th.ones(n_states, 2)
+    rows = th.arange(n_states).unsqueeze(1)
+    for candidates in calls[:n_iterations]:
+        noise = th.randn((n_states, n_samples, 2), generator=noise_gen)
+        th.testing.assert_close(candidates, th.clamp(mean.unsqueeze(1) + std.unsqueeze(1) * noise, low, high))
+        elites = candidates[rows, elite_score(candidates).topk(n_elites, dim=1).indices]
+        mean, std = elites.mean(dim=1), elites.std(dim=1, correction=0)
+    if output == "best":
+        assert len(calls) == n_iterations
+        return
+    # "mean": the mean of the last elites, scored in one more call with one candidate per state
+    assert len(calls) == n_iterations + 1
+    th.testing.assert_close(res.actions, mean)
+    th.testing.assert_close(calls[-1], mean.unsqueeze(1))
+    th.testing.assert_close(res.scores, elite_score(mean))
+    # the mean of all last candidates is elsewhere (the test can tell the elites from all candidates)
+    assert (calls[n_iterations - 1].mean(dim=1) - mean).abs().max() > 1e-3
 
 
 def test_generator_reproducible_and_global_rng():

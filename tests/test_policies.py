@@ -27,7 +27,8 @@ def lr(_: float) -> float:
     return 1e-3
 
 
-def sample_obs(space: spaces.Space, n: int) -> th.Tensor | dict[str, th.Tensor]:
+def sample_obs(space: spaces.Space, n: int, seed: int = 0) -> th.Tensor | dict[str, th.Tensor]:
+    space.seed(seed)
     if isinstance(space, spaces.Dict):
         return {k: th.as_tensor(np.stack([s.sample() for _ in range(n)])) for k, s in space.spaces.items()}
     return th.as_tensor(np.stack([space.sample() for _ in range(n)]))
@@ -88,6 +89,7 @@ def test_same_critic_as_td3_and_sac():
     kwargs = dict(
         net_arch=dict(pi=[8], qf=[32, 16]), features_extractor_class=NatureCNN, features_extractor_kwargs=dict(features_dim=64)
     )
+    th.manual_seed(0)
     qt = CnnPolicy(IMG_SPACE, ACT_SPACE, lr, **kwargs).critic
     td3 = TD3.policy_aliases["CnnPolicy"](IMG_SPACE, ACT_SPACE, lr, **kwargs).critic
     sac = SAC.policy_aliases["CnnPolicy"](IMG_SPACE, ACT_SPACE, lr, **kwargs).critic
@@ -121,7 +123,7 @@ def test_net_arch_list_and_default():
 def test_predict_is_cem_maximizer_in_bounds():
     th.manual_seed(0)
     policy = MlpPolicy(VEC_SPACE, ACT_SPACE, lr, net_arch=[16], cem_samples=128, cem_iterations=3)
-    obs = VEC_SPACE.sample()
+    obs = sample_obs(VEC_SPACE, 1)[0].numpy()
     action, _ = policy.predict(obs, deterministic=True)
     assert action.shape == (3,)
     assert np.all(action >= ACT_SPACE.low) and np.all(action <= ACT_SPACE.high)

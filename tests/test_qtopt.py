@@ -1,14 +1,17 @@
+import copy
+
 import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
 import yaml
 from gymnasium import spaces
+from stable_baselines3 import SAC, TD3
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.utils import LinearSchedule
 
 from sb3_qtopt import CAT, CriticRegularizer, QtOpt
-from sb3_qtopt.qtopt.policies import critic_q_values
+from sb3_qtopt.qtopt.policies import critic_features, critic_q_values, preprocess_critic_obs
 
 SMALL = dict(
     learning_starts=50,
@@ -53,14 +56,26 @@ class FakeDictEnv(gym.Env):
     def __init__(self):
         self._t = 0
 
+    def _obs(self) -> dict:
+        # from the env's generator (seeded by reset), not from the class-level space's unseeded one
+        return {"vec": self.np_random.uniform(-1, 1, 4).astype(np.float32), "mode": int(self.np_random.integers(3))}
+
     def reset(self, *, seed=None, options=None):
         super().reset(seed=seed)
         self._t = 0
-        return self.observation_space.sample(), {}
+        return self._obs(), {}
 
     def step(self, action):
         self._t += 1
-        return self.observation_space.sample(), float(action[0]), False, self._t >= 15, {}
+        return self._obs(), float(action[0]), False, self._t >= 15, {}
+
+
+def filled_model(env="Pendulum-v1", policy="MlpPolicy", **kwargs) -> QtOpt:
+    """A small seeded model with 64 random transitions in its replay buffer and no gradient step yet."""
+    model = QtOpt(policy, env, seed=0, **{**SMALL, "learning_starts": 64, **kwargs})
+    model.learn(64)
+    assert model._n_updates == 0
+    return model
 
 
 def test_pendulum_learn_and_logging():
@@ -122,7 +137,7 @@ def test_multi_input_policy_dict_env_scaled_actions():
     assert model._n_updates == 100 - SMALL["learning_starts"]
     # actions are stored scaled to [-1, 1] and predicted unscaled to the env's bounds
     assert np.abs(model.replay_buffer.actions[: model.replay_buffer.pos]).max() <= 1.0
-    action, _ = model.predict(FakeDictEnv.observation_space.sample(), deterministic=True)
+    action, _ = model.predict(FakeDictEnv().reset(seed=1)[0], deterministic=True)
     assert 0.0 <= action[0] <= 1.0 and -2.0 <= action[1] <= 2.0
 
 
@@ -147,6 +162,45 @@ def test_n_envs_and_epsilon_greedy_per_env():
     np.testing.assert_array_equal(model.predict(obs, deterministic=True)[0], det)
     # uniform random actions: spread over the whole range and independent across envs
     assert rand.std() > 0.8 and not np.allclose(rand[:, 0], rand[:, 1])
+
+
+def ks_distance_to_uniform(values: np.ndarray) -> float:
+    """Kolmogorov-Smirnov distance between the sample ``values`` (in [0, 1]) and the uniform distribution."""
+    u, n = np.sort(values), len(values)
+    return float(max((np.arange(1, n + 1) / n - u).max(), (u - np.arange(n) / n).max()))
+
+
+@pytest.mark.parametrize("n_envs", [1, 3])
+def test_exploration_replaces_the_greedy_action_by_a_uniform_one_with_probability_epsilon(monkeypatch, n_envs):
+    """With probability epsilon an action is uniform over [low, high] (each env on its own), else the CEM action."""
+    env = make_vec_env(FakeDictEnv, n_envs=n_envs, seed=0)
+    model = QtOpt("MultiInputPolicy", env, seed=0, **SMALL)
+    greedy = np.array([7.0, 7.0], np.float32)  # outside the action box: marks the policy's (CEM) action
+
+    def policy_predict(observation, state=None, episode_start=None, deterministic=False):
+        return (np.tile(greedy, (n_envs, 1)) if n_envs > 1 else greedy.copy()), state
+
+    monkeypatch.setattr(model.policy, "predict", policy_predict)
+    obs = env.reset()
+    if n_envs == 1:  # the single-observation branch of predict
+        obs = {key: value[0] for key, value in obs.items()}
+    model.exploration_rate = 0.3
+    actions = np.stack([model.predict(obs)[0] for _ in range(3000 // n_envs)]).reshape(-1, 2)
+    is_greedy = (actions == greedy).all(axis=1)
+    random_actions = actions[~is_greedy]
+    # 3000 draws: the fraction of random actions is 0.3 +- 0.0084 (one standard deviation)
+    assert abs(len(random_actions) / len(actions) - 0.3) < 0.04
+    low, high = model.action_space.low, model.action_space.high
+    assert (random_actions >= low).all() and (random_actions <= high).all()
+    for dim in range(2):
+        # uniform over [low, high] in every dimension: for 900 uniform draws the distance exceeds 0.08 with
+        # probability 1e-5 (Kolmogorov's distribution: 2 exp(-2 n 0.08^2))
+        assert ks_distance_to_uniform((random_actions[:, dim] - low[dim]) / (high[dim] - low[dim])) < 0.08
+    if n_envs > 1:  # each env is replaced independently
+        per_env = is_greedy.reshape(-1, n_envs)
+        assert 0 < per_env.all(axis=1).mean() < 1 and (per_env.any(axis=1) & ~per_env.all(axis=1)).any()
+    model.exploration_rate = 0.0
+    assert (model.predict(obs)[0] == greedy).all()
 
 
 def test_epsilon_follows_linear_schedule():
@@ -205,18 +259,26 @@ def test_maxmin_target_at_least_single_target():
     assert np.mean(gaps) > 0
 
 
-def test_target_is_bellman_equation():
-    model = QtOpt("MlpPolicy", "Pendulum-v1", seed=0, cem_iterations=1, **{**SMALL, "learning_starts": 300})
-    model.learn(300)
-    th.manual_seed(3)
+@pytest.mark.parametrize("action_selection", ["maxmin", "single"])
+def test_target_is_bellman_equation_with_terminal_transitions(action_selection):
+    """eq. (24) / eq. (3): y = r + gamma (1 - done) max_a min_i Q'_i(s', a), resp. min_i Q'_i(s', argmax_a Q'_1(s', a))."""
+    model = filled_model(action_selection=action_selection, cem_iterations=1)
     replay_data = model.replay_buffer.sample(64)
+    # Pendulum never terminates: mark every other transition terminal
+    dones = (th.arange(64) % 2).float().view(-1, 1)
+    replay_data = replay_data._replace(dones=dones)
     th.manual_seed(4)
     with th.no_grad():
         target = model._td_target(replay_data, 0.9)
         th.manual_seed(4)
         feats = model.critic_target.features_extractor(replay_data.next_observations)
-        _, best = model.policy.cem_select(model.critic_target, feats)
-    th.testing.assert_close(target, replay_data.rewards + 0.9 * (1 - replay_data.dones) * best.view(-1, 1))
+        actions, best = model.policy.cem_select(model.critic_target, feats)
+        if action_selection == "single":
+            best = th.cat(model.critic_target(replay_data.next_observations, actions), dim=1).min(dim=1).values
+    assert (best[1::2].abs() > 1e-3).any()  # so that a target ignoring done would differ
+    th.testing.assert_close(target, replay_data.rewards + 0.9 * (1 - dones) * best.view(-1, 1))
+    # a terminal transition's target is its reward
+    th.testing.assert_close(target[1::2], replay_data.rewards[1::2])
 
 
 def test_target_policy_online_and_regularizer_variants():
@@ -307,6 +369,90 @@ def test_regularizer_step_changes_only_critics_in_train():
     assert any(not th.equal(a, b) for a, b in zip(snapshots["online"], model.critic.parameters(), strict=True))
 
 
+def test_cat_perturbations_come_from_the_critics_before_the_td_update():
+    """Algorithm 1: the adversarial samples are generated with the critics before the TD update, and the
+    regularizer step minimizes eq. 21 at those perturbations with the critics after the TD step and soft update."""
+    record = {}
+
+    class Spy(CAT):
+        def prepare(self, policy, replay_data, obs, current_q):
+            record.update(rng=th.get_rng_state(), obs=obs, actions=replay_data.actions)
+            return super().prepare(policy, replay_data, obs, current_q)
+
+        def loss(self, policy, replay_data, obs, prepared):
+            record["policy"] = copy.deepcopy(policy)
+            loss, logs = super().loss(policy, replay_data, obs, prepared)
+            record["loss"] = loss.item()
+            return loss, logs
+
+    # a large learning rate, so that the TD step visibly moves the gradients of the critics
+    model = filled_model(critic_regularizer=Spy, critic_regularizer_kwargs=dict(epsilon=0.5), learning_rate=0.05)
+    before = copy.deepcopy(model.policy)
+    model.train(1, 16)
+    obs, actions, at_loss = record["obs"], record["actions"], record["policy"]
+
+    def eq_21(perturbation_policy):
+        th.set_rng_state(record["rng"])  # the same random start u
+        d = model.regularizer.perturbations(perturbation_policy, obs, actions)
+        with th.no_grad():
+            q_target = [critic_q_values(at_loss.critic_target, obs + d[i][0], actions)[i] for i in range(2)]
+            q = [critic_q_values(at_loss.critic, obs + d[i][0], actions)[i] for i in range(2)]
+        y_reg = th.minimum(*q_target)
+        return sum(((q_i - y_reg) ** 2).mean() for q_i in q).item()
+
+    assert record["loss"] == pytest.approx(eq_21(before), rel=1e-5)
+    # perturbations from the critics after the TD update give another loss (the test can tell them apart)
+    assert eq_21(at_loss) != pytest.approx(eq_21(before), rel=1e-3)
+
+
+def test_td_step_is_gradient_descent_on_eq_23_then_soft_update():
+    """One gradient step (SGD, no regularizer): w <- w - lr grad sum_i mean (y - Q_i(s, a))^2 (eq. 23), then the
+    soft update w' <- (1 - tau) w' + tau w."""
+    lr, tau = 0.1, 0.2
+    model = filled_model(
+        critic_regularizer=None,
+        learning_rate=lr,
+        tau=tau,
+        policy_kwargs=dict(net_arch=[16, 16], optimizer_class=th.optim.SGD),
+    )
+    before = copy.deepcopy(model.policy)
+    np_state, th_state = np.random.get_state(), th.get_rng_state()  # noqa: NPY002
+    model.train(1, 16)
+    # the same batch (numpy's global RNG) and the same CEM samples (torch's) with the critics before the step
+    np.random.set_state(np_state)  # noqa: NPY002
+    th.set_rng_state(th_state)
+    batch = model.replay_buffer.sample(16)
+    with th.no_grad():
+        next_obs = preprocess_critic_obs(before.critic_target, batch.next_observations)
+        _, next_q = before.cem_select(before.critic_target, critic_features(before.critic_target, next_obs))
+        y = batch.rewards + model.gamma * (1 - batch.dones) * next_q.view(-1, 1)
+    q = critic_q_values(before.critic, batch.observations, batch.actions)
+    loss = sum(((y - q_i) ** 2).mean() for q_i in q)
+    params = list(before.critic.parameters())
+    grads = th.autograd.grad(loss, params)
+    assert all(g.abs().max() > 0 for g in grads)  # both q-networks and their first layers get a gradient
+    for new, old, grad in zip(model.critic.parameters(), params, grads, strict=True):
+        th.testing.assert_close(new, old - lr * grad, rtol=1e-5, atol=1e-6)
+    for new_target, old_target, new in zip(
+        model.critic_target.parameters(), before.critic_target.parameters(), model.critic.parameters(), strict=True
+    ):
+        th.testing.assert_close(new_target, (1 - tau) * old_target + tau * new, rtol=1e-5, atol=1e-6)
+
+
+def test_target_update_interval_counts_gradient_steps():
+    model = filled_model(critic_regularizer=None, target_update_interval=2)
+
+    def target_params():
+        return [p.clone() for p in model.critic_target.parameters()]
+
+    start = target_params()
+    model.train(1, 16)
+    after_one = target_params()
+    model.train(1, 16)
+    assert all(th.equal(a, b) for a, b in zip(start, after_one, strict=True))
+    assert any(not th.equal(a, b) for a, b in zip(after_one, model.critic_target.parameters(), strict=True))
+
+
 def test_save_load_predict_identical_and_resume(tmp_path):
     model = QtOpt(
         "MlpPolicy",
@@ -317,6 +463,7 @@ def test_save_load_predict_identical_and_resume(tmp_path):
         **SMALL,
     )
     model.learn(120)
+    model.observation_space.seed(0)
     obs = np.stack([model.observation_space.sample() for _ in range(5)])
     th.manual_seed(7)
     before, _ = model.predict(obs, deterministic=True)
@@ -371,7 +518,7 @@ def test_hyperparameters_from_yaml():
         policy_kwargs: {net_arch: {qf: [8, 8]}}
         """
     )
-    model = QtOpt("MlpPolicy", "Pendulum-v1", learning_starts=10, batch_size=8, **hp)
+    model = QtOpt("MlpPolicy", "Pendulum-v1", learning_starts=10, batch_size=8, seed=0, **hp)
     assert model.policy.cem_samples == 8 and model.policy.action_selection == "single"
     assert model.regularizer.epsilon == 0.02 and model.regularizer.virtual_target == "smooth"
     model.learn(30)
@@ -389,6 +536,12 @@ def test_hyperparameters_from_yaml():
         (dict(critic_regularizer="vat"), "critic_regularizer"),
         (dict(critic_regularizer_kwargs=dict(epsilon=-1.0)), "epsilon"),
         (dict(critic_regularizer=None, critic_regularizer_kwargs=dict(epsilon=1.0)), "critic_regularizer_kwargs"),
+        # a typo: the valid names are listed, the nearest one suggested
+        (
+            dict(critic_regularizer_kwargs=dict(epsilonn=1.0)),
+            r"CAT has no argument 'epsilonn' \(did you mean 'epsilon'\?\); valid names: \['epsilon', 'xi', 'adversary'",
+        ),
+        (dict(critic_regularizer=CAT, critic_regularizer_kwargs=dict(adversery="smooth")), r"did you mean 'adversary'"),
         (dict(target_update_interval=0), "target_update_interval"),
         (dict(exploration_final_eps=1.5), "exploration_final_eps"),
         (dict(policy_kwargs=dict(cem_samples=4)), "policy_kwargs"),
@@ -397,6 +550,26 @@ def test_hyperparameters_from_yaml():
 def test_bad_arguments(kwargs, match):
     with pytest.raises(ValueError, match=match):
         QtOpt("MlpPolicy", "Pendulum-v1", **kwargs)
+
+
+@pytest.mark.parametrize("algo", [TD3, SAC])
+def test_load_names_the_algorithm_that_saved_the_file(tmp_path, algo):
+    algo("MlpPolicy", "Pendulum-v1", buffer_size=10, seed=0, policy_kwargs=dict(net_arch=[8])).save(tmp_path / "other.zip")
+    name = algo.__name__
+    for env in (None, make_vec_env("Pendulum-v1", n_envs=1, seed=0)):
+        with pytest.raises(
+            ValueError, match=rf"other.zip was saved by {name} \(its policy class is .*{name}Policy\), not by QtOpt"
+        ):
+            QtOpt.load(tmp_path / "other.zip", env=env)
+
+
+def test_load_keeps_the_error_of_a_qtopt_file(tmp_path):
+    """A QtOpt file that fails to load for another reason keeps SB3's error."""
+    QtOpt("MlpPolicy", "Pendulum-v1", seed=0, **SMALL).save(tmp_path / "model.zip")
+    with pytest.raises(ValueError, match="Observation spaces do not match"):
+        QtOpt.load(tmp_path / "model.zip", env=gym.make("MountainCarContinuous-v0"))
+    with pytest.raises(FileNotFoundError):
+        QtOpt.load(tmp_path / "missing.zip")
 
 
 @pytest.mark.parametrize("env_id", ["CartPole-v1"])
@@ -415,7 +588,7 @@ def test_cuda(policy):
         if policy == "MlpPolicy"
         else {**SMALL, "policy_kwargs": dict(net_arch=[16], features_extractor_kwargs=dict(features_dim=16))}
     )
-    model = QtOpt(policy, env, device="cuda", **kwargs)
+    model = QtOpt(policy, env, device="cuda", seed=0, **kwargs)
     model.learn(100)
     assert next(model.critic.parameters()).is_cuda
     assert model._n_updates == 100 - SMALL["learning_starts"]

@@ -3,6 +3,7 @@ import pytest
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
+from torch import nn
 
 from sb3_qtopt.qtopt.policies import (
     CnnPolicy,
@@ -36,7 +37,7 @@ def make_batch(obs_space: spaces.Space, n: int = 16) -> ReplayBufferSamples:
     return ReplayBufferSamples(obs, actions, obs, th.zeros(n, 1), th.zeros(n, 1))  # type: ignore[arg-type]
 
 
-def make_policy(obs_space: spaces.Space = VEC_SPACE) -> QtOptPolicy:
+def make_policy(obs_space: spaces.Space = VEC_SPACE, activation_fn: type[nn.Module] = nn.ReLU) -> QtOptPolicy:
     th.manual_seed(0)
     policy: QtOptPolicy
     if isinstance(obs_space, spaces.Dict):
@@ -44,7 +45,7 @@ def make_policy(obs_space: spaces.Space = VEC_SPACE) -> QtOptPolicy:
     elif len(obs_space.shape or ()) == 3:
         policy = CnnPolicy(obs_space, ACT_SPACE, lr, net_arch=[32], features_extractor_kwargs=dict(features_dim=32))
     else:
-        policy = MlpPolicy(obs_space, ACT_SPACE, lr, net_arch=[32, 32])
+        policy = MlpPolicy(obs_space, ACT_SPACE, lr, net_arch=[32, 32], activation_fn=activation_fn)
     # make target critics differ from the online ones
     with th.no_grad():
         for p in policy.critic_target.parameters():
@@ -73,7 +74,9 @@ def test_perturbation_has_norm_epsilon(adversary, obs_space):
 
 
 def test_max_q_perturbation_is_normalized_gradient_and_raises_q():
-    policy = make_policy()
+    # smooth critics: with ReLU, s + d can cross a kink, where the first-order change below is off
+    # (2 seeds in 100 had one sample 26-34 % off)
+    policy = make_policy(activation_fn=nn.Tanh)
     eps = 1e-4
     cat = CAT(epsilon=eps, adversary="max_q")
     cat.setup(policy)
@@ -102,11 +105,42 @@ def test_smooth_adversary_direction_is_plus_minus_gradient():
     batch = make_batch(VEC_SPACE, 32)
     obs = batch.observations.float()
     d = cat.perturbations(policy, obs, batch.actions)
-    x = obs.clone().requires_grad_(True)
-    (grad,) = th.autograd.grad(critic_q_values(policy.critic, x, batch.actions)[0].sum(), x)
-    cos = th.nn.functional.cosine_similarity(d[0][0], grad, dim=1)
-    # eq. 27: grad of (Q(s+d) - Q(s))^2 at d = xi u is parallel to grad Q, with either sign
-    th.testing.assert_close(cos.abs(), th.ones(32), rtol=1e-3, atol=1e-3)
+    for i in range(2):
+        x = obs.clone().requires_grad_(True)
+        (grad,) = th.autograd.grad(critic_q_values(policy.critic, x, batch.actions)[i].sum(), x)
+        cos = th.nn.functional.cosine_similarity(d[i][0], grad, dim=1)
+        # eq. 27: grad of (Q(s+d) - Q(s))^2 at d = xi u is parallel to grad Q, with either sign
+        th.testing.assert_close(cos.abs(), th.ones(32), rtol=1e-3, atol=1e-3)
+
+
+@pytest.mark.parametrize("adversary", ["max_q", "smooth"])
+def test_smooth_adversary_sign_follows_the_q_change_unlike_max_q(adversary):
+    """With Q_2 = -Q_1 (critic 2 a copy of critic 1 with its output layer negated), eq. 27 gives both critics
+    the same perturbation: sign(Q_i(s + xi u) - Q_i(s)) grad Q_i flips twice. The max-Q adversary (eq. 19)
+    follows +grad Q_i, so d_2 = -d_1: a smooth adversary that took the max-Q direction would fail here."""
+    policy = make_policy()
+    critic = policy.critic
+    critic.qf1.load_state_dict(critic.qf0.state_dict())
+    with th.no_grad():
+        critic.qf1[-1].weight.neg_()
+        critic.qf1[-1].bias.neg_()
+    batch = make_batch(VEC_SPACE, 32)
+    obs = batch.observations.float()
+    with th.no_grad():
+        q1, q2 = critic_q_values(critic, obs, batch.actions)
+    th.testing.assert_close(q2, -q1)
+    cat = CAT(epsilon=0.1, adversary=adversary)
+    cat.setup(policy)
+    d = cat.perturbations(policy, obs, batch.actions)
+    if adversary == "smooth":
+        th.testing.assert_close(d[1][0], d[0][0])
+        # the sign differs between the samples (it depends on the random start u), so it was not fixed to +-grad Q_1
+        x = obs.clone().requires_grad_(True)
+        (grad,) = th.autograd.grad(critic_q_values(critic, x, batch.actions)[0].sum(), x)
+        cos = th.nn.functional.cosine_similarity(d[0][0], grad, dim=1)
+        assert (cos > 0.99).any() and (cos < -0.99).any()
+    else:
+        th.testing.assert_close(d[1][0], -d[0][0])
 
 
 def test_virtual_targets_conservative_and_smooth_match_equations_and_carry_no_gradient():
@@ -140,6 +174,39 @@ def test_virtual_targets_conservative_and_smooth_match_equations_and_carry_no_gr
         expected = sum(((q - y) ** 2).mean() for q in q_adv)
         th.testing.assert_close(loss.detach(), expected)
         assert "cat_q_change" in logs and np.isfinite(logs["cat_q_change"])
+
+
+@pytest.mark.parametrize("virtual_target_critic", ["target", "online"])
+@pytest.mark.parametrize("virtual_target", ["conservative", "smooth"])
+def test_virtual_target_is_a_constant_of_the_loss_gradient(virtual_target, virtual_target_critic):
+    """eq. 21 differentiates Q_i(s + d_i, a) only: y_reg carries no gradient, even from critics that require one."""
+    policy = make_policy()
+    # the target critics are frozen; unfreeze them so that a graph through y_reg would show
+    policy.critic_target.requires_grad_(True)
+    cat = CAT(epsilon=0.2, virtual_target=virtual_target, virtual_target_critic=virtual_target_critic)
+    cat.setup(policy)
+    batch = make_batch(VEC_SPACE)
+    obs = batch.observations.float()
+    d = cat.perturbations(policy, obs, batch.actions)
+    y = cat.virtual_target_values(policy, obs, batch.actions, cat.stack_perturbed(obs, d), batch.actions.repeat(2, 1), 2)
+    assert not y.requires_grad
+    policy.critic.zero_grad()
+    loss, _ = cat.loss(policy, batch, obs, d)
+    loss.backward()
+    assert all(p.grad is None for p in policy.critic_target.parameters())
+    # the gradient of eq. 21 with y_reg computed separately, as a constant
+    vt_critic = policy.critic_target if virtual_target_critic == "target" else policy.critic
+    with th.no_grad():
+        if virtual_target == "conservative":
+            y_const = th.minimum(*(critic_q_values(vt_critic, obs + d[i][0], batch.actions)[i] for i in range(2)))
+        else:
+            y_const = th.minimum(*critic_q_values(vt_critic, obs, batch.actions))
+    q_adv = [critic_q_values(policy.critic, obs + d[i][0], batch.actions)[i] for i in range(2)]
+    expected = sum(((q - y_const) ** 2).mean() for q in q_adv)
+    params = list(policy.critic.parameters())
+    expected_grads = th.autograd.grad(expected, params)
+    for p, g in zip(params, expected_grads, strict=True):
+        th.testing.assert_close(p.grad, g)
 
 
 def test_online_virtual_target_critic_option():

@@ -66,8 +66,12 @@ def critic_features(critic: ContinuousCritic, preprocessed_obs: PyTorchObs) -> t
 
     :param critic: The critic
     :param preprocessed_obs: Output of :func:`preprocess_critic_obs` (possibly perturbed)
-    :return: Features, shape ``(batch, features_dim)``
+    :return: Features, shape ``(batch, features_dim)`` for SB3's ``ContinuousCritic`` (one features extractor
+        shared by the q-networks), ``(n_critics, batch, features_dim)`` for a :class:`SeparateFeaturesCritic`
+        (entry ``i`` for q-network ``i``); :class:`SplitQHead` and :meth:`QtOptPolicy.cem_select` take either
     """
+    if isinstance(critic, SeparateFeaturesCritic):
+        return th.stack([extractor(preprocessed_obs) for extractor in critic.features_extractors])
     return critic.features_extractor(preprocessed_obs)
 
 
@@ -83,9 +87,98 @@ def critic_q_values(critic: ContinuousCritic, preprocessed_obs: PyTorchObs, acti
     :param actions: Actions scaled to [-1, 1], shape ``(batch, action_dim)``
     :return: One ``(batch, 1)`` tensor per q-network
     """
+    if isinstance(critic, SeparateFeaturesCritic):
+        return critic.q_values_of_preprocessed(preprocessed_obs, actions)
     features = critic_features(critic, preprocessed_obs)
     qvalue_input = th.cat([features, actions], dim=1)
     return tuple(q_net(qvalue_input) for q_net in critic.q_networks)
+
+
+class SeparateFeaturesCritic(ContinuousCritic):
+    """
+    SB3's ``ContinuousCritic`` with one features extractor per q-network: independent critic networks.
+
+    The paper calls the twin critics "two separate models"; SB3's ``ContinuousCritic`` (and so TD3, SAC
+    and QtOpt by default) share one features extractor among its q-networks. This subclass gives
+    q-network ``i`` its own extractor (issue #10, item 4), built like the first one
+    (``features_extractor_class`` and kwargs, new weights). Q-network ``i`` sees only extractor ``i``, so
+    the loss of critic ``i`` trains only extractor ``i`` and q-network ``i``. Module names: extractor 0 is
+    ``features_extractor`` (as in ``ContinuousCritic``), extractor ``i >= 1`` is ``features_extractor{i}``;
+    the q-networks stay ``qf0``, ``qf1``, ...
+
+    :param observation_space: Observation space
+    :param action_space: Action space
+    :param net_arch: Network architecture of each q-network
+    :param features_extractor: The features extractor of q-network 0
+    :param features_dim: Number of features (of every extractor)
+    :param extra_features_extractors: The extractors of q-networks 1 to ``n_critics - 1``
+    :param activation_fn: Activation function
+    :param normalize_images: Whether to normalize images or not, dividing by 255.0 (True by default)
+    :param n_critics: Number of critic networks to create
+    :param share_features_extractor: As in ``ContinuousCritic`` (QtOpt: ``False``, the critic loss trains the
+        extractors)
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Box,
+        net_arch: list[int],
+        features_extractor: BaseFeaturesExtractor,
+        features_dim: int,
+        extra_features_extractors: list[BaseFeaturesExtractor],
+        activation_fn: type[nn.Module] = nn.ReLU,
+        normalize_images: bool = True,
+        n_critics: int = 2,
+        share_features_extractor: bool = False,
+    ):
+        super().__init__(
+            observation_space,
+            action_space,
+            net_arch,
+            features_extractor,
+            features_dim,
+            activation_fn=activation_fn,
+            normalize_images=normalize_images,
+            n_critics=n_critics,
+            share_features_extractor=share_features_extractor,
+        )
+        if len(extra_features_extractors) != n_critics - 1:
+            raise ValueError(f"need {n_critics - 1} extra features extractors, got {len(extra_features_extractors)}")
+        for idx, extractor in enumerate(extra_features_extractors, start=1):
+            if extractor is features_extractor or any(extractor is other for other in extra_features_extractors[: idx - 1]):
+                raise ValueError("the features extractors of a SeparateFeaturesCritic must be distinct modules")
+            self.add_module(f"features_extractor{idx}", extractor)
+
+    @property
+    def features_extractors(self) -> list[BaseFeaturesExtractor]:
+        """The features extractor of every q-network, in q-network order."""
+        return [self.features_extractor] + [getattr(self, f"features_extractor{idx}") for idx in range(1, self.n_critics)]
+
+    def q_values_of_preprocessed(self, preprocessed_obs: PyTorchObs, actions: th.Tensor) -> tuple[th.Tensor, ...]:
+        """
+        ``Q_i(s, a)`` of every q-network on already preprocessed observations (see :func:`critic_q_values`).
+
+        :param preprocessed_obs: Output of :func:`preprocess_critic_obs`
+        :param actions: Actions scaled to [-1, 1], shape ``(batch, action_dim)``
+        :return: One ``(batch, 1)`` tensor per q-network
+        """
+        return tuple(
+            q_net(th.cat([extractor(preprocessed_obs), actions], dim=1))
+            for extractor, q_net in zip(self.features_extractors, self.q_networks, strict=True)
+        )
+
+    def forward(self, obs: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, ...]:
+        preprocessed = preprocess_obs(obs, self.observation_space, normalize_images=self.normalize_images)
+        with th.set_grad_enabled(not self.share_features_extractor):
+            features = [extractor(preprocessed) for extractor in self.features_extractors]
+        return tuple(q_net(th.cat([f, actions], dim=1)) for f, q_net in zip(features, self.q_networks, strict=True))
+
+    def q1_forward(self, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        # As ContinuousCritic.q1_forward (TD3's actor loss): no gradient into the features extractor
+        with th.no_grad():
+            features = self.extract_features(obs, self.features_extractor)
+        return self.q_networks[0](th.cat([features, actions], dim=1))
 
 
 def _is_parameter_free(module: nn.Module) -> bool:
@@ -142,14 +235,15 @@ class SplitQHead:
     Build it once per batch of states and call it once per CEM iteration.
 
     :param critic: The critic
-    :param features: Observation features, shape ``(batch, features_dim)``
+    :param features: Observation features from :func:`critic_features`: shape ``(batch, features_dim)``, or
+        ``(n_critics, batch, features_dim)`` with one entry per q-network (:class:`SeparateFeaturesCritic`)
     :param critic_indices: Which q-networks to evaluate (default: all)
     :param dtype: Compute precision of the candidate part (float32 unless opted in); the result is float32
     """
 
-    #: Size (in floats, 4 MB) of the hidden activations processed at once: states are evaluated in
+    #: Size (in floats, 1 MB) of the hidden activations processed at once: states are evaluated in
     #: chunks of this many candidate activations so that they stay in the CPU caches (see ``__call__``)
-    CHUNK_ELEMENTS = 1 << 20
+    CHUNK_ELEMENTS = 1 << 18
 
     def __init__(
         self,
@@ -160,9 +254,11 @@ class SplitQHead:
     ):
         indices = tuple(range(critic.n_critics)) if critic_indices is None else critic_indices
         self.q_nets: list[nn.Sequential] = [critic.q_networks[i] for i in indices]  # type: ignore[misc]
+        # The features each selected q-network reads: shared, or its own (one extractor per critic)
+        self.q_features: list[th.Tensor] = [features[i] for i in indices] if features.dim() == 3 else [features] * len(indices)
         self.features = features
         self.dtype = dtype
-        self.batch, features_dim = features.shape
+        self.batch, features_dim = features.shape[-2:]
         first: list[nn.Module] = [q_net[0] for q_net in self.q_nets]
         self.split = all(isinstance(layer, nn.Linear) for layer in first)
         if not self.split:
@@ -174,7 +270,9 @@ class SplitQHead:
         # Candidates are laid out along the last dimension ("transposed": (n_q, h, batch * n_cand)), where
         # MKL's GEMM with the tiny inner dimension action_dim is about 3x faster than with rows.
         # Once per state: (n_q, batch, h) -> (n_q, h, batch, 1)
-        obs_part = th.stack([F.linear(features, w, b) for w, b in zip(stacked.obs_weights, stacked.obs_biases, strict=True)])
+        obs_part = th.stack(
+            [F.linear(f, w, b) for f, w, b in zip(self.q_features, stacked.obs_weights, stacked.obs_biases, strict=True)]
+        )
         self.obs_part = obs_part.permute(0, 2, 1).unsqueeze(3).to(dtype)
 
     def __call__(self, actions: th.Tensor) -> th.Tensor:
@@ -185,13 +283,21 @@ class SplitQHead:
         n_q, batch, n_cand = len(self.q_nets), self.batch, actions.shape[1]
         if not self.split:
             # Not a create_mlp network: no split possible, evaluate the concatenated input directly
-            q_input = th.cat([self.features.repeat_interleave(n_cand, dim=0), actions.reshape(batch * n_cand, -1)], dim=1)
-            return th.stack([q_net(q_input).view(batch, n_cand) for q_net in self.q_nets])
+            flat_actions = actions.reshape(batch * n_cand, -1)
+            return th.stack(
+                [
+                    q_net(th.cat([f.repeat_interleave(n_cand, dim=0), flat_actions], dim=1)).view(batch, n_cand)
+                    for f, q_net in zip(self.q_features, self.q_nets, strict=True)
+                ]
+            )
         # Cache-sized chunks of states: the hidden activations of all candidates (n_q x h x batch x n_cand
         # floats, 33 MB for two critics at batch 256) do not fit in the CPU caches, and every layer then
         # streams them through main memory. Chunks of about CHUNK_ELEMENTS floats made the maxmin CEM
         # head 1.8x faster (single critic: 1.5x); every state is computed as before (bit-identical at the
-        # Excavation-v0 sizes on our machine, equal to GEMM rounding in general; benchmarks/cem_head_speed.py).
+        # Excavation-v0 sizes on our machines, equal to GEMM rounding in general; benchmarks/cem_head_speed.py).
+        # 1 MB (8 states of 64 candidates for two critics, 16 for one) suits the 2 MB L2 cache per core of
+        # the Intel machine: 7 % / 16 % faster CAT / plain training steps than 4 MB at the protocol's batch 64
+        # (issue #10, docs/speed.md).
         chunk = max(1, self.CHUNK_ELEMENTS // (n_q * self.hidden * n_cand))
         if chunk >= batch:
             return self._q_values(self.obs_part, actions)
@@ -281,6 +387,9 @@ class QtOptPolicy(BasePolicy):
     :param cem_dtype: Precision of the CEM candidate scoring: ``"float32"`` (default, exact) or, opt-in,
         ``"bfloat16"`` (faster matrix products on CPUs with bf16 support; changes which candidate wins
         when scores are close; the returned score of the chosen action is recomputed in float32)
+    :param separate_critic_networks: ``False`` (default, as SB3's TD3 and SAC): the q-networks share one
+        features extractor (``ContinuousCritic``); ``True``: one features extractor per q-network
+        (:class:`SeparateFeaturesCritic`, the paper's "two separate models"; issue #10, item 4)
     """
 
     #: Seed of the CEM samples of ``predict(..., deterministic=True)`` (see :meth:`cem_select`)
@@ -310,6 +419,7 @@ class QtOptPolicy(BasePolicy):
         cem_output: str = "best",
         action_selection: str = "maxmin",
         cem_dtype: str = "float32",
+        separate_critic_networks: bool = False,
     ):
         super().__init__(
             observation_space,
@@ -325,6 +435,8 @@ class QtOptPolicy(BasePolicy):
         validate_action_search_arguments(cem_samples, cem_elites, cem_iterations, cem_output, action_selection, cem_dtype)
         if isinstance(n_critics, bool) or not isinstance(n_critics, int) or n_critics < 1:
             raise ValueError(f"n_critics must be a positive integer, got {n_critics!r}")
+        if not isinstance(separate_critic_networks, bool):
+            raise ValueError(f"separate_critic_networks must be True or False, got {separate_critic_networks!r}")
 
         if net_arch is None:
             net_arch = [256, 256] if features_extractor_class == NatureCNN else [400, 300]
@@ -349,6 +461,7 @@ class QtOptPolicy(BasePolicy):
         self.cem_output = cem_output
         self.action_selection = action_selection
         self.cem_dtype = cem_dtype
+        self.separate_critic_networks = separate_critic_networks
         self.critic_kwargs = {
             "observation_space": self.observation_space,
             "action_space": self.action_space,
@@ -380,12 +493,17 @@ class QtOptPolicy(BasePolicy):
 
     def make_critic(self, features_extractor: BaseFeaturesExtractor | None = None) -> ContinuousCritic:
         """
-        Create a ``ContinuousCritic`` exactly as TD3/SAC do.
+        Create a ``ContinuousCritic`` exactly as TD3/SAC do (a :class:`SeparateFeaturesCritic` with
+        ``separate_critic_networks=True``).
 
-        :param features_extractor: Features extractor to share (None: create a new one)
+        :param features_extractor: Features extractor to share (None: create a new one); with separate critic
+            networks, the one of q-network 0 (the others are always new)
         :return: the critic
         """
         critic_kwargs = self._update_features_extractor(self.critic_kwargs, features_extractor)
+        if self.separate_critic_networks:
+            extra = [self.make_features_extractor() for _ in range(self.n_critics - 1)]
+            return SeparateFeaturesCritic(**critic_kwargs, extra_features_extractors=extra).to(self.device)
         return ContinuousCritic(**critic_kwargs).to(self.device)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
@@ -406,6 +524,7 @@ class QtOptPolicy(BasePolicy):
                 cem_output=self.cem_output,
                 action_selection=self.action_selection,
                 cem_dtype=self.cem_dtype,
+                separate_critic_networks=self.separate_critic_networks,
             )
         )
         return data
@@ -432,7 +551,8 @@ class QtOptPolicy(BasePolicy):
         CEM search for the action maximizing ``min_{i in selection} Q_i(s, a)`` given precomputed features.
 
         :param critic: ``self.critic`` or ``self.critic_target``
-        :param features: Features of the states, shape ``(batch, features_dim)``, computed once
+        :param features: Features of the states from :func:`critic_features` (``(batch, features_dim)``, or
+            ``(n_critics, batch, features_dim)`` for separate critic networks), computed once
         :param action_selection: Override of ``self.action_selection``
         :param generator: Optional ``torch.Generator`` for CEM sampling
         :param deterministic: Search with the fixed samples of :meth:`deterministic_generator` shared by
@@ -456,7 +576,7 @@ class QtOptPolicy(BasePolicy):
             score_fn,
             self._action_low,
             self._action_high,
-            features.shape[0],
+            features.shape[-2],
             n_samples=self.cem_samples,
             n_elites=self.cem_elites,
             n_iterations=self.cem_iterations,
@@ -535,6 +655,7 @@ class CnnPolicy(QtOptPolicy):
         cem_output: str = "best",
         action_selection: str = "maxmin",
         cem_dtype: str = "float32",
+        separate_critic_networks: bool = False,
     ):
         super().__init__(
             observation_space,
@@ -554,6 +675,7 @@ class CnnPolicy(QtOptPolicy):
             cem_output,
             action_selection,
             cem_dtype,
+            separate_critic_networks,
         )
 
 
@@ -583,6 +705,7 @@ class MultiInputPolicy(QtOptPolicy):
         cem_output: str = "best",
         action_selection: str = "maxmin",
         cem_dtype: str = "float32",
+        separate_critic_networks: bool = False,
     ):
         super().__init__(
             observation_space,
@@ -602,4 +725,5 @@ class MultiInputPolicy(QtOptPolicy):
             cem_output,
             action_selection,
             cem_dtype,
+            separate_critic_networks,
         )

@@ -1,5 +1,9 @@
 """QtOpt: Q-learning with CEM action search, twin critics, maxmin action selection and a critic regularizer hook."""
 
+import difflib
+import inspect
+import io
+import pathlib
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
@@ -8,6 +12,7 @@ from gymnasium import spaces
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy, ContinuousCritic
+from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.common.utils import LinearSchedule, get_parameters_by_name, polyak_update
 from torch.nn import functional as F
@@ -32,6 +37,46 @@ SelfQtOpt = TypeVar("SelfQtOpt", bound="QtOpt")
 TARGET_POLICIES = ("target", "online")
 # Arguments QtOpt hands to the policy itself; giving them in policy_kwargs too would be ambiguous
 _POLICY_ARGS = ("cem_samples", "cem_elites", "cem_iterations", "cem_output", "action_selection", "cem_dtype")
+
+
+def _check_regularizer_kwargs(regularizer_class: type, kwargs: dict[str, Any]) -> None:
+    """Raise a ``ValueError`` listing the valid names if ``kwargs`` has a name the constructor does not take."""
+    try:
+        parameters = inspect.signature(regularizer_class).parameters.values()
+    except (TypeError, ValueError):  # no signature to read: the constructor itself decides
+        return
+    if any(param.kind is inspect.Parameter.VAR_KEYWORD for param in parameters):
+        return
+    keyword_kinds = (inspect.Parameter.POSITIONAL_OR_KEYWORD, inspect.Parameter.KEYWORD_ONLY)
+    valid = [param.name for param in parameters if param.kind in keyword_kinds]
+    unknown = [name for name in kwargs if name not in valid]
+    if unknown:
+        names = []
+        for name in unknown:
+            close = difflib.get_close_matches(name, valid, n=1) if isinstance(name, str) else []
+            names.append(f"{name!r} (did you mean {close[0]!r}?)" if close else repr(name))
+        raise ValueError(
+            f"critic_regularizer_kwargs: {regularizer_class.__name__} has no argument {', '.join(names)}; valid names: {valid}"
+        )
+
+
+def _saved_policy_class(path: str | pathlib.Path | io.BufferedIOBase, custom_objects: dict[str, Any] | None) -> Any:
+    """The policy class stored in an SB3 zip file, or None if it cannot be read."""
+    try:
+        data, _, _ = load_from_zip_file(path, custom_objects=custom_objects, device="cpu")
+    except Exception:
+        return None
+    return None if data is None else data.get("policy_class")
+
+
+def _saved_by(policy_class: type) -> str:
+    """Which algorithm a policy class belongs to, e.g. "TD3" for ``stable_baselines3.td3.policies.TD3Policy``."""
+    parts = policy_class.__module__.split(".")
+    name = f"{policy_class.__module__}.{policy_class.__qualname__}"
+    from_sb3 = len(parts) == 3 and parts[0] in ("stable_baselines3", "sb3_contrib") and parts[2] == "policies"
+    if from_sb3 and parts[1] != "common":
+        return f"{parts[1].upper()} (its policy class is {name})"
+    return f"the algorithm whose policy class is {name}"
 
 
 class QtOpt(OffPolicyAlgorithm):
@@ -240,8 +285,10 @@ class QtOpt(OffPolicyAlgorithm):
                 raise ValueError(
                     f"critic_regularizer must be one of {sorted(REGULARIZERS)}, None, a class or an instance; got {spec!r}"
                 )
+            _check_regularizer_kwargs(REGULARIZERS[spec.lower()], kwargs)
             return REGULARIZERS[spec.lower()](**kwargs)
         if isinstance(spec, type) and issubclass(spec, CriticRegularizer):
+            _check_regularizer_kwargs(spec, kwargs)
             return spec(**kwargs)
         if isinstance(spec, CriticRegularizer):
             if kwargs:
@@ -251,13 +298,11 @@ class QtOpt(OffPolicyAlgorithm):
 
     def _setup_model(self) -> None:
         # The CEM settings are QtOpt arguments (so that the RL Zoo can set them) but live in the policy,
-        # which runs the CEM in predict(): hand them over without storing them in policy_kwargs
-        user_policy_kwargs = self.policy_kwargs
-        self.policy_kwargs = {**user_policy_kwargs, **{name: getattr(self, name) for name in _POLICY_ARGS}}
-        try:
-            super()._setup_model()
-        finally:
-            self.policy_kwargs = user_policy_kwargs
+        # which runs the CEM in predict(): written into policy_kwargs, as SB3's SAC does with use_sde
+        # (issue #11). From the attributes, so that load(..., cem_samples=...) and zips saved before
+        # policy_kwargs held them get the model's values; a new dict, so the caller's is left alone.
+        self.policy_kwargs = {**self.policy_kwargs, **{name: getattr(self, name) for name in _POLICY_ARGS}}
+        super()._setup_model()
         self._create_aliases()
         # Running stats (batch norm) are hard-copied, see SB3 GH issue #996
         self.critic_batch_norm_stats = get_parameters_by_name(self.critic, ["running_"])
@@ -417,6 +462,54 @@ class QtOpt(OffPolicyAlgorithm):
             reset_num_timesteps=reset_num_timesteps,
             progress_bar=progress_bar,
         )
+
+    @classmethod
+    def load(
+        cls: type[SelfQtOpt],
+        path: str | pathlib.Path | io.BufferedIOBase,
+        env: GymEnv | None = None,
+        device: th.device | str = "auto",
+        custom_objects: dict[str, Any] | None = None,
+        print_system_info: bool = False,
+        force_reset: bool = True,
+        **kwargs: Any,
+    ) -> SelfQtOpt:
+        """
+        Load a model saved by :meth:`save` (SB3's ``BaseAlgorithm.load``, same arguments).
+
+        A file saved by another algorithm (TD3, SAC, ...) raises a ``ValueError`` that names the algorithm
+        that saved it, read from the file's data (its policy class), instead of the error SB3 gets while
+        building the model (``TypeError: TD3Policy.__init__() got an unexpected keyword argument
+        'cem_samples'``). The other way round is SB3's: ``TD3.load`` or ``SAC.load`` on a QtOpt file fails
+        with ``AttributeError: 'QtOptPolicy' object has no attribute 'actor'``.
+
+        :param path: Path to the file (or a file-like object) to load the model from
+        :param env: The new environment to run the loaded model on (None: the saved one, if any)
+        :param device: Device on which the code should run
+        :param custom_objects: Objects to use instead of the saved ones (as in SB3)
+        :param print_system_info: Whether to print the system info of the saved model
+        :param force_reset: Force a reset before training (as in SB3)
+        :param kwargs: Attributes to change on the model before it is built (as in SB3)
+        :return: the loaded model
+        """
+        try:
+            return super().load(
+                path,
+                env=env,
+                device=device,
+                custom_objects=custom_objects,
+                print_system_info=print_system_info,
+                force_reset=force_reset,
+                **kwargs,
+            )
+        except Exception as error:
+            # Only read the file again when loading failed, so a successful load costs nothing more
+            policy_class = _saved_policy_class(path, custom_objects)
+            if not isinstance(policy_class, type) or issubclass(policy_class, QtOptPolicy):
+                raise
+            raise ValueError(
+                f"{path} was saved by {_saved_by(policy_class)}, not by QtOpt: load it with that algorithm's load()"
+            ) from error
 
     def _excluded_save_params(self) -> list[str]:
         # The regularizer is rebuilt from its spec (critic_regularizer + kwargs, which are saved;
