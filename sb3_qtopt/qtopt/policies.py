@@ -296,8 +296,8 @@ class SplitQHead:
         # head 1.8x faster (single critic: 1.5x); every state is computed as before (bit-identical at the
         # Excavation-v0 sizes on our machines, equal to GEMM rounding in general; benchmarks/cem_head_speed.py).
         # 1 MB (8 states of 64 candidates for two critics, 16 for one) suits the 2 MB L2 cache per core of
-        # the Intel machine: 7 % / 16 % faster CAT / plain training steps than 4 MB at the protocol's batch 64
-        # (issue #10, docs/speed.md).
+        # the Intel machine: at the protocol's batch 64 the TD target took 32 instead of 42 ms (CAT) and
+        # 21 instead of 26 ms (plain) with 4 MB (issue #10, docs/speed.md).
         chunk = max(1, self.CHUNK_ELEMENTS // (n_q * self.hidden * n_cand))
         if chunk >= batch:
             return self._q_values(self.obs_part, actions)
