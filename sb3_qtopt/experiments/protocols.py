@@ -111,6 +111,31 @@ METHODS: dict[str, dict[str, Any]] = {
             "cem_output": "best",
         },
     },
+    # Issue #10 item 4: two suspects for why maxmin + CAT does not help, one ablation each.
+    # CAT's epsilon scaled to the image size: the L2 norm of the whole image's perturbation was set for
+    # 1 x 65 x 84; epsilon * sqrt(n / n_ref) keeps the per-pixel perturbation equal (0.54 at 36 x 44).
+    "qtopt_maxmin_cat_eps_scaled": {
+        "label": "Qt-Opt + maxmin action + cat, epsilon scaled to the image",
+        "algo": "qtopt",
+        "hyperparams": {
+            "action_selection": "maxmin",
+            "critic_regularizer": "cat",
+            "critic_regularizer_kwargs": {**_CAT, "epsilon_reference_shape": (1, 65, 84)},
+            "cem_output": "best",
+        },
+    },
+    # One CNN per critic, as the paper's "two separate models" (SB3's ContinuousCritic shares one).
+    "qtopt_maxmin_cat_separate": {
+        "label": "Qt-Opt + maxmin action + cat, separate critic networks",
+        "algo": "qtopt",
+        "hyperparams": {
+            "action_selection": "maxmin",
+            "critic_regularizer": "cat",
+            "critic_regularizer_kwargs": dict(_CAT),
+            "cem_output": "best",
+            "policy_kwargs": "dict(net_arch=[256, 256], separate_critic_networks=True)",
+        },
+    },
 }
 
 #: The paper's figures (and Table 1) -> the methods they compare. Also usable as ``--methods`` groups.
@@ -134,6 +159,10 @@ FIGURES: dict[str, dict[str, Any]] = {
             "qtopt_maxmin_cat_smooth_conservative",
             "qtopt_maxmin_cat_smooth_smooth",
         ],
+    },
+    "ablations": {
+        "title": "Why maxmin + CAT does not help yet: CAT epsilon per pixel, separate critic networks",
+        "methods": ["qtopt_maxmin_cat", "qtopt_maxmin_cat_eps_scaled", "qtopt_maxmin_cat_separate", "qtopt"],
     },
     "fig11": {
         "title": "Fig. 11: Q estimate of initial states vs return obtained",

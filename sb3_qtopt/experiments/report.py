@@ -134,6 +134,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seeds", nargs="+", type=int, default=None, help="expected seeds (default: the protocol's)")
     parser.add_argument("--protocol", default=None, help="default: read from the complete runs, else 'cpu'")
     parser.add_argument("--reference-episodes", type=int, default=20, help="episodes per reference policy (0: none)")
+    parser.add_argument(
+        "--with-sweeps",
+        nargs="*",
+        default=[],
+        help="more sweep folders of the same protocol whose runs join the report (e.g. ablations run later on "
+        "their own code snapshot); a (method, seed) already in sweep_dir is taken from sweep_dir",
+    )
     parser.add_argument("--no-qmap", action="store_true")
     parser.add_argument(
         "--action-states", type=int, default=10, help="evaluation landscapes for the action diagnostics (0: none)"
@@ -152,6 +159,11 @@ def main(argv: list[str] | None = None) -> int:
         return written[-1]
 
     runs = discover_runs(args.sweep_dir)
+    for extra in args.with_sweeps:
+        if not os.path.isdir(extra):
+            raise ValueError(f"--with-sweeps folder {extra!r} is not a folder")
+        seen = {(run.method, run.seed) for run in runs}
+        runs += [run for run in discover_runs(extra) if (run.method, run.seed) not in seen]
     evaluations, episodes, finals = load_evaluations(runs)
     protocol_name, protocol = load_protocol(args.sweep_dir, runs, args.protocol)
     seeds = args.seeds if args.seeds is not None else protocol["seeds"]
