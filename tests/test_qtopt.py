@@ -240,12 +240,15 @@ def test_maxmin_target_at_least_single_target():
     """eq. (25): max_a min_i Q'_i(s', a) >= min_i Q'_i(s', argmax_a Q'_1(s', a))."""
     model = QtOpt("MlpPolicy", "Pendulum-v1", seed=0, cem_iterations=1, **{**SMALL, "learning_starts": 300})
     model.learn(300)
-    # decorrelate the two target critics so that the inequality is strict somewhere
-    with th.no_grad():
-        for p in model.critic_target.qf1.parameters():
-            p.add_(0.3 * th.randn_like(p))
-    # with one CEM iteration and the same RNG state both searches see the same candidates: holds per sample
     replay_data = model.replay_buffer.sample(256)
+    # make the two target critics prefer opposite actions, Q'_2(s', a) = Q'_1(s', -a), so that the inequality is
+    # strict somewhere (perturbing critic 2 at random left the targets equal on all 256 samples for 4 seeds in 50:
+    # both critics then had the same argmax in the 1-D action)
+    target = model.critic_target
+    target.qf1.load_state_dict(target.qf0.state_dict())
+    with th.no_grad():
+        target.qf1[0].weight[:, target.features_extractor.features_dim :].neg_()
+    # with one CEM iteration and the same RNG state both searches see the same candidates: holds per sample
     t_maxmin = _batch_targets(model, replay_data, "maxmin", seed=5)
     t_single = _batch_targets(model, replay_data, "single", seed=5)
     assert (t_maxmin >= t_single - 1e-6).all()

@@ -135,7 +135,9 @@ class QtOpt(OffPolicyAlgorithm):
         the reported success rate, mean episode length, and mean reward over
     :param tensorboard_log: The log location for tensorboard (if None, no logging)
     :param policy_kwargs: Additional arguments to be passed to the policy on creation (``net_arch``,
-        ``activation_fn``, ``features_extractor_class``, ``features_extractor_kwargs``, ``n_critics``, ...;
+        ``activation_fn``, ``features_extractor_class``, ``features_extractor_kwargs``, ``n_critics``,
+        ``separate_critic_networks`` (one features extractor per critic, see
+        :class:`~sb3_qtopt.qtopt.policies.QtOptPolicy`), ...;
         ``net_arch`` is a list of critic layers or a TD3-style dict whose ``"qf"`` entry is used)
     :param verbose: Verbosity level: 0 for no output, 1 for info messages (such as device or wrappers used), 2 for
         debug messages
