@@ -264,6 +264,7 @@ def test_separate_critics_learn_save_load_and_values(tmp_path, selection, regula
     for key in ("features_extractor.cnn.0.weight", "features_extractor1.cnn.0.weight"):
         assert not th.equal(model.critic.state_dict()[key], before[key])
         assert not th.equal(model.critic_target.state_dict()[key], before[key])
+    ImageEnv.observation_space.seed(0)
     obs = np.stack([ImageEnv.observation_space.sample() for _ in range(3)])
     action, _ = model.predict(obs[0], deterministic=True)
     values = critic_values(model, obs)

@@ -110,7 +110,7 @@ def test_image_size_kwarg():
     obs, _ = env.reset(seed=1)
     assert obs.shape == (1, 33, 42)
     assert env.observation_space.shape == (1, 33, 42)
-    obs, *_ = env.step(env.action_space.sample())
+    obs, *_ = env.step(np.array([0.3, -0.2, 0.5], dtype=np.float32))
     assert env.observation_space.contains(obs)
 
 
@@ -179,7 +179,7 @@ def test_seeded_determinism_bit_identical():
 def test_same_env_reset_same_seed_repeats():
     env = gym.make(ENV_ID)
     a, _ = env.reset(seed=5)
-    env.step(env.action_space.sample())
+    env.step(np.array([0.3, -0.2, 0.5], dtype=np.float32))
     b, _ = env.reset(seed=5)
     assert np.array_equal(a, b)
     c, _ = env.reset()  # continues the seeded generator: a new landscape

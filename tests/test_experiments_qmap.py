@@ -65,7 +65,7 @@ def test_bad_input_is_rejected(model_path: Path, tmp_path: Path) -> None:
         qmap.q_map(model, observation, grid=1)
     with pytest.raises(ValueError, match="critic"):
         qmap.q_map(model, observation, grid=3, critic="q3")
-    pendulum = TD3("MlpPolicy", "Pendulum-v1", buffer_size=10)
+    pendulum = TD3("MlpPolicy", "Pendulum-v1", buffer_size=10, seed=0)
     with pytest.raises(ValueError, match="3-dimensional"):
         qmap.q_map(pendulum, np.zeros(3, dtype=np.float32))
     with pytest.raises(SystemExit):
