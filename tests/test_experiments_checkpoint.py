@@ -29,7 +29,7 @@ from sb3_qtopt.experiments.callbacks import TaskEvalCallback
 from sb3_qtopt.experiments.checkpoint import TrialCheckpointCallback, latest_checkpoint
 
 TIME_COLUMNS = ("wall_time_s", "cpu_time_s", "eval_time_total_s")
-STEPS, CHECKPOINT_FREQ, ABORT_AT = 300, 100, 230
+STEPS, CHECKPOINT_FREQ, ABORT_AT = 300, 100, 260
 
 
 class Abort(Exception):
@@ -79,8 +79,8 @@ def test_resumed_run_equals_uninterrupted_run(algo: str, tmp_path: Path) -> None
     with pytest.raises(Abort):
         _learn(algo, tmp_path / "resumed", ABORT_AT)
     assert latest_checkpoint(str(tmp_path / "resumed" / "checkpoints")).endswith("step_000000000200")
-    # Rows written after the checkpoint exist before the resume (and must not survive it twice)
-    assert [row["timesteps"] for row in _rows(tmp_path / "resumed" / "task_eval.csv")][-1] == "200"
+    # A row written after the checkpoint (at 250) exists before the resume: it must not survive it twice
+    assert [row["timesteps"] for row in _rows(tmp_path / "resumed" / "task_eval.csv")][-1] == "250"
     th.manual_seed(12345)  # a different global RNG state: the checkpoint's must win
     np.random.seed(12345)  # noqa: NPY002
     resumed, checkpoint = _learn(algo, tmp_path / "resumed", None)
@@ -106,6 +106,11 @@ def test_checkpoint_keeps_only_the_newest_and_rejects_another_algorithm(tmp_path
     callback = TrialCheckpointCallback(str(tmp_path / "run" / "checkpoints"), save_freq=CHECKPOINT_FREQ, verbose=0)
     with pytest.raises(ValueError, match="written by 'TD3'"):
         model.learn(10, callback=callback)
+    other_run = TrialCheckpointCallback(
+        str(tmp_path / "run" / "checkpoints"), save_freq=CHECKPOINT_FREQ, run_id="x", verbose=0
+    )
+    with pytest.raises(ValueError, match="belongs to run None"):
+        _model("td3", tmp_path / "third").learn(10, callback=other_run)
 
 
 def test_bad_arguments_are_named() -> None:

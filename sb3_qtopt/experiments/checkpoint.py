@@ -35,6 +35,7 @@ import pickle
 import random
 import shutil
 import time
+import warnings
 from collections.abc import Iterator
 from typing import Any
 
@@ -78,7 +79,19 @@ def latest_checkpoint(checkpoint_dir: str) -> str | None:
     except FileNotFoundError:
         return None
     path = os.path.join(checkpoint_dir, name)
-    return path if os.path.isfile(os.path.join(path, "state.pkl")) else None
+    if not os.path.isfile(os.path.join(path, "state.pkl")):
+        warnings.warn(f"{checkpoint_dir}/{LATEST} names {name!r}, which is incomplete or missing: starting from scratch")
+        return None
+    return path
+
+
+def _fsync(path: str) -> None:
+    """Flush a file (or a folder's entries) to disk: a checkpoint named by ``latest`` must be complete."""
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
 
 
 def _callbacks(callback: BaseCallback | None) -> Iterator[BaseCallback]:
@@ -185,16 +198,21 @@ class TrialCheckpointCallback(BaseCallback):
         replay buffer and are large: keep it out of version control.
     :param save_freq: Save at the first rollout start at which ``num_timesteps`` reaches a multiple of it
     :param keep: How many complete checkpoints to keep (the newest ones)
+    :param run_id: Name of the run (the sweep passes its study and trial key): a checkpoint written under
+        another name is refused, so a folder shared by mistake cannot resume the wrong run
     :param verbose: 1 prints a line per save and restore
     """
 
-    def __init__(self, checkpoint_dir: str, save_freq: int = 2500, keep: int = 1, verbose: int = 1) -> None:
+    def __init__(
+        self, checkpoint_dir: str, save_freq: int = 2500, keep: int = 1, run_id: str | None = None, verbose: int = 1
+    ) -> None:
         super().__init__(verbose=verbose)
         if not isinstance(checkpoint_dir, (str, os.PathLike)) or not str(checkpoint_dir):
             raise ValueError(f"checkpoint_dir must be a folder path, got {checkpoint_dir!r}")
         self.checkpoint_dir = str(checkpoint_dir)
         self.save_freq = check_int("save_freq", save_freq, 1)
         self.keep = check_int("keep", keep, 1)
+        self.run_id = run_id
         self._next_save = 0
         self._stateful: list[BaseCallback] = []
         #: ``num_timesteps`` of the checkpoint this run resumed from (None: started from scratch)
@@ -241,6 +259,7 @@ class TrialCheckpointCallback(BaseCallback):
         state = {
             "format": STATE_FORMAT,
             "algo": type(model).__name__,
+            "run_id": self.run_id,
             "runtime": {attr: getattr(model, attr) for attr in RUNTIME_ATTRS if hasattr(model, attr)},
             "rng": _rng_state(model),
             "envs": _env_state(_dummy_vec_env(model)),
@@ -251,20 +270,22 @@ class TrialCheckpointCallback(BaseCallback):
         }
         with open(os.path.join(tmp, "state.pkl"), "wb") as file:
             pickle.dump(state, file, protocol=pickle.HIGHEST_PROTOCOL)
-            file.flush()
-            os.fsync(file.fileno())
+        for entry in os.listdir(tmp):
+            _fsync(os.path.join(tmp, entry))
+        _fsync(tmp)
         shutil.rmtree(final, ignore_errors=True)
         os.replace(tmp, final)
+        _fsync(self.checkpoint_dir)
         pointer = os.path.join(self.checkpoint_dir, f".{LATEST}.{os.getpid()}")
         with open(pointer, "w") as file:
             file.write(name + "\n")
             file.flush()
             os.fsync(file.fileno())
         os.replace(pointer, os.path.join(self.checkpoint_dir, LATEST))
-        complete = sorted(
-            entry for entry in os.listdir(self.checkpoint_dir) if entry.startswith("step_") and ".tmp" not in entry
-        )
-        for old in complete[: -self.keep]:
+        entries = os.listdir(self.checkpoint_dir)
+        complete = sorted(entry for entry in entries if entry.startswith("step_") and ".tmp" not in entry)
+        leftovers = [entry for entry in entries if ".tmp" in entry and entry != os.path.basename(tmp)]  # killed saves
+        for old in complete[: -self.keep] + leftovers:
             shutil.rmtree(os.path.join(self.checkpoint_dir, old), ignore_errors=True)
         if self.verbose >= 1:
             print(f"[checkpoint] step {model.num_timesteps}: saved {final} in {time.time() - start:.1f} s", flush=True)
@@ -275,6 +296,8 @@ class TrialCheckpointCallback(BaseCallback):
         model = self.model
         with open(os.path.join(path, "state.pkl"), "rb") as file:
             state = pickle.load(file)
+        if state.get("run_id") != self.run_id:
+            raise ValueError(f"Checkpoint {path} belongs to run {state.get('run_id')!r}, not to {self.run_id!r}")
         if state.get("format") != STATE_FORMAT or state.get("algo") != type(model).__name__:
             raise ValueError(
                 f"Checkpoint {path} was written by {state.get('algo')!r} (format {state.get('format')!r}); "

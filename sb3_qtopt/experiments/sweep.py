@@ -308,7 +308,11 @@ def zoo_command(spec: dict[str, Any], run_dir: str, checkpoint_dir: str | None =
     if checkpoint_dir is not None and spec.get("checkpoint_freq", 0) > 0:
         spec["hyperparams"]["callback"] = [
             *spec["hyperparams"].get("callback", []),
-            {CHECKPOINT_CALLBACK: {"checkpoint_dir": checkpoint_dir, "save_freq": spec["checkpoint_freq"]}},
+            {
+                # No run_id: trials run on their sweep's code snapshot, whose callback may predate it; the
+                # folder is already one per sweep and key (do not share --checkpoint-dir between sweeps)
+                CHECKPOINT_CALLBACK: {"checkpoint_dir": checkpoint_dir, "save_freq": spec["checkpoint_freq"]}
+            },
         ]
     command = [
         sys.executable,
@@ -448,8 +452,15 @@ def snapshot_code(sweep_dir: str) -> str:
         if _fingerprint(tmp) != expected:
             shutil.rmtree(tmp, ignore_errors=True)
             raise RuntimeError(f"The files of commit {commit} do not match {sums_path}: the snapshot cannot be rebuilt")
-        for name in ("SHA256SUMS", "SOURCE"):
-            shutil.copyfile(os.path.join(target, name), os.path.join(tmp, name))
+        # Move the packages in beside the committed fingerprint files (never delete those: a kill here
+        # must not turn the sweep into one that snapshots the working tree)
+        for package in SNAPSHOT_PACKAGES:
+            with contextlib.suppress(FileExistsError, OSError):
+                os.replace(os.path.join(tmp, package), os.path.join(target, package))
+        shutil.rmtree(tmp, ignore_errors=True)
+        if not all(os.path.isdir(os.path.join(target, package)) for package in SNAPSHOT_PACKAGES):
+            raise RuntimeError(f"Could not rebuild the code snapshot {target}")
+        return target
     else:
         _copy_from_working_tree(tmp)
         source = "uncommitted"
@@ -467,6 +478,12 @@ def snapshot_code(sweep_dir: str) -> str:
             file.write(_fingerprint(tmp))
         with open(os.path.join(tmp, "SOURCE"), "w") as file:
             file.write(source + "\n")
+        if source == "uncommitted":
+            warnings.warn(
+                f"The code snapshot {target} is made from files that differ from the last commit: it cannot be "
+                "rebuilt in another checkout. Commit first for a sweep that must continue elsewhere.",
+                stacklevel=2,
+            )
     shutil.rmtree(target, ignore_errors=True)
     os.replace(tmp, target)
     return target
@@ -508,8 +525,13 @@ def _duplicate_of(study: optuna.Study, number: int, key: str) -> FrozenTrial | N
     return None
 
 
-def final_return(run_dir: str) -> float | None:
-    """Mean evaluation return of the last row of the run's TaskEvalCallback CSV."""
+def final_return(run_dir: str, n_timesteps: int | None = None) -> float | None:
+    """Mean evaluation return of the last row of the run's TaskEvalCallback CSV.
+
+    :param run_dir: the attempt's folder.
+    :param n_timesteps: if given, None unless the last row is at (or after) this step: the RL Zoo exits
+        with status 0 after a ``KeyboardInterrupt`` too, and such a run is not finished.
+    """
     paths = sorted(glob.glob(os.path.join(run_dir, "**", "task_eval.csv"), recursive=True))
     if not paths:
         return None
@@ -518,7 +540,10 @@ def final_return(run_dir: str) -> float | None:
     if len(lines) < 2:
         return None
     header = lines[0].split(",")
-    return float(lines[-1].split(",")[header.index("mean_return")])
+    last = lines[-1].split(",")
+    if n_timesteps is not None and float(last[header.index("timesteps")]) < n_timesteps:
+        return None
+    return float(last[header.index("mean_return")])
 
 
 def run_trial(
@@ -565,7 +590,10 @@ def run_trial(
         trial.set_user_attr(name, attr)
     environment = dict(os.environ)
     code = os.path.join(sweep_dir, "code")
-    if os.path.isdir(code):  # see snapshot_code
+    if os.path.exists(os.path.join(code, "SHA256SUMS")):  # see snapshot_code
+        if not all(os.path.isdir(os.path.join(code, package)) for package in SNAPSHOT_PACKAGES):
+            # never fall through silently to the working tree's code
+            raise RuntimeError(f"The sweep's code snapshot {code} is incomplete: rerun the sweep command to rebuild it")
         environment["PYTHONPATH"] = os.pathsep.join(p for p in (code, environment.get("PYTHONPATH")) if p)
     if spec["num_threads"] > 0:
         environment.update({"OMP_NUM_THREADS": str(spec["num_threads"]), "MKL_NUM_THREADS": str(spec["num_threads"])})
@@ -587,7 +615,8 @@ def run_trial(
     if lost.is_set():  # e.g. this machine stalled for longer than the grace period
         print(f"{dropped}: run stopped", flush=True)
         return TrialState.FAIL
-    value = final_return(run_dir) if returncode == 0 else None
+    finished_at = spec["n_timesteps"] if command_template == DEFAULT_COMMAND else None
+    value = final_return(run_dir, finished_at) if returncode == 0 else None
     try:
         trial.set_user_attr("wall_time_s", wall_time)
         trial.set_user_attr("returncode", returncode)
@@ -603,15 +632,28 @@ def run_trial(
             "final_return": value,
             "spec": attrs[SPEC_ATTR],
         }
-        study.tell(trial, value)
+        # The marker first, then the storage: a kill in between leaves a marker of a trial that is not
+        # COMPLETE (its retry runs again and replaces the marker), never a COMPLETE trial without one
+        marker_path = os.path.join(trial_dir, "complete.json")
+        previous = Path(marker_path).read_text() if os.path.exists(marker_path) else None
+        tmp = os.path.join(trial_dir, f".complete.json.{os.getpid()}")
+        with open(tmp, "w") as file:
+            json.dump(marker, file, indent=2)
+            file.flush()
+            os.fsync(file.fileno())
+        os.replace(tmp, marker_path)
+        try:
+            study.tell(trial, value)
+        except BaseException:
+            if previous is None:
+                os.remove(marker_path)
+            else:
+                Path(marker_path).write_text(previous)
+            raise
     except (ValueError, optuna.exceptions.UpdateFinishedTrialError):
         # Failed as stale between the run's end and now
         print(f"{dropped}: result dropped", flush=True)
         return TrialState.FAIL
-    tmp = os.path.join(trial_dir, f".complete.json.{os.getpid()}")
-    with open(tmp, "w") as file:
-        json.dump(marker, file, indent=2)
-    os.replace(tmp, os.path.join(trial_dir, "complete.json"))
     if checkpoint_dir is not None:
         shutil.rmtree(checkpoint_dir, ignore_errors=True)  # the trial is complete: its checkpoints are not needed
     print(f"[sweep] trial {trial.number} COMPLETE: final return {value:.3f} in {wall_time:.0f} s", flush=True)
@@ -730,8 +772,16 @@ def main(argv: list[str] | None = None) -> int:
     if args.worker:
         work(study, sweep_dir, args.command_template, args.poll_interval, checkpoint_root, heartbeat)
         return 0
-    if args.snapshot_code:
+    if args.snapshot_code or os.path.exists(os.path.join(sweep_dir, "code", "SHA256SUMS")):
+        # a sweep that was snapshotted keeps its snapshot (rebuilt from its commit in a fresh clone)
         print(f"[sweep] trials run on the code snapshot {snapshot_code(sweep_dir)}", flush=True)
+    # Trials left running by a previous invocation (a stopped session): fail them now and enqueue their
+    # retries, instead of when a worker next looks, hours later (#10)
+    if args.n_workers > 0 and study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
+        heartbeat.fail_stale_trials(study)
+        time.sleep(heartbeat.grace_period + 1)
+        failed = heartbeat.fail_stale_trials(study)
+        print(f"[sweep] {len(failed or [])} trial(s) left running without a heartbeat failed and retried", flush=True)
     if not args.no_enqueue:
         protocol_path = os.path.join(sweep_dir, f"protocol_{args.protocol}.json")
         if not os.path.exists(protocol_path):  # the definition used, for the report (protocols may change later)
