@@ -25,17 +25,19 @@ import os
 import time
 from collections import deque
 from pathlib import Path
+from typing import Any, cast
 
 import gymnasium as gym
 import numpy as np
 
 import excavation_env  # noqa: F401
+from excavation_env import ExcavationEnv
 from excavation_env.planning import RolloutPlanner
 from excavation_env.policies import ScriptedPolicy
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
-LEVELS = {
+LEVELS: dict[str, tuple[str, dict[str, Any]]] = {
     "Excavation-v0 mounds": ("Excavation-v0", {"pile_shape": "mounds"}),
     "Excavation-v0 layer": ("Excavation-v0", {"pile_shape": "layer"}),
     "ExcavationOrder-v0": ("ExcavationOrder-v0", {}),
@@ -97,7 +99,7 @@ def main() -> None:
     for name in args.levels:
         env_id, kwargs = LEVELS[name]
         env = gym.make(env_id, **kwargs)
-        base = env.unwrapped
+        base = cast(ExcavationEnv, env.unwrapped)
         planner = RolloutPlanner(env, seed=0)  # only its rollout value is used here
         states = []
         for episode in range(args.episodes):
@@ -155,18 +157,18 @@ def main() -> None:
                 "fraction_fill_multimodal": float(np.mean([r["fill_regions"] >= 2 for r in chosen])),
                 "mean_near_optimal_fraction": float(np.mean([r["fill_near_optimal_fraction"] for r in chosen])),
             }
-            valued = [r for r in chosen if "value_regions" in r]
-            if valued:
-                row["value_states"] = len(valued)
-                row["mean_value_regions"] = float(np.mean([r["value_regions"] for r in valued]))
-                row["fraction_value_multimodal"] = float(np.mean([r["value_regions"] >= 2 for r in valued]))
+            valued_records = [r for r in chosen if "value_regions" in r]
+            if valued_records:
+                row["value_states"] = len(valued_records)
+                row["mean_value_regions"] = float(np.mean([r["value_regions"] for r in valued_records]))
+                row["fraction_value_multimodal"] = float(np.mean([r["value_regions"] >= 2 for r in valued_records]))
             summary[label] = row
             line = (
                 f"{name:22s} {label:22s} {row['states']:3d} states: fill regions {row['mean_fill_regions']:.2f},"
                 f" >= 2 regions in {row['fraction_fill_multimodal']:.0%},"
                 f" near-optimal {row['mean_near_optimal_fraction']:.1%} of the grid"
             )
-            if valued:
+            if valued_records:
                 line += (
                     f" | value ({row['value_states']} states): regions {row['mean_value_regions']:.2f},"
                     f" >= 2 in {row['fraction_value_multimodal']:.0%}"

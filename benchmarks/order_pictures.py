@@ -9,7 +9,9 @@
 from __future__ import annotations
 
 import argparse
+from collections.abc import Callable
 from pathlib import Path
+from typing import cast
 
 import gymnasium as gym
 import matplotlib
@@ -20,18 +22,19 @@ import matplotlib.pyplot as plt
 
 from excavation_env import ORDER_ENV_ID
 from excavation_env.planning import RolloutPlanner
-from excavation_env.policies import GreedyPolicy, ScriptedPolicy
+from excavation_env.policies import GreedyPolicy, ReferencePolicy, ScriptedPolicy
 
 OUT = Path(__file__).resolve().parents[1] / "docs" / "_static"
 
 
 def final_frame(name: str, seed: int) -> tuple[np.ndarray, str]:
     env = gym.make(ORDER_ENV_ID, render_mode="rgb_array")
-    policy = {
+    factories: dict[str, Callable[[], ReferencePolicy | RolloutPlanner]] = {
         "greedy (K=32)": lambda: GreedyPolicy(env, seed, n_candidates=32),
         "scripted": lambda: ScriptedPolicy(env),
         "rollout planner": lambda: RolloutPlanner(env, seed),
-    }[name]()
+    }
+    policy = factories[name]()
     obs, info = env.reset(seed=seed)
     total, steps, done = 0.0, 0, False
     while not done:
@@ -40,7 +43,7 @@ def final_frame(name: str, seed: int) -> tuple[np.ndarray, str]:
         total += float(reward)
         steps += 1
         done = terminated or truncated
-    return env.render(), f"{name}: {steps} steps, return {total:.1f}, progress {info['task_progress']:.2f}"
+    return cast(np.ndarray, env.render()), f"{name}: {steps} steps, return {total:.1f}, progress {info['task_progress']:.2f}"
 
 
 def main() -> None:

@@ -139,7 +139,7 @@ class StageTimer:
 
     @contextlib.contextmanager
     def region(self, stage: str) -> Iterator[None]:
-        frame = [stage, time.process_time(), 0.0]
+        frame: list[Any] = [stage, time.process_time(), 0.0]
         self._stack.append(frame)
         try:
             yield
@@ -176,7 +176,8 @@ def instrument(model: Any, timer: StageTimer) -> None:
         optimizer.step = timer.wrap("optimizer step (Adam)", optimizer.step)
     if isinstance(model, QtOpt):
         # The record_function regions of QtOpt.train become timed regions
-        qtopt_module.record_function = lambda name: timer.region(f"QtOpt.train region {name}")  # type: ignore[assignment]
+        # record_function is a class: mypy rejects assigning a function to it
+        qtopt_module.record_function = lambda name: timer.region(f"QtOpt.train region {name}")  # type: ignore[assignment,misc]
 
 
 @contextlib.contextmanager
@@ -259,11 +260,14 @@ def head_chunks(repeats: int, learning_starts: int) -> dict[str, Any]:
     with th.no_grad():
         features = critic_features(critic, preprocess_critic_obs(critic, data.next_observations))
         for chunk_elements in (1 << 16, 1 << 17, 1 << 18, 1 << 19, 1 << 20, 1 << 22):
+            indices: tuple[int, ...]
             for indices in ((0, 1), (0,)):
                 head = SplitQHead(critic, features, indices)
                 head.CHUNK_ELEMENTS = chunk_elements
                 heads[(chunk_elements, indices)] = head
-        reference = {indices: heads[(1 << 20, indices)](candidates) for indices in ((0, 1), (0,))}
+        reference: dict[tuple[int, ...], th.Tensor] = {
+            indices: heads[(1 << 20, indices)](candidates) for indices in ((0, 1), (0,))
+        }
         identical = all(th.equal(head(candidates), reference[key[1]]) for key, head in heads.items())
         times: dict[tuple[int, tuple[int, ...]], list[float]] = {key: [] for key in heads}
         for _ in range(repeats):

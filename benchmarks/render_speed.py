@@ -17,6 +17,8 @@ import json
 import os
 import time
 from pathlib import Path
+from types import ModuleType
+from typing import Any
 
 import numpy as np
 
@@ -27,7 +29,7 @@ from excavation_env.policies import ScriptedPolicy
 RESULTS = Path(__file__).resolve().parent / "results"
 
 
-def load(path: str) -> object:
+def load(path: str) -> ModuleType:
     spec = importlib.util.spec_from_file_location("render_compared", path)
     if spec is None or spec.loader is None:
         raise ValueError(f"`--compare` must be a Python file, got {path!r}")
@@ -52,7 +54,7 @@ def main() -> None:
         states.append(env.get_state())
         if terminated or truncated:
             break
-    renderers = {"current": current}
+    renderers: dict[str, ModuleType] = {"current": current}
     if args.compare:
         renderers["compared"] = load(args.compare)
     times: dict[str, list[float]] = {name: [] for name in renderers}
@@ -61,17 +63,21 @@ def main() -> None:
         env.set_state(states[k % len(states)])
         for name, module in renderers.items():
             t0 = time.perf_counter_ns()
-            frame = module.draw_frame(env)  # type: ignore[attr-defined]
+            frame = module.draw_frame(env)
             times[name].append((time.perf_counter_ns() - t0) / 1e6)
             shapes[name] = list(frame.shape)
-    out = {"frames": args.frames, "load_avg_1min": os.getloadavg()[0], "renderers": {}}
+    result: dict[str, Any] = {"frames": args.frames, "load_avg_1min": os.getloadavg()[0], "renderers": {}}
     for name, values in times.items():
-        row = {"median_ms": float(np.median(values)), "p90_ms": float(np.percentile(values, 90)), "frame_shape": shapes[name]}
-        out["renderers"][name] = row
+        row: dict[str, Any] = {
+            "median_ms": float(np.median(values)),
+            "p90_ms": float(np.percentile(values, 90)),
+            "frame_shape": shapes[name],
+        }
+        result["renderers"][name] = row
         print(f"{name:9s} {row['median_ms']:.1f} ms median, {row['p90_ms']:.1f} ms p90, frame {tuple(row['frame_shape'])}")
     RESULTS.mkdir(exist_ok=True)
-    (RESULTS / "render_speed.json").write_text(json.dumps(out, indent=1))
-    print(f"load average {out['load_avg_1min']:.1f}; wrote {RESULTS / 'render_speed.json'}")
+    (RESULTS / "render_speed.json").write_text(json.dumps(result, indent=1))
+    print(f"load average {result['load_avg_1min']:.1f}; wrote {RESULTS / 'render_speed.json'}")
 
 
 if __name__ == "__main__":

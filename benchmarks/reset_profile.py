@@ -15,6 +15,7 @@ import json
 import os
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -53,7 +54,7 @@ def main() -> None:
     finally:
         soil.settle_until_stable = real_settle  # type: ignore[assignment]
 
-    shares = {}
+    shares: dict[str, dict[str, float]] = {}
     rng = np.random.default_rng(0)
     for name in ("random", "scripted"):
         policy = ScriptedPolicy(env)
@@ -76,22 +77,22 @@ def main() -> None:
                 steps += 1
                 done = terminated or truncated
         shares[name] = {"reset_share_of_env_time": t_reset / (t_reset + t_step), "mean_length": steps / 50}
-    out = {
+    result: dict[str, Any] = {
         "load_avg_1min": os.getloadavg()[0],
         "reset_median_ms": float(np.median(reset_ns) / 1e6),
         "settle_until_stable_share_of_reset": float(np.median(settle_share)),
         "episodes": shares,
     }
     print(
-        f"reset: {out['reset_median_ms']:.1f} ms median, of which settling until stable "
-        f"{out['settle_until_stable_share_of_reset']:.0%}"
+        f"reset: {result['reset_median_ms']:.1f} ms median, of which settling until stable "
+        f"{result['settle_until_stable_share_of_reset']:.0%}"
     )
     for name, row in shares.items():
         share = row["reset_share_of_env_time"]
         print(f"{name:8s} episodes ({row['mean_length']:.1f} steps): resets are {share:.0%} of the env time")
-    print(f"load average {out['load_avg_1min']:.1f}")
+    print(f"load average {result['load_avg_1min']:.1f}")
     RESULTS.mkdir(exist_ok=True)
-    (RESULTS / "reset_profile.json").write_text(json.dumps(out, indent=1))
+    (RESULTS / "reset_profile.json").write_text(json.dumps(result, indent=1))
 
 
 if __name__ == "__main__":

@@ -6,6 +6,7 @@
 """
 
 import copy
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -35,7 +36,7 @@ IMG_SPACE = spaces.Box(0, 255, (1, 36, 44), np.uint8)
 VEC_SPACE = spaces.Box(-1.0, 1.0, (5,), np.float32)
 DICT_SPACE = spaces.Dict({"img": spaces.Box(0, 255, (1, 36, 36), np.uint8), "vec": VEC_SPACE, "mode": spaces.Discrete(3)})
 ACT_SPACE = spaces.Box(-1.0, 1.0, (3,), np.float32)
-CNN_KWARGS = dict(net_arch=[16, 16], features_extractor_kwargs=dict(features_dim=16))
+CNN_KWARGS: dict[str, Any] = dict(net_arch=[16, 16], features_extractor_kwargs=dict(features_dim=16))
 
 
 def lr(_: float) -> float:

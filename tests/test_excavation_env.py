@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pickle
 import warnings
+from typing import cast
 
 import gymnasium as gym
 import numpy as np
@@ -505,9 +506,10 @@ def _episode_digest(env: gym.Env, seed: int, kind: str) -> tuple[str, int, bool,
     import hashlib
 
     digest = hashlib.sha256()
+    unwrapped_env = cast(ExcavationEnv, env.unwrapped)
     obs, info = env.reset(seed=seed)
     digest.update(obs.tobytes())
-    digest.update(np.round(env.unwrapped.heights, 10).tobytes())
+    digest.update(np.round(unwrapped_env.heights, 10).tobytes())
     digest.update(repr(sorted((k, _fmt(v)) for k, v in info.items())).encode())
     random_actions = np.random.default_rng(seed).uniform(-1, 1, (40, 3)).astype(np.float32)
     actions = _sweep_actions() if kind == "sweep" else random_actions
@@ -515,7 +517,7 @@ def _episode_digest(env: gym.Env, seed: int, kind: str) -> tuple[str, int, bool,
     grid = grid.reshape(-1, 3).astype(np.float32)
     for step in range(45):
         if kind == "greedy":  # a deterministic one-step planner over a fixed grid: long episodes
-            action = grid[int(np.argmax([env.unwrapped.predict_fill(a) for a in grid]))]
+            action = grid[int(np.argmax([unwrapped_env.predict_fill(a) for a in grid]))]
         else:
             action = actions[step % 40]
         obs, reward, terminated, truncated, info = env.step(action)
@@ -524,7 +526,7 @@ def _episode_digest(env: gym.Env, seed: int, kind: str) -> tuple[str, int, bool,
         digest.update(repr((step, _fmt(reward), bool(terminated), bool(truncated), items)).encode())
         if terminated or truncated:
             break
-    digest.update(np.round(env.unwrapped.heights, 10).tobytes())
+    digest.update(np.round(unwrapped_env.heights, 10).tobytes())
     return digest.hexdigest()[:16], step + 1, bool(terminated), bool(truncated)
 
 

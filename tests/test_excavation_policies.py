@@ -3,6 +3,8 @@ measured by ``benchmarks/reference_policies.py``, not here)."""
 
 from __future__ import annotations
 
+from typing import Any
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -162,6 +164,7 @@ class Recorder:
 
 def _independent_rollout(env: ExcavationEnv, seed: int, action: np.ndarray, gamma: float) -> tuple[float, float, int, dict]:
     env.reset(seed=seed)
+    info: dict[str, Any]
     total, discounted, steps, done, info = 0.0, 0.0, 0, False, {}
     while not done:
         _, reward, terminated, truncated, info = env.step(action)

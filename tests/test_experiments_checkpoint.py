@@ -15,6 +15,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -49,7 +50,9 @@ class AbortAt(BaseCallback):
 
 def _model(algo: str, log_dir: Path):
     env = make_vec_env("Excavation-v0", n_envs=1, seed=0, env_kwargs={"image_size": (36, 44)}, monitor_dir=str(log_dir))
-    kwargs = dict(buffer_size=STEPS, learning_starts=50, batch_size=8, seed=0, policy_kwargs={"net_arch": [16, 16]})
+    kwargs: dict[str, Any] = dict(
+        buffer_size=STEPS, learning_starts=50, batch_size=8, seed=0, policy_kwargs={"net_arch": [16, 16]}
+    )
     if algo == "qtopt_cat":
         return QtOpt("CnnPolicy", env, critic_regularizer="cat", exploration_fraction=0.5, **kwargs)
     if algo == "sac":
@@ -78,7 +81,8 @@ def test_resumed_run_equals_uninterrupted_run(algo: str, tmp_path: Path) -> None
     reference, _ = _learn(algo, tmp_path / "reference", None)
     with pytest.raises(Abort):
         _learn(algo, tmp_path / "resumed", ABORT_AT)
-    assert latest_checkpoint(str(tmp_path / "resumed" / "checkpoints")).endswith("step_000000000200")
+    latest = latest_checkpoint(str(tmp_path / "resumed" / "checkpoints"))
+    assert latest is not None and latest.endswith("step_000000000200")
     # A row written after the checkpoint (at 250) exists before the resume: it must not survive it twice
     assert [row["timesteps"] for row in _rows(tmp_path / "resumed" / "task_eval.csv")][-1] == "250"
     th.manual_seed(12345)  # a different global RNG state: the checkpoint's must win

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import re
 from pathlib import Path
+from typing import Any, cast
 
 import numpy as np
 import pandas as pd
@@ -292,9 +293,10 @@ def test_interval_estimates_are_reproducible_leave_the_global_rng_alone_and_matc
 ) -> None:
     scores = np.random.default_rng(0).normal(10.0, 2.0, size=(3, 40))
     np.random.seed(123)  # noqa: NPY002
-    before = np.random.get_state()[1].copy()  # noqa: NPY002
+    # numpy's stubs type get_state() as a dict; the default (legacy=True) call returns the legacy tuple
+    before = cast("tuple[Any, ...]", np.random.get_state())[1].copy()  # noqa: NPY002
     first = stats.interval_estimate(scores, "mean", task_bootstrap=True)
-    assert np.array_equal(np.random.get_state()[1], before)  # noqa: NPY002
+    assert np.array_equal(cast("tuple[Any, ...]", np.random.get_state())[1], before)  # noqa: NPY002
     np.random.rand()  # noqa: NPY002 - another global state: the interval must not change
     assert stats.interval_estimate(scores, "mean", task_bootstrap=True) == first
     point, low, high, how = first
