@@ -31,7 +31,7 @@ from stable_baselines3.common.vec_env import (
     unwrap_vec_normalize,
 )
 
-from excavation_env.evaluation import Episode, episode_record, run_episodes, summarize
+from excavation_env.evaluation import SUMMARY_KEYS, Episode, episode_record, run_episodes, summarize
 from sb3_qtopt.checks import check_int
 from sb3_qtopt.experiments.values import critic_values
 
@@ -41,13 +41,7 @@ SUMMARY_COLUMNS = (
     "wall_time_s",
     "cpu_time_s",
     "eval_time_total_s",
-    "n_episodes",
-    "mean_return",
-    "std_return",
-    "mean_task_progress",
-    "std_task_progress",
-    "success_rate",
-    "mean_ep_length",
+    *SUMMARY_KEYS,  # excavation_env.evaluation.summarize
     "n_q_states",
     "q_estimate",
     "q_min",

@@ -238,23 +238,6 @@ PROTOCOLS: dict[str, dict[str, Any]] = {
         "num_threads": 1,
         "checkpoint_freq": 2500,
     },
-    # The long CPU protocol on the level where digging order decides (issue #10 item 3, issue #12):
-    # the same protocol, its own sweep (the four methods of Table 1, started after cpu_long's runs).
-    "cpu_long_order": {
-        "description": "Long CPU protocol on ExcavationOrder-v0 (otherwise as cpu_long).",
-        "env_id": "ExcavationOrder-v0",
-        "n_timesteps": 37_500,
-        "seeds": [0, 1, 2],
-        "eval_freq": 2500,
-        "n_eval_episodes": 10,
-        "n_q_states": 20,
-        "final_n_eval_episodes": 100,
-        "env_kwargs": {"image_size": (36, 44)},
-        "hyperparams": {"batch_size": 64, "learning_starts": 500, "buffer_size": 37_500},
-        "algo_hyperparams": {"qtopt": {"exploration_fraction": 1400 / 37_500}},
-        "num_threads": 1,
-        "checkpoint_freq": 2500,
-    },
     # A few hundred steps end to end through the Zoo: for checking an installation, not for results.
     "smoke": {
         "description": "Smoke test: 300 steps, 1 seed, image 36x44, batch 16.",
@@ -269,6 +252,14 @@ PROTOCOLS: dict[str, dict[str, Any]] = {
         "num_threads": 1,
         "checkpoint_freq": 150,
     },
+}
+
+# The long CPU protocol on the level where digging order decides (issue #10 item 3, issue #12): the same
+# protocol, its own sweep (the four methods of Table 1, started after cpu_long's runs).
+PROTOCOLS["cpu_long_order"] = {
+    **copy.deepcopy(PROTOCOLS["cpu_long"]),
+    "description": "Long CPU protocol on ExcavationOrder-v0 (otherwise as cpu_long).",
+    "env_id": "ExcavationOrder-v0",
 }
 
 
