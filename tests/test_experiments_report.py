@@ -50,6 +50,7 @@ def _write_run(
     steps: tuple[int, ...],
     final: bool = False,
     offset: float = 0.0,
+    env_id: str = "Excavation-v0",
 ) -> None:
     """A run's CSVs as TaskEvalCallback writes them; ``offset`` shifts every return (a stale attempt's rows)."""
     seed_dir = sweep / "runs" / method / f"seed{seed}"
@@ -126,7 +127,11 @@ def _write_run(
             "run_dir": f"trial{trial}",
             "wall_time_s": 400.0,
             "final_return": summaries[-1]["mean_return"],
-            "spec": {"protocol": "cpu_long" if final else "cpu", "env_kwargs_repr": {"image_size": "(36, 44)"}},
+            "spec": {
+                "protocol": "cpu_long" if final else "cpu",
+                "env_id": env_id,
+                "env_kwargs_repr": {"image_size": "(36, 44)"},
+            },
         }
         (seed_dir / "complete.json").write_text(json.dumps(marker))
 
@@ -146,20 +151,31 @@ def sweep_dir(tmp_path: Path) -> Path:
 
 
 #: success per final-evaluation landscape of the fake reference policies
-REFERENCE_SUCCESS = {"random": np.zeros(N_FINAL), "scripted": np.ones(N_FINAL), "greedy": np.arange(N_FINAL) % 2.0}
+REFERENCE_SUCCESS = {
+    "random": np.zeros(N_FINAL),
+    "scripted": np.ones(N_FINAL),
+    "greedy": np.arange(N_FINAL) % 2.0,
+    "planner": np.ones(N_FINAL),
+}
 
 
-def _fake_reference_policies(monkeypatch: pytest.MonkeyPatch) -> list[tuple[str, int, int]]:
+def _fake_reference_policies(
+    monkeypatch: pytest.MonkeyPatch, env_kwargs_expected: dict[str, Any] | None = None
+) -> list[tuple[str, int, int]]:
+    """Record the reference-policy evaluations instead of running them (the planner is a factory, not a name)."""
+    from excavation_env.planning import RolloutPlanner
+
     calls: list[tuple[str, int, int]] = []
 
     def fake_evaluate_excavation(
-        name: str, n_episodes: int, seed: int, return_episodes: bool = False, **env_kwargs: object
+        policy: Any, n_episodes: int, seed: int, return_episodes: bool = False, **env_kwargs: object
     ) -> dict:
+        name = "planner" if policy is RolloutPlanner else policy
         calls.append((name, n_episodes, seed))
-        assert env_kwargs == {"image_size": (36, 44)}  # the sweep's env kwargs
-        value = {"random": 1.0, "scripted": 20.0, "greedy": 12.0}[name]
+        assert env_kwargs == (env_kwargs_expected or {"image_size": (36, 44)})  # the sweep's env kwargs
+        value = {"random": 1.0, "scripted": 20.0, "greedy": 12.0, "planner": 22.0}[name]
         result = {
-            "policy": name,
+            "policy": "RolloutPlanner" if name == "planner" else name,
             "n_episodes": n_episodes,
             "mean_return": value,
             "std_return": 0.5,
@@ -370,6 +386,36 @@ def test_report_of_a_long_sweep_shows_the_final_evaluation_beside_the_reference_
     gaps = pd.read_csv(out / "q_gaps.csv").set_index("method")
     assert set(gaps.index) == {"qtopt_maxmin_cat", "qtopt", "td3", "sac"}
     assert gaps.loc["qtopt", "gap"] == pytest.approx((5.0 + 2) - 4.0)  # Q of the last evaluation - discounted return
+
+
+def test_report_of_an_order_sweep_reruns_references_on_its_level_beside_the_planner(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    sweep = tmp_path / "sweep"
+    for index, method in enumerate(("qtopt_maxmin_cat", "td3")):
+        for seed in (0, 1):
+            _write_run(sweep, method, index, seed, 10 * index + seed, True, STEPS, final=True, env_id="ExcavationOrder-v0")
+    # the references must run on ExcavationOrder-v0's pile, which the runs' own env kwargs do not hold
+    calls = _fake_reference_policies(monkeypatch, {"pile_shape": "trenches", "image_size": (36, 44)})
+    out = tmp_path / "results"
+    argv = [str(sweep), "--out", str(out), "--reference-episodes", "3", "--no-qmap", "--seeds", "0", "1", "--planner"]
+    assert report.main(argv) == 0
+    # the planner runs on the final evaluation's landscapes only (it takes seconds per episode)
+    assert ("planner", N_FINAL, FINAL_SEED) in calls and ("planner", 3, 1_000_000) not in calls
+
+    final = pd.read_csv(out / "final.csv").set_index("method")
+    assert final.loc["planner", "label"] == "planner policy" and final.loc["planner", "success"] == 100.0
+    td3_success = np.stack([_final_success(1, seed) for seed in (0, 1)]).mean()
+    assert final.loc["td3", "success_of_planner"] == pytest.approx(100.0 * td3_success)
+    # the synthetic final progress is 0.5 + 0.45 * success; every fake reference episode has 0.9
+    assert final.loc["td3", "task_progress_of_planner"] == pytest.approx(100.0 * (0.5 + 0.45 * td3_success) / 0.9)
+    assert final.loc["greedy", "success_of_planner"] == pytest.approx(50.0)
+    text = _read_page(out / "README.md")
+    assert text.startswith("# Results: the paper's comparison on ExcavationOrder-v0")
+    assert "| planner policy " in text and "task progress / planner's [%]" in text
+
+    calls.clear()  # cached per policy: a second report evaluates nothing again
+    assert report.main(argv) == 0 and calls == []
 
 
 def test_report_keeps_earlier_diagnostics_when_the_models_are_not_in_the_checkout(sweep_dir: Path, tmp_path: Path) -> None:

@@ -38,6 +38,7 @@ class ReportContent:
     final_seed: int | None = None
     progress_times: pd.DataFrame | None = None
     q_gaps: pd.DataFrame | None = None
+    env_id: str = "Excavation-v0"
 
 
 def _table(frame: pd.DataFrame) -> str:
@@ -77,7 +78,7 @@ def _header(c: ReportContent) -> list[str]:
     partial = [] if c.run_df.empty else [r for r in c.run_df.itertuples() if r.status == "partial"]
     missing = [(m, s) for m, s in c.expected if (m, s) not in complete]
     lines = [
-        "# Results: the paper's comparison on Excavation-v0",
+        f"# Results: the paper's comparison on {c.env_id}",
         "",
         f"Generated {datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC from `{c.sweep_dir}` by",
         "",
@@ -161,9 +162,23 @@ def _final(c: ReportContent) -> list[str]:
             "task progress [%] [95% CI]": _interval(row, "task_progress", 1, ""),
             "success [%] [95% CI]": _interval(row, "success", 1, ""),
             "success per seed [%]": " / ".join(f"{s:.0f}" for s in row.success_per_seed),
+            **(
+                {
+                    "task progress / planner's [%]": _number(row.task_progress_of_planner, ".0f"),
+                    "success / planner's [%]": _number(row.success_of_planner, ".0f"),
+                }
+                if "task_progress_of_planner" in c.final
+                else {}
+            ),
         }
         for _, row in c.final.iterrows()
     ]
+    planner = (
+        " The planner policy is the level's practical ceiling (`excavation_env.planning.RolloutPlanner`, a search on "
+        "the simulator itself); the last two columns are each row's means as a percentage of its means."
+        if "task_progress_of_planner" in c.final
+        else ""
+    )
     return [
         "",
         "## Final evaluation on unseen landscapes",
@@ -171,7 +186,8 @@ def _final(c: ReportContent) -> list[str]:
         f"After training, every complete run's policy ran {first} deterministic episodes on landscapes that no "
         f"training or intermediate evaluation episode used ({landscapes}); the env's reference policies ran on the "
         "same landscapes. Mean over seeds x episodes with a 95% stratified-bootstrap interval over seeds and "
-        f"landscapes (`task_bootstrap=True`, computed with {c.final['how'].iloc[0]}); a reference policy is one run.",
+        f"landscapes (`task_bootstrap=True`, computed with {c.final['how'].iloc[0]}); a reference policy is one run."
+        + planner,
         "",
         _table(pd.DataFrame(rows)),
     ]

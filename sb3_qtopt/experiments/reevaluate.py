@@ -1,6 +1,7 @@
 """What the report runs again: the env's reference policies on the runs' landscapes, and the final models.
 
-- :func:`reference_policies`: the reference policies of :mod:`excavation_env.policies` evaluated with
+- :func:`reference_policies`: the reference policies of :mod:`excavation_env.policies` (and, on request,
+  the rollout planner of :mod:`excavation_env.planning`, the level's practical ceiling) evaluated with
   :func:`excavation_env.policies.evaluate_excavation` on the landscapes the runs were evaluated on
   (the periodic evaluation's, and the final evaluation's), cached in a JSON file next to the report:
   they are cheap, but not free, and their numbers never change for the same env kwargs and seeds.
@@ -23,39 +24,68 @@ from sb3_qtopt.experiments.protocols import METHODS
 from sb3_qtopt.experiments.runs import Run
 
 REFERENCE_POLICIES = ("random", "scripted", "greedy")
+#: the search-based ceiling of a level (#12): ``--planner`` adds it to the final evaluation's references
+PLANNER = "planner"
+
+
+def _policy_argument(name: str) -> Any:
+    """What :func:`excavation_env.policies.evaluate_excavation` takes for a reference name."""
+    if name == PLANNER:
+        from excavation_env.planning import RolloutPlanner
+
+        return RolloutPlanner  # a factory f(env, seed), with its default settings (benchmarks/planner_bound.py)
+    if name not in REFERENCE_POLICIES:
+        raise ValueError(f"Unknown reference policy {name!r}; choose from {[*REFERENCE_POLICIES, PLANNER]}")
+    return name
 
 
 def reference_policies(
-    env_kwargs: dict[str, Any], n_episodes: int, seed: int, cache_path: str, episodes: bool = False
+    env_kwargs: dict[str, Any],
+    n_episodes: int,
+    seed: int,
+    cache_path: str,
+    episodes: bool = False,
+    env_id: str = "Excavation-v0",
+    policies: tuple[str, ...] = REFERENCE_POLICIES,
 ) -> dict[str, dict[str, Any]]:
     """The reference policies on the landscapes ``reset(seed=seed + i)``, ``i < n_episodes``, cached in JSON.
 
     :param env_kwargs: the env kwargs of the runs.
     :param n_episodes: episodes per policy.
     :param seed: the first landscape's seed.
-    :param cache_path: the JSON cache (created or extended).
+    :param cache_path: the JSON cache (created or extended; written after each policy, as the planner
+        takes minutes).
     :param episodes: also return (and cache) the per-episode numbers, under ``"episodes"``.
+    :param env_id: the runs' env id: its registered kwargs (``ExcavationOrder-v0``'s pile) come first.
+    :param policies: the names, of :data:`REFERENCE_POLICIES` and :data:`PLANNER`.
     :return: policy name -> :func:`excavation_env.policies.evaluate_excavation` result.
     """
+    import gymnasium as gym
+
     from excavation_env.policies import evaluate_excavation
 
+    arguments = {name: _policy_argument(name) for name in policies}
+    # evaluate_excavation builds the env class directly, so the id's registered kwargs are added here
+    kwargs = {**gym.spec(env_id).kwargs, **env_kwargs}
     cache: dict[str, Any] = {}
     if os.path.exists(cache_path):
         with open(cache_path) as file:
             cache = json.load(file)
-    key = f"env_kwargs={sorted((k, repr(v)) for k, v in env_kwargs.items())}|n_episodes={n_episodes}|seed={seed}"
-    cached = cache.get(key)
-    if cached is None or (episodes and not all("episodes" in cached.get(name, {}) for name in REFERENCE_POLICIES)):
-        cache[key] = {
-            name: evaluate_excavation(name, n_episodes=n_episodes, seed=seed, return_episodes=episodes, **env_kwargs)
-            for name in REFERENCE_POLICIES
-        }
+    key = f"env_kwargs={sorted((k, repr(v)) for k, v in kwargs.items())}|n_episodes={n_episodes}|seed={seed}"
+    cached = cache.setdefault(key, {})
+    for name, argument in arguments.items():
+        if name in cached and (not episodes or "episodes" in cached[name]):
+            continue
+        cached[name] = evaluate_excavation(argument, n_episodes=n_episodes, seed=seed, return_episodes=episodes, **kwargs)
+        cached[name]["policy"] = name
         with open(cache_path, "w") as file:
             json.dump(cache, file, indent=2)
-    return cache[key]
+    return {name: cached[name] for name in policies}
 
 
-def action_diagnostics(runs: list[Run], env_kwargs: dict[str, Any], n_states: int, eval_seed: int) -> pd.DataFrame:
+def action_diagnostics(
+    runs: list[Run], env_kwargs: dict[str, Any], n_states: int, eval_seed: int, env_id: str = "Excavation-v0"
+) -> pd.DataFrame:
     """Deterministic actions of each complete run's final model on the first evaluation landscapes.
 
     Shows how a policy collapsed, if it did: the fraction of action components at the bounds of the box
@@ -65,6 +95,7 @@ def action_diagnostics(runs: list[Run], env_kwargs: dict[str, Any], n_states: in
     :param env_kwargs: the env kwargs of the runs.
     :param n_states: the number of landscapes.
     :param eval_seed: the first landscape's seed.
+    :param env_id: the runs' env id.
     :return: one row per run with a model.
     """
     import gymnasium as gym
@@ -72,7 +103,7 @@ def action_diagnostics(runs: list[Run], env_kwargs: dict[str, Any], n_states: in
     from sb3_qtopt.experiments.qmap import load_model
 
     rows = []
-    env = gym.make("Excavation-v0", **env_kwargs)
+    env = gym.make(env_id, **env_kwargs)
     for run in runs:
         if run.status != "complete" or run.model_path is None:
             continue

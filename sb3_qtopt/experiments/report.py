@@ -20,7 +20,8 @@ Writes, under ``--out`` (and prints the path of every file):
   training time per method, missing and partial runs, reference policies;
 - ``final.csv``, where the runs have a final evaluation (protocol ``cpu_long``): return, task progress and
   success rate on the unseen landscapes with 95% intervals, beside the scripted, greedy and random
-  reference policies on the same landscapes;
+  reference policies on the same landscapes (and, with ``--planner``, the rollout planner, each method's
+  task progress and success as a fraction of the planner's);
 - ``progress_times.csv``: environment steps, wall-clock and CPU hours to first reach 50% and 80% task progress;
 - ``q_gaps.csv``: Q estimate of the fixed initial states minus the return obtained from them;
 - ``curves_<figure>.png``: return and task progress vs steps for the Fig. 6/7 (``table1``), Fig. 8, 9 and
@@ -49,15 +50,21 @@ import pandas as pd
 from sb3_qtopt.experiments import plots, stats
 from sb3_qtopt.experiments.markdown import ReportContent, write_markdown
 from sb3_qtopt.experiments.protocols import FIGURES, METHODS, expand_methods
-from sb3_qtopt.experiments.reevaluate import action_diagnostics, env_code_changes, reference_policies
-from sb3_qtopt.experiments.runs import Run, discover_runs, env_kwargs_of, load_evaluations, load_protocol
+from sb3_qtopt.experiments.reevaluate import (
+    PLANNER,
+    REFERENCE_POLICIES,
+    action_diagnostics,
+    env_code_changes,
+    reference_policies,
+)
+from sb3_qtopt.experiments.runs import Run, discover_runs, env_id_of, env_kwargs_of, load_evaluations, load_protocol
 
 CURVE_FIGURES = ("table1", "fig8", "fig9", "fig10")
 QMAP_NAME = "qmap_qtopt_maxmin_cat.png"
 QMAP_COMMAND = "qmap_qtopt_maxmin_cat.json"  # the command that drew QMAP_NAME, kept beside it
 
 
-def _qmap(runs: list[Run], out: str, figures: list[tuple[str, str]], notes: list[str]) -> bool:
+def _qmap(runs: list[Run], env_id: str, out: str, figures: list[tuple[str, str]], notes: list[str]) -> bool:
     """The Fig. 13 analog from the first complete run of the proposed method with a saved model; True if drawn now."""
     from sb3_qtopt.experiments import qmap
 
@@ -73,7 +80,8 @@ def _qmap(runs: list[Run], out: str, figures: list[tuple[str, str]], notes: list
         else:
             notes.append("No complete run of qtopt_maxmin_cat with a saved model: no Fig. 13 analog.")
         return False
-    qmap_argv = [str(proposed.model_path), "--algo", "qtopt", "--states", "1000000:0", "1000000:4", "1000001:8"]
+    qmap_argv = [str(proposed.model_path), "--algo", "qtopt", "--env", env_id]
+    qmap_argv += ["--states", "1000000:0", "1000000:4", "1000001:8"]
     try:
         qmap.main([*qmap_argv, "--out", os.path.join(out, QMAP_NAME)])
     except Exception as error:  # a broken model must not lose the rest of the report
@@ -86,7 +94,9 @@ def _qmap(runs: list[Run], out: str, figures: list[tuple[str, str]], notes: list
     return True
 
 
-def _actions(runs: list[Run], env_kwargs: dict, n_states: int, eval_seed: int, out: str, notes: list[str]) -> pd.DataFrame:
+def _actions(
+    runs: list[Run], env_id: str, env_kwargs: dict, n_states: int, eval_seed: int, out: str, notes: list[str]
+) -> pd.DataFrame:
     path = os.path.join(out, "actions.csv")
     if not any(r.status == "complete" and r.model_path for r in runs) and os.path.exists(path) and os.path.getsize(path) > 1:
         notes.append(
@@ -94,7 +104,7 @@ def _actions(runs: list[Run], env_kwargs: dict, n_states: int, eval_seed: int, o
         )
         return pd.read_csv(path)
     try:
-        actions = action_diagnostics(runs, env_kwargs, n_states, eval_seed)
+        actions = action_diagnostics(runs, env_kwargs, n_states, eval_seed, env_id)
     except Exception as error:  # diagnostics must not lose the rest of the report
         notes.append(f"Action diagnostics failed: {error!r}")
         actions = pd.DataFrame()
@@ -134,6 +144,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seeds", nargs="+", type=int, default=None, help="expected seeds (default: the protocol's)")
     parser.add_argument("--protocol", default=None, help="default: read from the complete runs, else 'cpu'")
     parser.add_argument("--reference-episodes", type=int, default=20, help="episodes per reference policy (0: none)")
+    parser.add_argument(
+        "--planner",
+        action="store_true",
+        help="also run the rollout planner (excavation_env.planning.RolloutPlanner, the level's practical ceiling) on "
+        "the final evaluation's landscapes: seconds per episode, cached in reference_policies.json",
+    )
     parser.add_argument(
         "--with-sweeps",
         nargs="*",
@@ -185,18 +201,22 @@ def main(argv: list[str] | None = None) -> int:
 
     defaults = TaskEvalCallback()
     env_kwargs = env_kwargs_of(runs, protocol)
+    env_id = env_id_of(runs, protocol)
     notes: list[str] = []
     cache = os.path.join(args.out, "reference_policies.json")
     references = {}
     if args.reference_episodes > 0:
-        references = reference_policies(env_kwargs, args.reference_episodes, defaults.eval_seed, cache)
+        references = reference_policies(env_kwargs, args.reference_episodes, defaults.eval_seed, cache, env_id=env_id)
     final, final_seed = pd.DataFrame(), None
     final_episodes = episodes[episodes.kind == "final"] if len(episodes) else episodes
     if len(final_episodes):
         # the landscapes of the runs' final evaluation (the reference policies run on the same ones)
         final_seed = int(final_episodes.reset_seed.min())
         n_final = int(final_episodes.reset_seed.max()) - final_seed + 1
-        final_references = reference_policies(env_kwargs, n_final, final_seed, cache, episodes=True)
+        names = (*REFERENCE_POLICIES, PLANNER) if args.planner else REFERENCE_POLICIES
+        final_references = reference_policies(
+            env_kwargs, n_final, final_seed, cache, episodes=True, env_id=env_id, policies=names
+        )
         final = stats.final_table(run_df, episodes, table_methods, final_references)
         final.to_csv(out("final.csv"), index=False)
     if references or not final.empty:
@@ -213,13 +233,13 @@ def main(argv: list[str] | None = None) -> int:
     figures: list[tuple[str, str]] = []
     actions = pd.DataFrame()
     if args.action_states > 0 and runs:
-        actions = _actions(runs, env_kwargs, args.action_states, defaults.eval_seed, args.out, notes)
+        actions = _actions(runs, env_id, env_kwargs, args.action_states, defaults.eval_seed, args.out, notes)
         written.append(os.path.join(args.out, "actions.csv"))
     _curves(evaluations, references, args.out, figures, notes, written)
     if plots.plot_q_estimates(evaluations, os.path.join(args.out, "q_estimates.png")):
         written.append(os.path.join(args.out, "q_estimates.png"))
         figures.append((FIGURES["fig11"]["title"] + " (every method)", "q_estimates.png"))
-    if not args.no_qmap and _qmap(runs, args.out, figures, notes):
+    if not args.no_qmap and _qmap(runs, env_id, args.out, figures, notes):
         written += [os.path.join(args.out, QMAP_NAME), os.path.join(args.out, QMAP_COMMAND)]
 
     command = "python -m sb3_qtopt.experiments.report " + " ".join(argv if argv is not None else sys.argv[1:])
@@ -227,6 +247,7 @@ def main(argv: list[str] | None = None) -> int:
         sweep_dir=args.sweep_dir,
         command=command,
         protocol_name=protocol_name,
+        env_id=env_id,
         protocol=protocol,
         table=table,
         iqm_how=iqm_how,

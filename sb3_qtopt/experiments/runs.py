@@ -155,3 +155,16 @@ def env_kwargs_of(runs: list[Run], protocol: dict[str, Any]) -> dict[str, Any]:
     stored = next((r.spec for r in runs if r.spec), {}).get("env_kwargs_repr")
     kwargs = {k: ast.literal_eval(v) for k, v in stored.items()} if stored else dict(protocol["env_kwargs"])
     return {k: tuple(v) if isinstance(v, list) else v for k, v in kwargs.items()}
+
+
+def env_id_of(runs: list[Run], protocol: dict[str, Any]) -> str:
+    """The env id the runs were trained and evaluated on (from their specs, else the protocol's).
+
+    The report re-runs policies on the runs' landscapes; on ``ExcavationOrder-v0`` those come from the
+    id's registered kwargs (its pile), which :func:`env_kwargs_of` does not hold.
+
+    :param runs: the runs.
+    :param protocol: the sweep's protocol.
+    :return: the Gymnasium id, e.g. ``"Excavation-v0"``.
+    """
+    return str(next((r.spec["env_id"] for r in runs if r.spec.get("env_id")), protocol.get("env_id", "Excavation-v0")))

@@ -16,6 +16,7 @@ import numpy as np
 import pandas as pd
 
 from sb3_qtopt.experiments.protocols import METHODS
+from sb3_qtopt.experiments.reevaluate import PLANNER
 from sb3_qtopt.experiments.runs import Run
 
 #: Task-progress levels of the "time to reach" table (issue #10).
@@ -251,7 +252,9 @@ def final_table(
     :param episodes: the evaluation episodes.
     :param methods: the methods, in order (those without final episodes are left out).
     :param references: reference policy name -> :func:`excavation_env.policies.evaluate_excavation` result
-        with ``"episodes"``, evaluated on the same landscapes; added as rows ``<name> policy``.
+        with ``"episodes"``, evaluated on the same landscapes; added as rows ``<name> policy``. With the
+        planner (``"planner"``) among them, columns ``task_progress_of_planner`` and ``success_of_planner``
+        give every row's mean as a percentage of the planner's.
     :return: one row per method and reference policy (empty if no run has a final evaluation).
     """
     rows = []
@@ -277,7 +280,13 @@ def final_table(
             eps = pd.DataFrame(result["episodes"])
             matrices = {key: eps[column].to_numpy(dtype=float)[None] * scale for key, column, scale in FINAL_SCORES}
             rows.append({"method": name, **_final_row(f"{name} policy", 1, matrices, [float(matrices["success"].mean())])})
-    return pd.DataFrame(rows)
+    table = pd.DataFrame(rows)
+    planner = table[table.method == PLANNER] if len(table) else table
+    if len(planner):  # the level's practical ceiling (#12): each row's means as a fraction of the planner's
+        for key in ("task_progress", "success"):
+            ceiling = float(planner[key].iloc[0])
+            table[f"{key}_of_planner"] = 100.0 * table[key] / ceiling if ceiling > 0 else np.nan
+    return table
 
 
 def q_gaps(evaluations: pd.DataFrame, methods: list[str]) -> pd.DataFrame:
