@@ -24,6 +24,7 @@ import gymnasium as gym
 import numpy as np
 
 import excavation_env  # noqa: F401  (registers the envs)
+from excavation_env import evaluation
 from excavation_env.planning import RolloutPlanner
 from excavation_env.policies import GreedyPolicy, RandomPolicy, ScriptedPolicy
 
@@ -43,22 +44,15 @@ def make_actor(name: str, env: gym.Env, seed: int, planner_kwargs: dict) -> obje
 
 
 def run_episode(env: gym.Env, actor: object, seed: int) -> dict:
-    obs, info = env.reset(seed=seed)
-    total, steps, done = 0.0, 0, False
+    """One episode through the package's one evaluation loop, timed (the reset included)."""
     start = time.perf_counter()
-    while not done:
-        out = actor.predict(obs)  # type: ignore[attr-defined]
-        action = out[0] if isinstance(out, tuple) else out
-        obs, reward, terminated, truncated, info = env.step(np.asarray(action, dtype=np.float32))
-        total += float(reward)
-        steps += 1
-        done = terminated or truncated
+    episode = evaluation.run_episode(actor, env, seed)
     return {
         "seed": seed,
-        "return": total,
-        "task_progress": float(info["task_progress"]),
-        "success": bool(info["is_success"]),
-        "length": steps,
+        "return": episode.total_return,
+        "task_progress": episode.task_progress,
+        "success": bool(episode.is_success),
+        "length": episode.length,
         "seconds": time.perf_counter() - start,
     }
 
