@@ -340,7 +340,9 @@ def zoo_command(spec: dict[str, Any], run_dir: str, checkpoint_dir: str | None =
     return command
 
 
-def _spec_from_attrs(attrs: dict[str, Any]) -> dict[str, Any]:
+def spec_from_attrs(attrs: dict[str, Any]) -> dict[str, Any]:
+    """The trial specification that :func:`zoo_command` takes, from a trial's user attributes (or the
+    ``{"spec": ...}`` of its ``complete.json``)."""
     spec = dict(attrs[SPEC_ATTR])
     # JSON storage turned tuples into lists; the env kwargs were stored as repr strings for that reason.
     spec["env_kwargs"] = {key: ast.literal_eval(value) for key, value in spec["env_kwargs_repr"].items()}
@@ -570,7 +572,7 @@ def run_trial(
     heartbeat = heartbeat or Heartbeat()
     attrs = trial.user_attrs  # read once: the heartbeat thread adds to the trial's attributes
     key = attrs[KEY_ATTR]
-    spec = _spec_from_attrs(attrs)
+    spec = spec_from_attrs(attrs)
     trial_dir = os.path.join(sweep_dir, "runs", spec["method"], f"seed{spec['seed']}")
     run_dir = os.path.join(trial_dir, f"trial{trial.number}")
     os.makedirs(run_dir, exist_ok=True)
