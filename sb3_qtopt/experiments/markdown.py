@@ -175,7 +175,8 @@ def _final(c: ReportContent) -> list[str]:
     ]
     planner = (
         " The planner policy is the level's practical ceiling (`excavation_env.planning.RolloutPlanner`, a search on "
-        "the simulator itself); the last two columns give each row's mean task progress and success as a percentage of the planner's."
+        "the simulator itself); the last two columns give each row's mean task progress and success as a "
+        "percentage of the planner's."
         if "task_progress_of_planner" in c.final
         else ""
     )
