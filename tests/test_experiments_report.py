@@ -386,6 +386,15 @@ def test_report_of_a_long_sweep_shows_the_final_evaluation_beside_the_reference_
     gaps = pd.read_csv(out / "q_gaps.csv").set_index("method")
     assert set(gaps.index) == {"qtopt_maxmin_cat", "qtopt", "td3", "sac"}
     assert gaps.loc["qtopt", "gap"] == pytest.approx((5.0 + 2) - 4.0)  # Q of the last evaluation - discounted return
+    assert (gaps.n_seeds == 2).all() and (gaps.timesteps == STEPS[-1]).all()
+
+
+def test_q_gaps_leave_out_partial_runs(sweep_dir: Path, tmp_path: Path) -> None:
+    # td3 seed 2 is partial (2 of 3 evaluations): with it, "the last step every seed reached" would be 2,000
+    out = tmp_path / "results"
+    assert report.main([str(sweep_dir), "--out", str(out), "--reference-episodes", "0", "--no-qmap"]) == 0
+    gaps = pd.read_csv(out / "q_gaps.csv").set_index("method")
+    assert gaps.loc["td3", "n_seeds"] == 2 and gaps.loc["td3", "timesteps"] == STEPS[-1]
 
 
 def test_report_of_an_order_sweep_reruns_references_on_its_level_beside_the_planner(

@@ -267,8 +267,8 @@ def _q_gaps(c: ReportContent) -> list[str]:
         "## Q estimate vs return obtained (Fig. 11 analog in numbers)",
         "",
         "On the fixed initial states: the critics' estimate `min_i Q_i(s0, a*)` at the method's own action and the "
-        "discounted return its deterministic policy then obtains, means over seeds, at the last evaluation that "
-        "every seed reached, and the largest difference over training (positive: overestimation).",
+        "discounted return its deterministic policy then obtains, means over the complete runs, at the last evaluation "
+        "that every one reached, and the largest difference over training (positive: overestimation).",
         "",
         _table(pd.DataFrame(rows)),
     ]

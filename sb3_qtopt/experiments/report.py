@@ -227,7 +227,9 @@ def main(argv: list[str] | None = None) -> int:
                 "The reference policies are evaluated with the installed env code, not the sweep's code snapshot "
                 f"(and cached in reference_policies.json); these env files differ from the snapshot: {', '.join(changed)}."
             )
-    q_gaps = stats.q_gaps(evaluations, plots.q_estimate_methods(evaluations))
+    # complete runs only, like every table: a partial run would move "the last step every seed reached" back
+    complete = evaluations[evaluations.status == "complete"] if len(evaluations) else evaluations
+    q_gaps = stats.q_gaps(complete, plots.q_estimate_methods(complete))
     q_gaps.to_csv(out("q_gaps.csv"), index=False)
 
     figures: list[tuple[str, str]] = []
