@@ -427,6 +427,43 @@ def test_report_of_an_order_sweep_reruns_references_on_its_level_beside_the_plan
     assert report.main(argv) == 0 and calls == []
 
 
+def test_report_compares_the_episodes_of_an_env_whose_files_changed_since_the_snapshot(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import shutil
+
+    import excavation_env
+
+    sweep = tmp_path / "sweep"
+    for seed in (0, 1):
+        _write_run(sweep, "qtopt", 1, seed, trial=seed, complete=True, steps=STEPS, final=True)
+    _fake_reference_policies(monkeypatch)
+    # the fingerprint of a snapshot whose excavation.py differs by bytes from the installed one
+    (sweep / "code").mkdir()
+    (sweep / "code" / "SHA256SUMS").write_text(f"{'0' * 64}  excavation_env/excavation.py\n")
+    argv = [str(sweep), "--out", str(tmp_path / "results"), "--reference-episodes", "3", "--no-qmap"]
+    assert report.main(argv) == 0
+    text = _read_page(tmp_path / "results" / "README.md")
+    assert "differ from the snapshot by bytes: excavation_env/" in text and "episodes were not compared" in text
+
+    # with the snapshot's copy on the machine (here: the installed code itself, byte-changed)
+    copy = sweep / "code" / "excavation_env"
+    shutil.copytree(Path(excavation_env.__file__).parent, copy, ignore=shutil.ignore_patterns("__pycache__"))
+    (copy / "excavation.py").write_text((copy / "excavation.py").read_text() + "\n# a comment\n")
+    assert report.main(argv) == 0
+    text = _read_page(tmp_path / "results" / "README.md")
+    assert "so the difference is a refactoring of the same environment" in text and "Warning" not in text
+
+    shifted = (
+        "\n_step = ExcavationEnv.step\n"
+        "ExcavationEnv.step = lambda self, a: (lambda o, r, *x: (o, r + 1, *x))(*_step(self, a))\n"
+    )
+    (copy / "excavation.py").write_text((copy / "excavation.py").read_text() + shifted)  # one more reward per step
+    assert report.main(argv) == 0
+    text = _read_page(tmp_path / "results" / "README.md")
+    assert "**Warning:**" in text and "plays these episodes differently from the snapshot: seed 0, min_fill=0" in text
+
+
 def test_report_keeps_earlier_diagnostics_when_the_models_are_not_in_the_checkout(sweep_dir: Path, tmp_path: Path) -> None:
     out = tmp_path / "results"
     out.mkdir()

@@ -44,6 +44,7 @@ import json
 import os
 import sys
 import warnings
+from typing import Any
 
 import pandas as pd
 
@@ -55,6 +56,7 @@ from sb3_qtopt.experiments.reevaluate import (
     REFERENCE_POLICIES,
     action_diagnostics,
     env_code_changes,
+    env_episodes_differ,
     reference_policies,
 )
 from sb3_qtopt.experiments.runs import Run, discover_runs, env_id_of, env_kwargs_of, load_evaluations, load_protocol
@@ -92,6 +94,32 @@ def _qmap(runs: list[Run], env_id: str, out: str, figures: list[tuple[str, str]]
         json.dump(made, file, indent=2)
     figures.append((title.format(**made), QMAP_NAME))
     return True
+
+
+def _env_code_notes(code_dir: str, env_id: str, env_kwargs: dict[str, Any]) -> list[str]:
+    """What the report says when the installed env code, which plays the reference policies, is not the
+    snapshot's that played the runs: a note that the episodes are the same, or a warning that they are not."""
+    changed = env_code_changes(code_dir)
+    if not changed:
+        return []
+    files = ", ".join(changed)
+    prefix = (
+        "The reference policies are evaluated with the installed env code, not the sweep's code snapshot "
+        f"(and cached in reference_policies.json). These env files differ from the snapshot by bytes: {files}."
+    )
+    differ = env_episodes_differ(code_dir, env_id, env_kwargs)
+    if differ is None:
+        return [f"{prefix} The snapshot's copy is not on this machine, so its episodes were not compared."]
+    if differ:
+        return [
+            f"**Warning:** {prefix} The installed env plays these episodes differently from the snapshot: "
+            f"{', '.join(differ)}. The reference policies are not comparable with the runs."
+        ]
+    return [
+        f"{prefix} Both play the same checked episodes (5 landscapes, seeded random actions, with the runs' "
+        "kwargs and with `min_fill=0`: observations, rewards, flags and final heights), so the difference "
+        "is a refactoring of the same environment."
+    ]
 
 
 def _actions(
@@ -221,12 +249,7 @@ def main(argv: list[str] | None = None) -> int:
         final.to_csv(out("final.csv"), index=False)
     if references or not final.empty:
         out("reference_policies.json")
-        changed = env_code_changes(os.path.join(args.sweep_dir, "code"))
-        if changed:
-            notes.append(
-                "The reference policies are evaluated with the installed env code, not the sweep's code snapshot "
-                f"(and cached in reference_policies.json); these env files differ from the snapshot: {', '.join(changed)}."
-            )
+        notes += _env_code_notes(os.path.join(args.sweep_dir, "code"), env_id, env_kwargs)
     # complete runs only, like every table: a partial run would move "the last step every seed reached" back
     complete = evaluations[evaluations.status == "complete"] if len(evaluations) else evaluations
     q_gaps = stats.q_gaps(complete, plots.q_estimate_methods(complete))
