@@ -242,13 +242,18 @@ def test_report_on_partial_sweep(sweep_dir: Path, tmp_path: Path, monkeypatch: p
         assert key in text.split("missing:")[1].split("\n")[0]
     assert "94.8 ± 2.7" in text and "9.0 ± 6.6" in text  # the paper's table beside ours
     assert "| scripted | 3 | 20.00 ± 0.50" in text
-    assert "not drawn, no runs of qtopt_maxmin_cat_cem_mean" in text
+    # Fig. 9 was not asked for (--methods table1): no note about it
+    assert "Fig. 10" not in text and "not drawn, no runs of qtopt_maxmin_cat_cem_mean" not in text
 
     # The reference policies are cached: a second report does not evaluate them again.
     n_calls = len(calls)
     assert n_calls == 3
     report.main(argv)
     assert len(calls) == n_calls
+    # asked for, a figure that cannot be drawn is noted
+    report.main([*argv, "--methods", "table1", "fig9"])
+    text = _read_page(out / "README.md")
+    assert "not drawn, no runs of qtopt_maxmin_cat_cem_mean" in text and "Fig. 10" not in text
 
 
 def test_report_on_empty_sweep_says_everything_is_missing(tmp_path: Path) -> None:

@@ -147,15 +147,18 @@ def _curves(
     figures: list[tuple[str, str]],
     notes: list[str],
     written: list[str],
+    expected_methods: list[str],
 ) -> None:
-    """The learning curves of the Fig. 6-10 analogs, for figures with runs of at least two of their methods."""
+    """The learning curves of the Fig. 6-10 analogs, for figures with runs of at least two of their methods;
+    a figure that cannot be drawn is noted when a method it lacks is expected (``--methods``)."""
     for figure in CURVE_FIGURES:
         name = f"curves_{figure}.png"
         wanted = FIGURES[figure]["methods"]
         present = [m for m in wanted if not evaluations.empty and (evaluations.method == m).any()]
         if len(present) < 2:  # a comparison of one method with nothing says nothing
-            absent = ", ".join(m for m in wanted if m not in present)
-            notes.append(f"{FIGURES[figure]['title']}: not drawn, no runs of {absent}.")
+            absent = [m for m in wanted if m not in present]
+            if set(absent) & set(expected_methods):
+                notes.append(f"{FIGURES[figure]['title']}: not drawn, no runs of {', '.join(absent)}.")
             continue
         if plots.plot_curves(evaluations, figure, references, os.path.join(out, name)):
             written.append(os.path.join(out, name))
@@ -260,7 +263,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.action_states > 0 and runs:
         actions = _actions(runs, env_id, env_kwargs, args.action_states, defaults.eval_seed, args.out, notes)
         written.append(os.path.join(args.out, "actions.csv"))
-    _curves(evaluations, references, args.out, figures, notes, written)
+    _curves(evaluations, references, args.out, figures, notes, written, methods)
     if plots.plot_q_estimates(evaluations, os.path.join(args.out, "q_estimates.png")):
         written.append(os.path.join(args.out, "q_estimates.png"))
         figures.append((FIGURES["fig11"]["title"] + " (every method)", "q_estimates.png"))
