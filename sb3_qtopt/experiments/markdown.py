@@ -187,8 +187,10 @@ def _final(c: ReportContent) -> list[str]:
         f"After training, every complete run's policy ran {first} deterministic episodes on landscapes that no "
         f"training or intermediate evaluation episode used ({landscapes}); the env's reference policies ran on the "
         "same landscapes. Mean over seeds x episodes with a 95% stratified-bootstrap interval over seeds and "
-        f"landscapes (`task_bootstrap=True`, computed with {c.final['how'].iloc[0]}); a reference policy is one run."
-        + planner,
+        f"landscapes (`task_bootstrap=True`, computed with {c.final['how'].iloc[0]}); a reference policy is one run. "
+        "The bootstrap resamples the seeds within each landscape, so the interval mostly measures the spread "
+        "over landscapes: a seed that fails on every landscape widens it little. With few seeds, the success "
+        "per seed is the evidence about seed-to-seed spread." + planner,
         "",
         _table(pd.DataFrame(rows)),
     ]
