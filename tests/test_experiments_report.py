@@ -3,6 +3,7 @@ sweep (the statistics and the plotting command have their own test modules)."""
 
 from __future__ import annotations
 
+import csv
 import json
 import re
 from pathlib import Path
@@ -363,6 +364,7 @@ def test_report_with_sweeps_merges_ablation_runs_and_the_main_sweep_wins(
         {"method": "qtopt", "seed": s, "trial": t, "at_bounds": 0.5, "action_std_over_states": 0.1, "first_action": "[0]"}
         for s, t in ((0, 10), (1, 99))
     ]
+    earlier[0]["action_std_over_states"] = 0.36666666666666664  # pandas' default parser reads it 1 ulp off
     pd.DataFrame(earlier).to_csv(out / "actions.csv", index=False)
 
     def fake_action_diagnostics(runs: list, *args: object) -> pd.DataFrame:
@@ -382,6 +384,9 @@ def test_report_with_sweeps_merges_ablation_runs_and_the_main_sweep_wins(
         ("qtopt_maxmin_cat_eps_scaled", 1),
     ]  # by method and seed; qtopt_maxmin_cat has neither a model nor an earlier row
     assert actions.loc[0, "at_bounds"] == 0.5 and (actions.loc[1:, "at_bounds"] == 1.0).all()
+    # the kept row is rewritten unchanged: its float to the last digit, its trial as an integer
+    kept = next(csv.DictReader((out / "actions.csv").open()))
+    assert (kept["action_std_over_states"], kept["trial"]) == ("0.36666666666666664", "10")
 
     runs = pd.read_csv(out / "runs.csv").set_index(["method", "seed"])
     assert set(runs.index) == {(m, s) for m in ("qtopt_maxmin_cat", "qtopt", "qtopt_maxmin_cat_eps_scaled") for s in (0, 1)}

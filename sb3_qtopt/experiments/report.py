@@ -129,7 +129,7 @@ def _earlier_actions(path: str, notes: list[str]) -> pd.DataFrame:
     if not os.path.exists(path) or os.path.getsize(path) <= 1:
         return pd.DataFrame()
     try:
-        earlier = pd.read_csv(path)
+        earlier = pd.read_csv(path, float_precision="round_trip")  # kept rows are rewritten unchanged
     except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as error:
         notes.append(f"The earlier actions.csv could not be read, so none of its rows are kept: {error!r}")
         return pd.DataFrame()
@@ -176,6 +176,8 @@ def _actions(
         notes.append(f"No action diagnostics for {runs_text}: not computed here, and not in an earlier actions.csv.")
     if len(actions):
         actions = actions.sort_values(["method", "seed"], kind="stable").reset_index(drop=True)
+        if "trial" in actions.columns:  # kept rows without a trial would make the column float
+            actions["trial"] = actions["trial"].astype("Int64")
     actions.to_csv(path, index=False)
     return actions
 
