@@ -24,3 +24,7 @@ sweep logs/sweeps/cpu_long --protocol cpu_long --methods table1 fig8 --seeds 0 1
 sweep logs/sweeps/cpu_long_ablations --protocol cpu_long \
   --methods qtopt_maxmin_cat_eps_scaled qtopt_maxmin_cat_separate --seeds 0 1 2
 sweep logs/sweeps/cpu_long_order --protocol cpu_long_order --methods table1 --seeds 0 1 2
+# 4. Added after the ablations' results (appended, so that a running copy of this script also reaches it):
+#    Qt-Opt + maxmin with separate critic networks and no CAT, in the ablation sweep on its code snapshot
+#    (docs/results.md, "Results of the ablations").
+sweep logs/sweeps/cpu_long_ablations --protocol cpu_long --methods qtopt_maxmin_separate --seeds 0 1 2

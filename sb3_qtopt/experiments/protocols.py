@@ -23,6 +23,8 @@ ENV_ID = "Excavation-v0"
 CALLBACK = "sb3_qtopt.experiments.callbacks.TaskEvalCallback"
 
 _CAT = {"adversary": "max_q", "virtual_target": "conservative"}
+# One CNN per critic, as the paper's "two separate models" (SB3's ContinuousCritic shares one).
+_SEPARATE = "dict(net_arch=[256, 256], separate_critic_networks=True)"
 
 #: method name -> label (as in the paper's legends), RL Zoo algo, hyperparameter overrides.
 METHODS: dict[str, dict[str, Any]] = {
@@ -124,7 +126,6 @@ METHODS: dict[str, dict[str, Any]] = {
             "cem_output": "best",
         },
     },
-    # One CNN per critic, as the paper's "two separate models" (SB3's ContinuousCritic shares one).
     "qtopt_maxmin_cat_separate": {
         "label": "Qt-Opt + maxmin action + cat, separate critic networks",
         "algo": "qtopt",
@@ -133,9 +134,16 @@ METHODS: dict[str, dict[str, Any]] = {
             "critic_regularizer": "cat",
             "critic_regularizer_kwargs": dict(_CAT),
             "cem_output": "best",
-            "policy_kwargs": "dict(net_arch=[256, 256], separate_critic_networks=True)",
+            "policy_kwargs": _SEPARATE,
         },
     },
+}
+# Its control without CAT, Qt-Opt + maxmin with separate networks: do the separate networks alone remove
+# the overestimation? (docs/results.md, "Results of the ablations")
+METHODS["qtopt_maxmin_separate"] = {
+    "label": "Qt-Opt + maxmin action, separate critic networks",
+    "algo": "qtopt",
+    "hyperparams": {**METHODS["qtopt_maxmin"]["hyperparams"], "policy_kwargs": _SEPARATE},
 }
 
 #: The paper's figures (and Table 1) -> the methods they compare. Also usable as ``--methods`` groups.
@@ -162,7 +170,13 @@ FIGURES: dict[str, dict[str, Any]] = {
     },
     "ablations": {
         "title": "Why maxmin + CAT does not help yet: CAT epsilon per pixel, separate critic networks",
-        "methods": ["qtopt_maxmin_cat", "qtopt_maxmin_cat_eps_scaled", "qtopt_maxmin_cat_separate", "qtopt"],
+        "methods": [
+            "qtopt_maxmin_cat",
+            "qtopt_maxmin_cat_eps_scaled",
+            "qtopt_maxmin_cat_separate",
+            "qtopt_maxmin_separate",
+            "qtopt",
+        ],
     },
     "fig11": {
         "title": "Fig. 11: Q estimate of initial states vs return obtained",
