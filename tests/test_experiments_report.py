@@ -385,7 +385,7 @@ def test_report_with_sweeps_merges_ablation_runs_and_the_main_sweep_wins(
     ]  # by method and seed; qtopt_maxmin_cat has neither a model nor an earlier row
     assert actions.loc[0, "at_bounds"] == 0.5 and (actions.loc[1:, "at_bounds"] == 1.0).all()
     # the kept row is rewritten unchanged: its float to the last digit, its trial as an integer
-    kept = next(csv.DictReader((out / "actions.csv").open()))
+    kept = next(csv.DictReader((out / "actions.csv").read_text().splitlines()))
     assert (kept["action_std_over_states"], kept["trial"]) == ("0.36666666666666664", "10")
 
     runs = pd.read_csv(out / "runs.csv").set_index(["method", "seed"])
