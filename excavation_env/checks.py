@@ -15,6 +15,8 @@ def check_range(name: str, value: Any, low: float, high: float, include_low: boo
     """``float(value)`` if it is a finite number in the interval, else a ValueError naming ``name``."""
     if isinstance(value, (bool, np.bool_)):  # float(True) == 1.0 would pass silently (#12)
         raise ValueError(f"`{name}` must be a number, got the bool {value!r}")
+    if isinstance(value, (str, bytes)):  # float("1") == 1.0 would pass silently too
+        raise ValueError(f"`{name}` must be a number, got the string {value!r}")
     try:
         number = float(value)
     except (TypeError, ValueError):

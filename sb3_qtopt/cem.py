@@ -72,8 +72,9 @@ def cem_maximize(
 
     :param score_fn: Batched score function: candidates of shape ``(n_states, n, action_dim)``
         to scores of shape ``(n_states, n)``; higher is better
-    :param low: Lower bounds, shape ``(action_dim,)`` (or broadcastable to ``(n_states, action_dim)``)
-    :param high: Upper bounds, same shape as ``low``
+    :param low: Lower bounds, shape ``(action_dim,)`` (or broadcastable to ``(n_states, action_dim)``); integer
+        bounds are converted to torch's default float dtype
+    :param high: Upper bounds, same shape as ``low``, ``>= low``
     :param n_states: Number of independent problems (states) in the batch
     :param n_samples: Number of candidates sampled per iteration (N)
     :param n_elites: Number of best candidates the distribution is refitted to (M)
@@ -82,7 +83,7 @@ def cem_maximize(
         Section IV-C); ``"mean"``: the mean of the last elites (standard CEM), whose score costs one
         more call of ``score_fn`` with one candidate per state
     :param init_mean: Initial mean, broadcastable to ``(n_states, action_dim)``; default: box centre
-    :param init_std: Initial standard deviation, same convention; default: half the box width
+    :param init_std: Initial standard deviation (``>= 0``), same convention; default: half the box width
     :param generator: Optional ``torch.Generator`` for the Gaussian samples (default: torch's global RNG)
     :param common_noise: Draw one set of standard normal samples per iteration and use it for every
         state (common random numbers), so the result for a state does not depend on the other states of
@@ -90,8 +91,17 @@ def cem_maximize(
     :return: the maximizers and their scores
     """
     validate_cem_arguments(n_samples, n_elites, n_iterations, output)
+    check_int("n_states", n_states, 1)
     low = th.as_tensor(low)
+    if not low.is_floating_point():  # integer bounds: the Gaussian samples need a float dtype
+        low = low.to(th.get_default_dtype())
     high = th.as_tensor(high, device=low.device, dtype=low.dtype)
+    if bool((low > high).any()) or not bool((th.isfinite(low) & th.isfinite(high)).all()):
+        raise ValueError(f"low and high must be finite with low <= high, got low={low.tolist()}, high={high.tolist()}")
+    if init_std is not None:
+        init_std = th.as_tensor(init_std, dtype=low.dtype, device=low.device)
+        if bool((init_std < 0).any()) or not bool(th.isfinite(init_std).all()):
+            raise ValueError(f"init_std must be finite and >= 0, got {init_std.tolist()}")
     action_dim = low.shape[-1]
     shape = (n_states, action_dim)
     mean = ((low + high) / 2 if init_mean is None else th.as_tensor(init_mean, dtype=low.dtype, device=low.device)).expand(

@@ -5,6 +5,7 @@ gradient step (Algorithm 1 of Osa & Aizawa 2022 minimizes the two terms "separat
 """
 
 import math
+import numbers
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
@@ -111,15 +112,20 @@ def _reference_size(shape: Any) -> int | None:
     """Number of elements of ``epsilon_reference_shape`` (a shape or a count), or None; ValueError if invalid."""
     if shape is None:
         return None
-    dims = [shape] if isinstance(shape, int) else shape
+    dims = [shape] if isinstance(shape, numbers.Integral) else shape
     if (
         isinstance(shape, (str, bytes))
         or not isinstance(dims, Sequence)
         or not dims
-        or not all(isinstance(d, int) and not isinstance(d, bool) and d > 0 for d in dims)
+        or not all(_is_number(d, numbers.Integral) and int(d) > 0 for d in dims)
     ):
         raise ValueError(f"epsilon_reference_shape must be None, a positive int or a shape of positive ints, got {shape!r}")
-    return math.prod(dims)
+    return math.prod(int(d) for d in dims)
+
+
+def _is_number(value: Any, kind: type = numbers.Real) -> bool:
+    """A Python or numpy number of ``kind`` (``numbers.Real`` or ``numbers.Integral``), but not a bool."""
+    return isinstance(value, kind) and not isinstance(value, bool)
 
 
 def _rows(obs: PyTorchObs, rows: slice) -> PyTorchObs:
@@ -182,9 +188,9 @@ class CAT(CriticRegularizer):
         epsilon_reference_shape: int | Sequence[int] | None = None,
     ):
         # Finite: an infinite norm makes every perturbed observation, and so the critics' weights, NaN
-        if not isinstance(epsilon, (int, float)) or isinstance(epsilon, bool) or not 0 <= epsilon < math.inf:
+        if not _is_number(epsilon) or not 0 <= epsilon < math.inf:
             raise ValueError(f"epsilon must be a finite number >= 0, got {epsilon!r}")
-        if not isinstance(xi, (int, float)) or isinstance(xi, bool) or not 0 < xi < math.inf:
+        if not _is_number(xi) or not 0 < xi < math.inf:
             raise ValueError(f"xi must be a finite number > 0, got {xi!r}")
         if adversary not in ADVERSARIES:
             raise ValueError(f"adversary must be one of {ADVERSARIES}, got {adversary!r}")
@@ -192,6 +198,8 @@ class CAT(CriticRegularizer):
             raise ValueError(f"virtual_target must be one of {VIRTUAL_TARGETS}, got {virtual_target!r}")
         if virtual_target_critic not in VIRTUAL_TARGET_CRITICS:
             raise ValueError(f"virtual_target_critic must be one of {VIRTUAL_TARGET_CRITICS}, got {virtual_target_critic!r}")
+        if not isinstance(log_q_change, bool):
+            raise ValueError(f"log_q_change must be True or False, got {log_q_change!r}")
         self.epsilon = float(epsilon)
         self.xi = float(xi)
         self.adversary = adversary

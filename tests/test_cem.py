@@ -184,6 +184,28 @@ def test_numpy_integer_settings_are_integers():
         CrossEntropyMethod(n_samples=np.int64(16), n_elites=np.int64(17))
 
 
+def test_integer_bounds_are_converted_to_float():
+    low, high = th.tensor([-1, -1]), th.tensor([1, 1])
+    result = cem_maximize(lambda c: -(c**2).sum(-1), low, high, 3, generator=th.Generator().manual_seed(0))
+    assert result.actions.dtype == th.get_default_dtype() and result.actions.abs().max() <= 1
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(low=th.tensor([1.0]), high=th.tensor([-1.0])), r"low <= high, got low=\[1.0\], high=\[-1.0\]"),
+        (dict(low=th.tensor([-float("inf")]), high=th.tensor([1.0])), "must be finite"),
+        (dict(init_std=th.tensor([-0.5])), r"init_std must be finite and >= 0, got \[-0.5\]"),
+        (dict(n_states=0), "n_states"),
+    ],
+)
+def test_bad_box_and_init_std(kwargs, match):
+    """A box with low > high used to return the clamped bound silently; a negative std sampled mirrored."""
+    arguments = {**dict(low=th.tensor([-1.0]), high=th.tensor([1.0]), n_states=2), **kwargs}
+    with pytest.raises(ValueError, match=match):
+        cem_maximize(lambda c: c.sum(-1), **arguments)
+
+
 def test_score_shape_checked():
     with pytest.raises(ValueError, match="score_fn"):
         cem_maximize(lambda c: c.sum(), LOW, HIGH, 3)

@@ -286,6 +286,7 @@ def test_out_of_range_actions_are_clipped():
         ({"pile_shape": "pyramid"}, "pile_shape"),
         ({"hardness": 0.0}, "hardness"),
         ({"hardness": float("nan")}, "hardness"),
+        ({"hardness": "1"}, "hardness"),
         ({"angle_of_repose": 80.0}, "angle_of_repose"),
         ({"bucket_capacity": 0.0}, "bucket_capacity"),
         ({"bucket_width": 5.0}, "bucket_width"),

@@ -12,6 +12,7 @@ from sb3_qtopt.qtopt.policies import (
     MlpPolicy,
     MultiInputPolicy,
     SplitQHead,
+    critic_features,
     critic_q_values,
     preprocess_critic_obs,
     split_head_q_values,
@@ -118,6 +119,19 @@ def test_net_arch_list_and_default():
         MlpPolicy(VEC_SPACE, ACT_SPACE, lr, net_arch=dict(pi=[3]))
     with pytest.raises(ValueError, match="action_selection"):
         MlpPolicy(VEC_SPACE, ACT_SPACE, lr, action_selection="max")
+    # numpy integers are layer sizes (as for n_critics); bools and a dict's non-list 'qf' are not
+    assert sizes(MlpPolicy(VEC_SPACE, ACT_SPACE, lr, net_arch=[np.int64(7), 5])) == [7, 5, 1]
+    for bad in ([True], [8, 0], dict(qf=8), "256"):
+        with pytest.raises(ValueError, match="net_arch"):
+            MlpPolicy(VEC_SPACE, ACT_SPACE, lr, net_arch=bad)
+
+
+def test_cem_select_rejects_an_unknown_action_selection():
+    """An override typo must not silently search Q_1 only (what "single" does)."""
+    policy = MlpPolicy(VEC_SPACE, ACT_SPACE, lr, net_arch=[8])
+    features = critic_features(policy.critic, th.zeros(2, *VEC_SPACE.shape))
+    with pytest.raises(ValueError, match=r"action_selection must be one of .*got 'minmax'"):
+        policy.cem_select(policy.critic, features, action_selection="minmax")
 
 
 def test_predict_is_cem_maximizer_in_bounds():

@@ -544,12 +544,42 @@ def test_hyperparameters_from_yaml():
         (dict(critic_regularizer=CAT, critic_regularizer_kwargs=dict(adversery="smooth")), r"did you mean 'adversary'"),
         (dict(target_update_interval=0), "target_update_interval"),
         (dict(exploration_final_eps=1.5), "exploration_final_eps"),
-        (dict(policy_kwargs=dict(cem_samples=4)), "policy_kwargs"),
+        (dict(policy_kwargs=dict(cem_samples=4)), r"policy_kwargs sets cem_samples=4 \(argument: 64\)"),
     ],
 )
 def test_bad_arguments(kwargs, match):
     with pytest.raises(ValueError, match=match):
         QtOpt("MlpPolicy", "Pendulum-v1", **kwargs)
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(target_policy="bogus"), "target_policy must be one of"),
+        (dict(target_update_interval=0), "target_update_interval must be a positive integer, got 0"),
+        (dict(gamma=2.0), r"gamma must be a number in \[0, 1\], got 2.0"),
+        (dict(exploration_fraction=5.0), "exploration_fraction"),
+        (dict(cem_elites=100), r"cem_elites \(100\) must not exceed cem_samples \(16\)"),
+        (dict(action_selection="minmax"), "action_selection"),
+    ],
+)
+def test_load_checks_its_kwargs_as_init_does(tmp_path, kwargs, match):
+    """load(**kwargs) (and the Zoo's ``-i model.zip -params ...``) sets attributes without __init__: same errors."""
+    QtOpt("MlpPolicy", "Pendulum-v1", seed=0, **SMALL).save(tmp_path / "model.zip")
+    with pytest.raises(ValueError, match=match):
+        QtOpt.load(tmp_path / "model.zip", **kwargs)
+    QtOpt.load(tmp_path / "model.zip", target_policy="online", gamma=0.9)  # valid values still load
+
+
+def test_policy_kwargs_of_a_model_can_be_passed_back():
+    """``_setup_model`` writes the CEM settings into policy_kwargs; the same values given back are not a clash."""
+    model = QtOpt("MlpPolicy", "Pendulum-v1", action_selection="single", **SMALL)
+    assert model.policy_kwargs["cem_samples"] == 16 and model.policy_kwargs["action_selection"] == "single"
+    settings = {key: value for key, value in SMALL.items() if key != "policy_kwargs"}
+    again = QtOpt("MlpPolicy", "Pendulum-v1", action_selection="single", **{**settings, "policy_kwargs": model.policy_kwargs})
+    assert again.policy_kwargs == model.policy_kwargs
+    with pytest.raises(ValueError, match=r"action_selection='single' \(argument: 'maxmin'\)"):
+        QtOpt("MlpPolicy", "Pendulum-v1", **{**settings, "policy_kwargs": model.policy_kwargs})
 
 
 def test_public_api_has_version_and_all():
@@ -603,6 +633,14 @@ def test_unbounded_action_space_is_a_value_error(low, high):
     env = FakeDictEnv()
     env.action_space = spaces.Box(np.broadcast_to(low, 2).astype(np.float32), np.broadcast_to(high, 2).astype(np.float32))
     with pytest.raises(ValueError, match=r"QtOpt needs finite action bounds for the CEM search, got Box\(.*inf"):
+        QtOpt("MultiInputPolicy", env)
+
+
+def test_zero_width_action_dimension_is_a_value_error():
+    """SB3 scales actions by 1 / (high - low): low == high would make every stored action NaN."""
+    env = FakeDictEnv()
+    env.action_space = spaces.Box(np.array([-1.0, 0.0], np.float32), np.array([1.0, 0.0], np.float32))
+    with pytest.raises(ValueError, match=r"low == high in dimension\(s\) \[1\]"):
         QtOpt("MultiInputPolicy", env)
 
 

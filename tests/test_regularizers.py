@@ -274,11 +274,21 @@ def test_dict_perturbation_leaves_discrete_entries():
         (dict(adversary="min_q"), "adversary"),
         (dict(virtual_target="optimistic"), "virtual_target"),
         (dict(virtual_target_critic="both"), "virtual_target_critic"),
+        (dict(epsilon=True), "epsilon"),
+        (dict(log_q_change="no"), r"log_q_change must be True or False, got 'no'"),
+        (dict(epsilon_reference_shape=(1, 0, 84)), "epsilon_reference_shape"),
     ],
 )
 def test_bad_arguments(kwargs, match):
     with pytest.raises(ValueError, match=match):
         CAT(**kwargs)
+
+
+def test_numpy_numbers_are_numbers():
+    """np.float32(0.1) from a grid is an epsilon like 0.1 (the old message called it not a finite number)."""
+    cat = CAT(epsilon=np.float32(0.5), xi=np.float64(1e-6), epsilon_reference_shape=(np.int64(1), 65, np.int32(84)))
+    assert cat.epsilon == 0.5 and type(cat.epsilon) is float
+    assert cat._reference_size == 65 * 84
 
 
 def test_base_class_defaults():

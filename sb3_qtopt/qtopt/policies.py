@@ -8,6 +8,7 @@ and an action part (computed per candidate), see :func:`split_head_q_values`.
 
 from typing import Any, NamedTuple
 
+import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.policies import BasePolicy, ContinuousCritic
@@ -348,7 +349,8 @@ def split_head_q_values(
     Q-values of candidate actions from precomputed features (see :class:`SplitQHead`).
 
     :param critic: The critic
-    :param features: Observation features, shape ``(batch, features_dim)``
+    :param features: Observation features from :func:`critic_features`: ``(batch, features_dim)``, or
+        ``(n_critics, batch, features_dim)`` for separate critic networks
     :param actions: Candidate actions, shape ``(batch, n_candidates, action_dim)``
     :param critic_indices: Which q-networks to evaluate (default: all)
     :return: Q-values, shape ``(n_selected_critics, batch, n_candidates)``
@@ -443,13 +445,15 @@ class QtOptPolicy(BasePolicy):
         if isinstance(net_arch, dict):
             if "qf" not in net_arch:
                 raise ValueError(f"net_arch given as a dict needs a 'qf' key (critic layers), got {net_arch!r}")
-            critic_arch = list(net_arch["qf"])
-        elif isinstance(net_arch, (list, tuple)):
-            critic_arch = list(net_arch)
+            critic_arch = net_arch["qf"]
         else:
-            raise ValueError(f"net_arch must be a list of ints or a dict with a 'qf' key, got {net_arch!r}")
-        if not all(isinstance(size, int) and size > 0 for size in critic_arch):
-            raise ValueError(f"net_arch layer sizes must be positive integers, got {critic_arch!r}")
+            critic_arch = net_arch
+        if not isinstance(critic_arch, (list, tuple)):
+            raise ValueError(f"net_arch must be a list of ints or a dict with a 'qf' list, got {net_arch!r}")
+        # numpy integers are taken (as for n_critics), bools are not (an int subclass, but surely a mistake)
+        if not all(isinstance(size, (int, np.integer)) and not isinstance(size, bool) and size > 0 for size in critic_arch):
+            raise ValueError(f"net_arch layer sizes must be positive integers, got {list(critic_arch)!r}")
+        critic_arch = [int(size) for size in critic_arch]
 
         self.net_arch = net_arch
         self.critic_arch = critic_arch
@@ -537,6 +541,8 @@ class QtOptPolicy(BasePolicy):
         :return: the indices
         """
         selection = self.action_selection if action_selection is None else action_selection
+        if selection not in ACTION_SELECTIONS:
+            raise ValueError(f"action_selection must be one of {ACTION_SELECTIONS}, got {selection!r}")
         return tuple(range(self.n_critics)) if selection == "maxmin" else (0,)
 
     def cem_select(

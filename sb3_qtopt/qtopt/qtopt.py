@@ -40,6 +40,43 @@ TARGET_POLICIES = ("target", "online")
 _POLICY_ARGS = ("cem_samples", "cem_elites", "cem_iterations", "cem_output", "action_selection", "cem_dtype")
 
 
+def _check_arguments(
+    cem_samples: Any,
+    cem_elites: Any,
+    cem_iterations: Any,
+    cem_output: Any,
+    action_selection: Any,
+    cem_dtype: Any,
+    target_policy: Any,
+    target_update_interval: Any,
+    batch_size: Any,
+    buffer_size: Any,
+    learning_starts: Any,
+    tau: Any,
+    gamma: Any,
+    exploration_fraction: Any,
+    exploration_initial_eps: Any,
+    exploration_final_eps: Any,
+) -> None:
+    """Raise a ``ValueError`` naming the bad argument: the checks of ``QtOpt.__init__`` and of ``load(**kwargs)``."""
+    validate_action_search_arguments(cem_samples, cem_elites, cem_iterations, cem_output, action_selection, cem_dtype)
+    if target_policy not in TARGET_POLICIES:
+        raise ValueError(f"target_policy must be one of {TARGET_POLICIES}, got {target_policy!r}")
+    check_int("target_update_interval", target_update_interval, 1)
+    check_int("batch_size", batch_size, 1)
+    check_int("buffer_size", buffer_size, 1)
+    check_int("learning_starts", learning_starts, 0)
+    check_fraction("tau", tau)
+    check_fraction("gamma", gamma)
+    check_fraction("exploration_fraction", exploration_fraction)
+    check_fraction("exploration_initial_eps", exploration_initial_eps)
+    check_fraction("exploration_final_eps", exploration_final_eps)
+
+
+#: The arguments :func:`_check_arguments` checks, by name (QtOpt keeps each as the attribute of that name)
+_CHECKED_ARGS = tuple(inspect.signature(_check_arguments).parameters)
+
+
 def _check_regularizer_kwargs(regularizer_class: type, kwargs: dict[str, Any]) -> None:
     """Raise a ``ValueError`` listing the valid names if ``kwargs`` has a name the constructor does not take."""
     try:
@@ -203,23 +240,37 @@ class QtOpt(OffPolicyAlgorithm):
         _init_setup_model: bool = True,
     ) -> None:
         # Validate everything that does not need the env first, so errors come early and name the argument
-        validate_action_search_arguments(cem_samples, cem_elites, cem_iterations, cem_output, action_selection, cem_dtype)
-        if target_policy not in TARGET_POLICIES:
-            raise ValueError(f"target_policy must be one of {TARGET_POLICIES}, got {target_policy!r}")
-        check_int("target_update_interval", target_update_interval, 1)
-        check_int("batch_size", batch_size, 1)
-        check_int("buffer_size", buffer_size, 1)
-        check_fraction("exploration_fraction", exploration_fraction)
-        check_fraction("exploration_initial_eps", exploration_initial_eps)
-        check_fraction("exploration_final_eps", exploration_final_eps)
-        check_fraction("tau", tau)
-        check_fraction("gamma", gamma)
-        check_int("learning_starts", learning_starts, 0)
+        # The CEM settings are QtOpt arguments that _setup_model writes into policy_kwargs (_POLICY_ARGS)
+        search_args = dict(
+            cem_samples=cem_samples,
+            cem_elites=cem_elites,
+            cem_iterations=cem_iterations,
+            cem_output=cem_output,
+            action_selection=action_selection,
+            cem_dtype=cem_dtype,
+        )
+        _check_arguments(
+            **search_args,
+            target_policy=target_policy,
+            target_update_interval=target_update_interval,
+            batch_size=batch_size,
+            buffer_size=buffer_size,
+            learning_starts=learning_starts,
+            tau=tau,
+            gamma=gamma,
+            exploration_fraction=exploration_fraction,
+            exploration_initial_eps=exploration_initial_eps,
+            exploration_final_eps=exploration_final_eps,
+        )
         if critic_regularizer_kwargs is not None and not isinstance(critic_regularizer_kwargs, dict):
             raise ValueError(f"critic_regularizer_kwargs must be a dict or None, got {critic_regularizer_kwargs!r}")
-        clashes = sorted(set(policy_kwargs or {}) & set(_POLICY_ARGS))
-        if clashes:
-            raise ValueError(f"pass {clashes} as QtOpt arguments, not in policy_kwargs")
+        # A model's own policy_kwargs (which hold search_args) can be passed back in, but a value there
+        # that differs from the argument is ambiguous
+        clashes = {name: value for name, value in (policy_kwargs or {}).items() if name in _POLICY_ARGS}
+        conflicting = sorted(name for name, value in clashes.items() if value != search_args[name])
+        if conflicting:
+            given = ", ".join(f"{name}={clashes[name]!r} (argument: {search_args[name]!r})" for name in conflicting)
+            raise ValueError(f"policy_kwargs sets {given}: pass these as QtOpt arguments, not in policy_kwargs")
         # Build the regularizer now: its own ValueErrors (e.g. epsilon < 0) surface at construction
         self.critic_regularizer = critic_regularizer
         self.critic_regularizer_kwargs = critic_regularizer_kwargs or {}
@@ -291,6 +342,13 @@ class QtOpt(OffPolicyAlgorithm):
             raise ValueError(f"QtOpt needs finite action bounds for the CEM search, got {action_space}")
         if len(action_space.shape) != 1:
             raise ValueError(f"QtOpt needs a 1-D Box action space, got shape {action_space.shape}")
+        # SB3 scales actions by 1 / (high - low): a dimension of zero width would make them NaN
+        flat = np.flatnonzero(action_space.high <= action_space.low)
+        if flat.size:
+            raise ValueError(
+                f"QtOpt needs low < high in every action dimension, got low == high in dimension(s) {flat.tolist()} "
+                f"of {action_space}"
+            )
 
     def _make_regularizer(self) -> CriticRegularizer | None:
         spec, kwargs = self.critic_regularizer, self.critic_regularizer_kwargs
@@ -319,6 +377,9 @@ class QtOpt(OffPolicyAlgorithm):
         # which runs the CEM in predict(): written into policy_kwargs, as SB3's SAC does with use_sde
         # (issue #11). From the attributes, so that load(..., cem_samples=...) and zips saved before
         # policy_kwargs held them get the model's values; a new dict, so the caller's is left alone.
+        # load() sets the attributes without __init__'s checks: checked here too, so that
+        # load(path, target_policy="bogus") or the Zoo's `-i model.zip -params ...` fail as __init__ does.
+        _check_arguments(**{name: getattr(self, name) for name in _CHECKED_ARGS})
         self.policy_kwargs = {**self.policy_kwargs, **{name: getattr(self, name) for name in _POLICY_ARGS}}
         super()._setup_model()
         self._create_aliases()
