@@ -1,13 +1,14 @@
 #!/usr/bin/env bash
 # Create (or reuse) the virtual environment $SB3_QTOPT_VENV (default .venv) and install this project
 # into it, non-editable, with the extras given as the first argument (default: tests).
-# torch: if the venv has none yet, torch==2.13.0 is installed first. $TORCH_INDEX_URL, when set, is an
-# index that pip searches besides its configured one (--extra-index-url): PyTorch's local build label
-# (2.13.0+cpu, 2.13.0+cu126, ...) sorts above PyPI's plain 2.13.0, so the build from that index wins,
-# and torch's dependencies still come from pip's configured index. On PyPI the Linux torch wheel is a
-# CUDA build of several GB: without a GPU, set TORCH_INDEX_URL=https://download.pytorch.org/whl/cpu.
-# GPU users set a CUDA index that has torch 2.13.0 or install their torch into the venv first (see
-# README.md); an existing torch is kept.
+# torch: if the venv has none yet, torch==2.13.0 is installed first, searching one more index besides
+# pip's configured one (--extra-index-url): PyTorch's local build label (2.13.0+cpu, 2.13.0+cu126, ...)
+# sorts above PyPI's plain 2.13.0, so the build from that index wins, and torch's dependencies still
+# come from pip's configured index. That index is $TORCH_INDEX_URL when it is set (set it empty for
+# pip's configured index only). Otherwise, on Linux without an NVIDIA driver, it is PyTorch's CPU index
+# (https://download.pytorch.org/whl/cpu) when that answers within 5 s: PyPI's Linux torch wheel is a
+# CUDA build of several GB. GPU users set a CUDA index that has torch 2.13.0 or install their torch into
+# the venv first (see README.md); an existing torch is kept.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 venv="${SB3_QTOPT_VENV:-.venv}"
@@ -17,9 +18,25 @@ if [ ! -x "$venv/bin/python" ]; then
 fi
 py="$venv/bin/python"
 "$py" -m pip install -q --upgrade pip
+cpu_index=https://download.pytorch.org/whl/cpu
 if ! "$py" -c "import torch" >/dev/null 2>&1; then
-  if [ -n "${TORCH_INDEX_URL:-}" ]; then
-    "$py" -m pip install -q --extra-index-url "$TORCH_INDEX_URL" "torch==2.13.0"
+  if [ -n "${TORCH_INDEX_URL+set}" ]; then
+    index="$TORCH_INDEX_URL"
+  elif [ "$(uname -s)" = Linux ] && [ ! -e /proc/driver/nvidia/version ] && ! command -v nvidia-smi >/dev/null 2>&1; then
+    if "$py" -c "import sys, urllib.request; urllib.request.urlopen(sys.argv[1] + '/torch/', timeout=5)" "$cpu_index" \
+      >/dev/null 2>&1; then
+      index="$cpu_index"
+      echo "[setup_venv] no NVIDIA driver: torch==2.13.0 from PyTorch's CPU index ($index)"
+    else
+      index=""
+      echo "[setup_venv] no NVIDIA driver, and $cpu_index did not answer: torch==2.13.0 from pip's" \
+        "configured index only (on PyPI, a CUDA build of several GB; set TORCH_INDEX_URL to choose)"
+    fi
+  else
+    index=""
+  fi
+  if [ -n "$index" ]; then
+    "$py" -m pip install -q --extra-index-url "$index" "torch==2.13.0"
   else
     "$py" -m pip install -q "torch==2.13.0"
   fi
