@@ -61,6 +61,7 @@ def cem_maximize(
     init_std: th.Tensor | None = None,
     generator: th.Generator | None = None,
     common_noise: bool = False,
+    check_box: bool = True,
 ) -> CEMResult:
     """
     Maximize ``score_fn`` over the box ``[low, high]`` independently for ``n_states`` states.
@@ -88,6 +89,10 @@ def cem_maximize(
     :param common_noise: Draw one set of standard normal samples per iteration and use it for every
         state (common random numbers), so the result for a state does not depend on the other states of
         the batch nor on its position in it
+    :param check_box: Check that ``low <= high`` are finite and ``init_std >= 0`` (a ``ValueError`` otherwise).
+        ``False`` skips those checks (a few small tensor operations per call, and a host-device sync on a
+        GPU) for a caller whose box is fixed and known to be valid: :meth:`QtOptPolicy.cem_select
+        <sb3_qtopt.qtopt.policies.QtOptPolicy.cem_select>`, on every step, with the constant [-1, 1]
     :return: the maximizers and their scores
     """
     validate_cem_arguments(n_samples, n_elites, n_iterations, output)
@@ -96,12 +101,13 @@ def cem_maximize(
     if not low.is_floating_point():  # integer bounds: the Gaussian samples need a float dtype
         low = low.to(th.get_default_dtype())
     high = th.as_tensor(high, device=low.device, dtype=low.dtype)
-    if bool((low > high).any()) or not bool((th.isfinite(low) & th.isfinite(high)).all()):
-        raise ValueError(f"low and high must be finite with low <= high, got low={low.tolist()}, high={high.tolist()}")
     if init_std is not None:
         init_std = th.as_tensor(init_std, dtype=low.dtype, device=low.device)
-        if bool((init_std < 0).any()) or not bool(th.isfinite(init_std).all()):
-            raise ValueError(f"init_std must be finite and >= 0, got {init_std.tolist()}")
+    if check_box:
+        if bool((low > high).any()) or not bool((th.isfinite(low) & th.isfinite(high)).all()):
+            raise ValueError(f"low and high must be finite with low <= high, got low={_brief(low)}, high={_brief(high)}")
+        if init_std is not None and (bool((init_std < 0).any()) or not bool(th.isfinite(init_std).all())):
+            raise ValueError(f"init_std must be finite and >= 0, got {_brief(init_std)}")
     action_dim = low.shape[-1]
     shape = (n_states, action_dim)
     mean = ((low + high) / 2 if init_mean is None else th.as_tensor(init_mean, dtype=low.dtype, device=low.device)).expand(
@@ -136,6 +142,13 @@ def cem_maximize(
     if output == "best":
         return CEMResult(best_actions, best_scores)
     return CEMResult(mean, score_fn(mean.unsqueeze(1)).squeeze(1))
+
+
+def _brief(values: th.Tensor) -> str:
+    """A tensor for an error message: its values, or its shape and range when it has more than 16."""
+    if values.numel() <= 16:
+        return str(values.tolist())
+    return f"<tensor of shape {tuple(values.shape)}, min {values.min().item():g}, max {values.max().item():g}>"
 
 
 class CrossEntropyMethod:

@@ -9,6 +9,7 @@ import numbers
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
+import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.type_aliases import PyTorchObs, ReplayBufferSamples
@@ -198,14 +199,14 @@ class CAT(CriticRegularizer):
             raise ValueError(f"virtual_target must be one of {VIRTUAL_TARGETS}, got {virtual_target!r}")
         if virtual_target_critic not in VIRTUAL_TARGET_CRITICS:
             raise ValueError(f"virtual_target_critic must be one of {VIRTUAL_TARGET_CRITICS}, got {virtual_target_critic!r}")
-        if not isinstance(log_q_change, bool):
+        if not isinstance(log_q_change, (bool, np.bool_)):
             raise ValueError(f"log_q_change must be True or False, got {log_q_change!r}")
         self.epsilon = float(epsilon)
         self.xi = float(xi)
         self.adversary = adversary
         self.virtual_target = virtual_target
         self.virtual_target_critic = virtual_target_critic
-        self.log_q_change = log_q_change
+        self.log_q_change = bool(log_q_change)
         self._keys: list[str] | None = None
         self.epsilon_reference_shape = epsilon_reference_shape
         self._reference_size = _reference_size(epsilon_reference_shape)

@@ -206,6 +206,15 @@ def test_bad_box_and_init_std(kwargs, match):
         cem_maximize(lambda c: c.sum(-1), **arguments)
 
 
+def test_check_box_false_skips_only_the_box_checks_and_changes_nothing():
+    """The policy's per-step calls skip the tensor checks; the result is the same, bit for bit."""
+    run = lambda **kw: cem_maximize(bimodal, LOW, HIGH, 5, generator=th.Generator().manual_seed(3), **kw)  # noqa: E731
+    checked, unchecked = run(), run(check_box=False)
+    assert th.equal(checked.actions, unchecked.actions) and th.equal(checked.scores, unchecked.scores)
+    with pytest.raises(ValueError, match="n_states"):  # the argument checks stay
+        cem_maximize(bimodal, LOW, HIGH, 0, check_box=False)
+
+
 def test_score_shape_checked():
     with pytest.raises(ValueError, match="score_fn"):
         cem_maximize(lambda c: c.sum(), LOW, HIGH, 3)

@@ -289,6 +289,7 @@ def test_numpy_numbers_are_numbers():
     cat = CAT(epsilon=np.float32(0.5), xi=np.float64(1e-6), epsilon_reference_shape=(np.int64(1), 65, np.int32(84)))
     assert cat.epsilon == 0.5 and type(cat.epsilon) is float
     assert cat._reference_size == 65 * 84
+    assert CAT(log_q_change=np.False_).log_q_change is False
 
 
 def test_base_class_defaults():

@@ -589,6 +589,7 @@ class QtOptPolicy(BasePolicy):
             output=self.cem_output,
             generator=generator,
             common_noise=deterministic,
+            check_box=False,  # the constant [-1, 1] of SB3's scaled actions: nothing to check per call
         )
         if self.cem_dtype == "float32":
             return result
