@@ -42,6 +42,6 @@ if ! "$py" -c "import torch" >/dev/null 2>&1; then
   else
     "$py" -m pip install -q "torch==2.13.0"
   fi
-  echo "[setup_venv] installed torch $("$py" -c "import torch; print(torch.__version__, 'CUDA', torch.version.cuda)")"
+  echo "[setup_venv] installed torch $("$py" -W ignore -c "import torch; print(torch.__version__, 'CUDA', torch.version.cuda)")"
 fi
 "$py" -m pip install -q --upgrade ".[${extras}]"
