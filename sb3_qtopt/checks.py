@@ -6,6 +6,7 @@ surely a mistake.
 
 from __future__ import annotations
 
+import difflib
 from typing import Any
 
 import numpy as np
@@ -24,3 +25,22 @@ def check_fraction(name: str, value: Any) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) or not 0.0 <= value <= 1.0:
         raise ValueError(f"{name} must be a number in [0, 1], got {value!r}")
     return float(value)
+
+
+def check_learning_rate(value: Any) -> None:
+    """A ``ValueError`` naming ``learning_rate`` unless it is a positive finite number or a schedule (a callable)."""
+    if callable(value):
+        return
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) or not 0.0 < value < np.inf:
+        raise ValueError(f"learning_rate must be a positive number or a schedule (a function of the progress), got {value!r}")
+
+
+def check_name(kind: str, value: Any, valid: list[str]) -> None:
+    """A ``ValueError`` listing the ``valid`` names (and the closest one) unless ``value`` is one of them."""
+    if value in valid:
+        return
+    # case-insensitive: "CNNPolicy" -> "CnnPolicy"
+    lowered = {name.lower(): name for name in valid}
+    close = difflib.get_close_matches(value.lower(), list(lowered), n=1) if isinstance(value, str) else []
+    hint = f" (did you mean {lowered[close[0]]!r}?)" if close else ""
+    raise ValueError(f"{kind} {value!r} unknown{hint}; valid names: {valid}")

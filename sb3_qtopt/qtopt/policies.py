@@ -11,7 +11,7 @@ from typing import Any, NamedTuple
 import numpy as np
 import torch as th
 from gymnasium import spaces
-from stable_baselines3.common.policies import BasePolicy, ContinuousCritic
+from stable_baselines3.common.policies import ContinuousCritic
 from stable_baselines3.common.preprocessing import preprocess_obs
 from stable_baselines3.common.torch_layers import (
     BaseFeaturesExtractor,
@@ -25,6 +25,12 @@ from torch.nn import functional as F
 
 from sb3_qtopt.cem import cem_maximize, validate_cem_arguments
 from sb3_qtopt.checks import check_int
+from sb3_qtopt.critics import (
+    SeparateCriticsMixin,
+    SeparateFeaturesCritic,
+    check_image_size,
+    check_separate_critic_networks,
+)
 
 ACTION_SELECTIONS = ("maxmin", "single")
 CEM_DTYPES = {"float32": th.float32, "bfloat16": th.bfloat16}
@@ -69,8 +75,9 @@ def critic_features(critic: ContinuousCritic, preprocessed_obs: PyTorchObs) -> t
     :param critic: The critic
     :param preprocessed_obs: Output of :func:`preprocess_critic_obs` (possibly perturbed)
     :return: Features, shape ``(batch, features_dim)`` for SB3's ``ContinuousCritic`` (one features extractor
-        shared by the q-networks), ``(n_critics, batch, features_dim)`` for a :class:`SeparateFeaturesCritic`
-        (entry ``i`` for q-network ``i``); :class:`SplitQHead` and :meth:`QtOptPolicy.cem_select` take either
+        shared by the q-networks), ``(n_critics, batch, features_dim)`` for a
+        :class:`~sb3_qtopt.critics.SeparateFeaturesCritic` (entry ``i`` for q-network ``i``); :class:`SplitQHead`
+        and :meth:`QtOptPolicy.cem_select` take either
     """
     if isinstance(critic, SeparateFeaturesCritic):
         return th.stack([extractor(preprocessed_obs) for extractor in critic.features_extractors])
@@ -94,93 +101,6 @@ def critic_q_values(critic: ContinuousCritic, preprocessed_obs: PyTorchObs, acti
     features = critic_features(critic, preprocessed_obs)
     qvalue_input = th.cat([features, actions], dim=1)
     return tuple(q_net(qvalue_input) for q_net in critic.q_networks)
-
-
-class SeparateFeaturesCritic(ContinuousCritic):
-    """
-    SB3's ``ContinuousCritic`` with one features extractor per q-network: independent critic networks.
-
-    The paper calls the twin critics "two separate models"; SB3's ``ContinuousCritic`` (and so TD3, SAC
-    and QtOpt by default) share one features extractor among its q-networks. This subclass gives
-    q-network ``i`` its own extractor (issue #10, item 4), built like the first one
-    (``features_extractor_class`` and kwargs, new weights). Q-network ``i`` sees only extractor ``i``, so
-    the loss of critic ``i`` trains only extractor ``i`` and q-network ``i``. Module names: extractor 0 is
-    ``features_extractor`` (as in ``ContinuousCritic``), extractor ``i >= 1`` is ``features_extractor{i}``;
-    the q-networks stay ``qf0``, ``qf1``, ...
-
-    :param observation_space: Observation space
-    :param action_space: Action space
-    :param net_arch: Network architecture of each q-network
-    :param features_extractor: The features extractor of q-network 0
-    :param features_dim: Number of features (of every extractor)
-    :param extra_features_extractors: The extractors of q-networks 1 to ``n_critics - 1``
-    :param activation_fn: Activation function
-    :param normalize_images: Whether to normalize images or not, dividing by 255.0 (True by default)
-    :param n_critics: Number of critic networks to create
-    :param share_features_extractor: As in ``ContinuousCritic`` (QtOpt: ``False``, the critic loss trains the
-        extractors)
-    """
-
-    def __init__(
-        self,
-        observation_space: spaces.Space,
-        action_space: spaces.Box,
-        net_arch: list[int],
-        features_extractor: BaseFeaturesExtractor,
-        features_dim: int,
-        extra_features_extractors: list[BaseFeaturesExtractor],
-        activation_fn: type[nn.Module] = nn.ReLU,
-        normalize_images: bool = True,
-        n_critics: int = 2,
-        share_features_extractor: bool = False,
-    ):
-        super().__init__(
-            observation_space,
-            action_space,
-            net_arch,
-            features_extractor,
-            features_dim,
-            activation_fn=activation_fn,
-            normalize_images=normalize_images,
-            n_critics=n_critics,
-            share_features_extractor=share_features_extractor,
-        )
-        if len(extra_features_extractors) != n_critics - 1:
-            raise ValueError(f"need {n_critics - 1} extra features extractors, got {len(extra_features_extractors)}")
-        for idx, extractor in enumerate(extra_features_extractors, start=1):
-            if extractor is features_extractor or any(extractor is other for other in extra_features_extractors[: idx - 1]):
-                raise ValueError("the features extractors of a SeparateFeaturesCritic must be distinct modules")
-            self.add_module(f"features_extractor{idx}", extractor)
-
-    @property
-    def features_extractors(self) -> list[BaseFeaturesExtractor]:
-        """The features extractor of every q-network, in q-network order."""
-        return [self.features_extractor] + [getattr(self, f"features_extractor{idx}") for idx in range(1, self.n_critics)]
-
-    def q_values_of_preprocessed(self, preprocessed_obs: PyTorchObs, actions: th.Tensor) -> tuple[th.Tensor, ...]:
-        """
-        ``Q_i(s, a)`` of every q-network on already preprocessed observations (see :func:`critic_q_values`).
-
-        :param preprocessed_obs: Output of :func:`preprocess_critic_obs`
-        :param actions: Actions scaled to [-1, 1], shape ``(batch, action_dim)``
-        :return: One ``(batch, 1)`` tensor per q-network
-        """
-        return tuple(
-            q_net(th.cat([extractor(preprocessed_obs), actions], dim=1))
-            for extractor, q_net in zip(self.features_extractors, self.q_networks, strict=True)
-        )
-
-    def forward(self, obs: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, ...]:
-        preprocessed = preprocess_obs(obs, self.observation_space, normalize_images=self.normalize_images)
-        with th.set_grad_enabled(not self.share_features_extractor):
-            features = [extractor(preprocessed) for extractor in self.features_extractors]
-        return tuple(q_net(th.cat([f, actions], dim=1)) for f, q_net in zip(features, self.q_networks, strict=True))
-
-    def q1_forward(self, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
-        # As ContinuousCritic.q1_forward (TD3's actor loss): no gradient into the features extractor
-        with th.no_grad():
-            features = self.extract_features(obs, self.features_extractor)
-        return self.q_networks[0](th.cat([features, actions], dim=1))
 
 
 def _is_parameter_free(module: nn.Module) -> bool:
@@ -238,7 +158,7 @@ class SplitQHead:
 
     :param critic: The critic
     :param features: Observation features from :func:`critic_features`: shape ``(batch, features_dim)``, or
-        ``(n_critics, batch, features_dim)`` with one entry per q-network (:class:`SeparateFeaturesCritic`)
+        ``(n_critics, batch, features_dim)`` with one entry per q-network (:class:`~sb3_qtopt.critics.SeparateFeaturesCritic`)
     :param critic_indices: Which q-networks to evaluate (default: all)
     :param dtype: Compute precision of the candidate part (float32 unless opted in); the result is float32
     """
@@ -358,7 +278,7 @@ def split_head_q_values(
     return SplitQHead(critic, features, critic_indices)(actions)
 
 
-class QtOptPolicy(BasePolicy):
+class QtOptPolicy(SeparateCriticsMixin):
     """
     Policy class for QtOpt: twin critics, their target copies and CEM action selection.
 
@@ -392,7 +312,7 @@ class QtOptPolicy(BasePolicy):
         when scores are close; the returned score of the chosen action is recomputed in float32)
     :param separate_critic_networks: ``False`` (default, as SB3's TD3 and SAC): the q-networks share one
         features extractor (``ContinuousCritic``); ``True``: one features extractor per q-network
-        (:class:`SeparateFeaturesCritic`, the paper's "two separate models"; issue #10, item 4)
+        (:class:`~sb3_qtopt.critics.SeparateFeaturesCritic`, the paper's "two separate models"; issues #10 and #24)
     """
 
     #: Seed of the CEM samples of ``predict(..., deterministic=True)`` (see :meth:`cem_select`)
@@ -437,8 +357,8 @@ class QtOptPolicy(BasePolicy):
         )
         validate_action_search_arguments(cem_samples, cem_elites, cem_iterations, cem_output, action_selection, cem_dtype)
         n_critics = check_int("n_critics", n_critics, 1)
-        if not isinstance(separate_critic_networks, bool):
-            raise ValueError(f"separate_critic_networks must be True or False, got {separate_critic_networks!r}")
+        separate_critic_networks = check_separate_critic_networks(separate_critic_networks)
+        check_image_size(self.observation_space, self.features_extractor_class, self.features_extractor_kwargs)
 
         if net_arch is None:
             net_arch = [256, 256] if features_extractor_class == NatureCNN else [400, 300]
@@ -495,21 +415,6 @@ class QtOptPolicy(BasePolicy):
         self.register_buffer("_action_low", -th.ones(action_dim), persistent=False)
         self.register_buffer("_action_high", th.ones(action_dim), persistent=False)
 
-    def make_critic(self, features_extractor: BaseFeaturesExtractor | None = None) -> ContinuousCritic:
-        """
-        Create a ``ContinuousCritic`` exactly as TD3/SAC do (a :class:`SeparateFeaturesCritic` with
-        ``separate_critic_networks=True``).
-
-        :param features_extractor: Features extractor to share (None: create a new one); with separate critic
-            networks, the one of q-network 0 (the others are always new)
-        :return: the critic
-        """
-        critic_kwargs = self._update_features_extractor(self.critic_kwargs, features_extractor)
-        if self.separate_critic_networks:
-            extra = [self.make_features_extractor() for _ in range(self.n_critics - 1)]
-            return SeparateFeaturesCritic(**critic_kwargs, extra_features_extractors=extra).to(self.device)
-        return ContinuousCritic(**critic_kwargs).to(self.device)
-
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
         data.update(
@@ -528,7 +433,6 @@ class QtOptPolicy(BasePolicy):
                 cem_output=self.cem_output,
                 action_selection=self.action_selection,
                 cem_dtype=self.cem_dtype,
-                separate_critic_networks=self.separate_critic_networks,
             )
         )
         return data

@@ -19,7 +19,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from torch.nn import functional as F
 from torch.profiler import record_function
 
-from sb3_qtopt.checks import check_fraction, check_int
+from sb3_qtopt.checks import check_fraction, check_int, check_learning_rate, check_name
 from sb3_qtopt.qtopt.policies import (
     CnnPolicy,
     MlpPolicy,
@@ -41,6 +41,7 @@ _POLICY_ARGS = ("cem_samples", "cem_elites", "cem_iterations", "cem_output", "ac
 
 
 def _check_arguments(
+    learning_rate: Any,
     cem_samples: Any,
     cem_elites: Any,
     cem_iterations: Any,
@@ -59,6 +60,7 @@ def _check_arguments(
     exploration_final_eps: Any,
 ) -> None:
     """Raise a ``ValueError`` naming the bad argument: the checks of ``QtOpt.__init__`` and of ``load(**kwargs)``."""
+    check_learning_rate(learning_rate)
     validate_action_search_arguments(cem_samples, cem_elites, cem_iterations, cem_output, action_selection, cem_dtype)
     if target_policy not in TARGET_POLICIES:
         raise ValueError(f"target_policy must be one of {TARGET_POLICIES}, got {target_policy!r}")
@@ -250,6 +252,7 @@ class QtOpt(OffPolicyAlgorithm):
             cem_dtype=cem_dtype,
         )
         _check_arguments(
+            learning_rate=learning_rate,
             **search_args,
             target_policy=target_policy,
             target_update_interval=target_update_interval,
@@ -320,6 +323,11 @@ class QtOpt(OffPolicyAlgorithm):
 
         if _init_setup_model:
             self._setup_model()
+
+    def _get_policy_from_name(self, policy_name: str) -> type[BasePolicy]:
+        # SB3's says "Policy CNNPolicy unknown": name the valid aliases and the closest one
+        check_name("policy", policy_name, list(self.policy_aliases))
+        return super()._get_policy_from_name(policy_name)
 
     @classmethod
     def _wrap_env(cls, env: GymEnv, verbose: int = 0, monitor_wrapper: bool = True) -> VecEnv:  # type: ignore[override]
