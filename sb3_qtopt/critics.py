@@ -15,6 +15,7 @@ an early ``ValueError`` that states the smallest size the CNN accepts.
 from __future__ import annotations
 
 import functools
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -64,7 +65,7 @@ class SeparateFeaturesCritic(ContinuousCritic):
         net_arch: list[int],
         features_extractor: BaseFeaturesExtractor,
         features_dim: int,
-        extra_features_extractors: list[BaseFeaturesExtractor],
+        extra_features_extractors: Sequence[BaseFeaturesExtractor],
         activation_fn: type[nn.Module] = nn.ReLU,
         normalize_images: bool = True,
         n_critics: int = 2,
