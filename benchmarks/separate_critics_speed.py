@@ -15,8 +15,9 @@ shared critic CNN (SB3's ``ContinuousCritic``; stock ``CnnPolicy``) and with sep
 - per algorithm, the ratio separate / shared of both;
 - the CPU time of the work separate critics add, timed in the same loop: one more NatureCNN (critic 2's)
   forward pass on the batch without gradient (the TD target) and forward + backward passes with gradient
-  (the TD loss; SAC's actor loss too), with their Adam step; and the separate step it predicts, the shared
-  step plus those passes (:data:`EXTRA_PASSES`). A measured separate step near the prediction leaves no
+  (the TD loss; SAC's actor loss too), with its Adam step; and the separate step it predicts, the shared
+  step plus those passes (:data:`EXTRA_PASSES`); and two CNNs run one after the other against one grouped
+  convolution (:class:`ExtraCNNPasses`). A measured separate step near the prediction leaves no
   overhead to remove; it can exceed the FLOP ratio because a convolution FLOP costs more CPU time than a
   FLOP of the CEM's large matrix products, which dominate QtOpt's shared step.
 
@@ -40,6 +41,7 @@ import numpy as np
 import torch as th
 from stable_baselines3 import SAC, TD3
 from stable_baselines3.common.torch_layers import NatureCNN
+from torch.nn import functional as F
 from torch.utils.flop_counter import FlopCounterMode
 
 import excavation_env  # noqa: F401  (registers Excavation-v0)
@@ -79,29 +81,51 @@ EXTRA_PASSES: dict[str, tuple[int, int]] = {
 
 
 class ExtraCNNPasses:
-    """Times the passes of one more critic CNN (NatureCNN, 512 features) on a batch of protocol observations."""
+    """
+    Times the passes of one more critic CNN (NatureCNN, 512 features) on a batch of protocol observations.
+
+    Also two CNNs fused into one grouped convolution (``groups=2``, the first layer's input repeated): the
+    one way to run both critics' CNNs as one pass, since they have different weights; it gives the same
+    features (to float rounding) and is timed against the two CNNs run one after the other.
+    """
 
     def __init__(self, batch_size: int, seed: int = 0) -> None:
         env = gym.make("Excavation-v0", image_size=IMAGE_SIZE)
         env.observation_space.seed(seed)
         th.manual_seed(seed)
-        self.cnn = NatureCNN(env.observation_space, features_dim=512)
-        self.head = th.nn.Sequential(
-            th.nn.Linear(512 + 3, 256), th.nn.ReLU(), th.nn.Linear(256, 256), th.nn.ReLU(), th.nn.Linear(256, 1)
-        )
-        self.optimizer = th.optim.Adam([*self.cnn.parameters(), *self.head.parameters()], lr=3e-4)
+        self.cnns = [NatureCNN(env.observation_space, features_dim=512) for _ in range(2)]
+        self.optimizer = th.optim.Adam(self.cnns[0].parameters(), lr=3e-4)
         obs = np.stack([env.observation_space.sample() for _ in range(batch_size)])
         self.obs = th.as_tensor(obs).float() / 255.0
-        self.actions = th.zeros(batch_size, 3)
+        separate, grouped = self._two_separate(), self._two_grouped()
+        for a, b in zip(separate, grouped, strict=True):
+            th.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
 
     def forward(self) -> None:
         with th.no_grad():
-            self.head(th.cat([self.cnn(self.obs), self.actions], 1))
+            self.cnns[0](self.obs)
 
     def forward_backward(self) -> None:
         self.optimizer.zero_grad()
-        self.head(th.cat([self.cnn(self.obs), self.actions], 1)).pow(2).mean().backward()
+        self.cnns[0](self.obs).pow(2).mean().backward()
         self.optimizer.step()
+
+    def _two_separate(self) -> list[th.Tensor]:
+        return [cnn(self.obs) for cnn in self.cnns]
+
+    def _two_grouped(self) -> list[th.Tensor]:
+        layers = [[m for m in cnn.cnn if isinstance(m, th.nn.Conv2d)] for cnn in self.cnns]
+        x = self.obs.repeat(1, len(self.cnns), 1, 1)
+        for convs in zip(*layers, strict=True):
+            weight, bias = th.cat([c.weight for c in convs]), th.cat([c.bias for c in convs])
+            x = th.relu(F.conv2d(x, weight, bias, stride=convs[0].stride, groups=len(convs)))
+        return [cnn.linear(part.flatten(1)) for cnn, part in zip(self.cnns, x.chunk(len(self.cnns), dim=1), strict=True)]
+
+    def two_separate_forward_backward(self) -> None:
+        sum(f.pow(2).mean() for f in self._two_separate()).backward()  # type: ignore[union-attr]
+
+    def two_grouped_forward_backward(self) -> None:
+        sum(f.pow(2).mean() for f in self._two_grouped()).backward()  # type: ignore[union-attr]
 
 
 def build(name: str, fill: int, timed_steps: int, seed: int = 0) -> Any:
@@ -150,7 +174,14 @@ def main() -> None:
     flops = {name: train_flops(model) for name, model in models.items()}
     extra = ExtraCNNPasses(COMMON["batch_size"])
     steps: dict[str, Any] = {name: functools.partial(model.train, 1, COMMON["batch_size"]) for name, model in models.items()}
-    steps.update({"cnn_forward": extra.forward, "cnn_forward_backward": extra.forward_backward})
+    steps.update(
+        {
+            "cnn_forward": extra.forward,
+            "cnn_forward_backward": extra.forward_backward,
+            "two_cnns_separate_forward_backward": extra.two_separate_forward_backward,
+            "two_cnns_grouped_forward_backward": extra.two_grouped_forward_backward,
+        }
+    )
     cpu_ms: dict[str, list[float]] = {name: [] for name in steps}
     names = list(steps)
     for rep in range(args.repeats):
@@ -161,11 +192,11 @@ def main() -> None:
             cpu_ms[name].append(1e3 * (time.process_time() - start) / args.steps)
         print(f"repeat {rep}: " + ", ".join(f"{n} {cpu_ms[n][-1]:.1f} ms" for n in names), flush=True)
     median = {name: statistics.median(values) for name, values in cpu_ms.items()}
-    names = list(models)
+    names, names_extra = list(models), [name for name in steps if name not in models]
     timings: dict[str, Any] = {
         name: {"cpu_ms_per_train_step": summary(cpu_ms[name]), "gflops_per_train_step": flops[name] / 1e9} for name in names
     }
-    timings.update({name: {"cpu_ms": summary(cpu_ms[name])} for name in ("cnn_forward", "cnn_forward_backward")})
+    timings.update({name: {"cpu_ms": summary(cpu_ms[name])} for name in names_extra})
     ratios = {}
     for name in names:
         separate = f"{name}_separate"
@@ -194,6 +225,8 @@ def main() -> None:
         print(f"{name}: separate/shared time {r['time_ratio']:.3f}x, FLOPs {r['flop_ratio']:.3f}x{extra_text}")
     forward, backward = median["cnn_forward"], median["cnn_forward_backward"]
     print(f"one more critic CNN: forward {forward:.2f} ms, forward + backward + Adam {backward:.2f} ms")
+    two, grouped = median["two_cnns_separate_forward_backward"], median["two_cnns_grouped_forward_backward"]
+    print(f"two CNNs forward + backward: one after the other {two:.2f} ms, as one grouped convolution {grouped:.2f} ms")
     result = {
         "config": {"image_size": IMAGE_SIZE, "common": COMMON, "configs": {n: repr(CONFIGS[n]) for n in names}},
         "machine": {

@@ -5,6 +5,9 @@
 
 Excavation-v0: &excavation
   n_timesteps: !!float 250000
+  # Stock SB3 critic: the twin q-networks share one CNN. The paper's critic (one CNN per critic, as
+  # QtOpt's separate_critic_networks=True): policy 'sb3_qtopt.baselines.TD3CnnPolicy' with
+  # separate_critic_networks=True in policy_kwargs (docs/zoo.md).
   policy: 'CnnPolicy'
   # The paper's evaluation (Section V-B): every 5,000 steps, 10 episodes without exploration; also
   # task progress, success and the Q estimate of 20 fixed initial states (Fig. 11), in task_eval.csv.

@@ -43,6 +43,11 @@ def parameter_ids(module: th.nn.Module) -> set[int]:
     return {id(p) for p in module.parameters()}
 
 
+def cnn_tensors(critic: SeparateFeaturesCritic) -> dict[str, th.Tensor]:
+    """Every CNN's tensors, read from ``features_extractors`` (so an extractor missing from ``state_dict()`` counts)."""
+    return {f"{i}.{key}": value for i, e in enumerate(critic.features_extractors) for key, value in e.state_dict().items()}
+
+
 @pytest.mark.parametrize("algo", list(ALGOS))
 def test_structure_optimizers_and_target(algo):
     """Two critics with their own CNNs, none the actor's; the optimizer covers all; the target copies all."""
@@ -51,11 +56,14 @@ def test_structure_optimizers_and_target(algo):
     assert type(critic) is SeparateFeaturesCritic and type(target) is SeparateFeaturesCritic
     extractors = critic.features_extractors
     assert len(extractors) == 2 and not (parameter_ids(extractors[0]) & parameter_ids(extractors[1]))
+    assert all(parameter_ids(e) <= parameter_ids(critic) for e in extractors)  # registered: optimized, soft-updated
     optimized = {id(p) for group in critic.optimizer.param_groups for p in group["params"]}
     assert optimized == parameter_ids(critic)  # every CNN and head, nothing else
     assert not parameter_ids(critic) & parameter_ids(target)
     for (name, p), q in zip(critic.state_dict().items(), target.state_dict().values(), strict=True):
         assert th.equal(p, q), name  # the target starts as a copy of every CNN
+    online_cnns, target_cnns = cnn_tensors(critic), cnn_tensors(target)
+    assert all(th.equal(value, target_cnns[key]) for key, value in online_cnns.items())
     if algo != "qtopt":
         # SB3's TD3/SAC default share_features_extractor=False: the actor has its own CNN, trained by its own loss
         actor_ids = parameter_ids(policy.actor)
@@ -93,8 +101,15 @@ def test_learn_save_load(algo, tmp_path: Path):
         saved, restored = getattr(model, name).state_dict(), getattr(loaded, name).state_dict()
         assert saved.keys() == restored.keys()
         assert all(th.equal(saved[key], restored[key]) for key in saved), name
+        saved, restored = cnn_tensors(getattr(model, name)), cnn_tensors(getattr(loaded, name))
+        assert all(th.equal(saved[key], restored[key]) for key in saved), name
     np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], action)
     loaded.learn(5)  # training resumes with the loaded optimizers
+    # the policy alone (policy.save / Policy.load, rebuilt from _get_constructor_parameters): weights only
+    model.policy.save(tmp_path / "policy.pth")
+    policy = type(model.policy).load(tmp_path / "policy.pth", device="cpu")
+    assert policy.separate_critic_networks and type(policy.critic) is SeparateFeaturesCritic
+    assert all(th.equal(value, policy.critic.state_dict()[key]) for key, value in model.critic.state_dict().items())
 
 
 def test_same_critic_for_every_method():
