@@ -126,8 +126,10 @@ def check_separate_critic_networks(separate_critic_networks: Any, share_features
     ``separate_critic_networks`` as a ``bool``, or a ``ValueError`` naming the bad value.
 
     :param separate_critic_networks: The policy argument
-    :param share_features_extractor: TD3/SAC's policy argument: with separate critic networks the actor's
-        extractor cannot also be critic 0's (the critics would no longer be separate models of the same kind)
+    :param share_features_extractor: TD3/SAC's policy argument. With ``True`` the critic loss trains no
+        extractor (``forward`` runs them without gradient, as ``ContinuousCritic``'s) and SB3's SAC leaves every
+        parameter named ``features_extractor*`` out of the critic optimizer: the other critics' CNNs would never
+        be trained
     :return: the flag
     """
     if not isinstance(separate_critic_networks, bool):
@@ -135,7 +137,7 @@ def check_separate_critic_networks(separate_critic_networks: Any, share_features
     if separate_critic_networks and share_features_extractor:
         raise ValueError(
             "separate_critic_networks=True needs share_features_extractor=False (SB3's default for TD3 and SAC): "
-            "every critic trains its own features extractor"
+            "every critic's loss trains its own features extractor, which sharing the actor's would switch off"
         )
     return separate_critic_networks
 
