@@ -28,11 +28,15 @@ def check_fraction(name: str, value: Any) -> float:
 
 
 def check_learning_rate(value: Any) -> None:
-    """A ``ValueError`` naming ``learning_rate`` unless it is a positive finite number or a schedule (a callable)."""
+    """
+    A ``ValueError`` naming ``learning_rate`` unless it is a finite number >= 0 or a schedule (a callable).
+
+    0 is allowed: the RL Zoo's ``enjoy`` and ``record_video`` load models with ``learning_rate=0.0``.
+    """
     if callable(value):
         return
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) or not 0.0 < value < np.inf:
-        raise ValueError(f"learning_rate must be a positive number or a schedule (a function of the progress), got {value!r}")
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) or not 0.0 <= value < np.inf:
+        raise ValueError(f"learning_rate must be a number >= 0 or a schedule (a function of the progress), got {value!r}")
 
 
 def check_name(kind: str, value: Any, valid: list[str]) -> None:

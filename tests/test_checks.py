@@ -14,14 +14,14 @@ TINY = dict(buffer_size=100, learning_starts=10, batch_size=8, cem_samples=8, ce
 VALID_POLICIES = r"valid names: \['MlpPolicy', 'CnnPolicy', 'MultiInputPolicy'\]"
 
 
-@pytest.mark.parametrize("bad", [True, False, 0, -1e-3, float("nan"), float("inf"), "3e-4", None, [3e-4]])
+@pytest.mark.parametrize("bad", [True, False, -1e-3, float("nan"), float("inf"), "3e-4", None, [3e-4]])
 def test_check_learning_rate_rejects(bad):
-    message = r"learning_rate must be a positive number or a schedule .*, got " + re.escape(repr(bad))
+    message = r"learning_rate must be a number >= 0 or a schedule .*, got " + re.escape(repr(bad))
     with pytest.raises(ValueError, match=message):
         check_learning_rate(bad)
 
 
-@pytest.mark.parametrize("good", [3e-4, 1, np.float32(1e-3), np.int64(1), lambda progress: 1e-3 * progress])
+@pytest.mark.parametrize("good", [3e-4, 1, 0.0, np.float32(1e-3), np.int64(1), lambda progress: 1e-3 * progress])
 def test_check_learning_rate_accepts(good):
     check_learning_rate(good)
 
@@ -49,11 +49,13 @@ def test_qtopt_names_the_valid_policies():
 
 
 def test_qtopt_rejects_a_bool_learning_rate(tmp_path):
-    with pytest.raises(ValueError, match=r"learning_rate must be a positive number or a schedule .*, got True"):
+    with pytest.raises(ValueError, match=r"learning_rate must be a number >= 0 or a schedule .*, got True"):
         QtOpt("MlpPolicy", "Pendulum-v1", learning_rate=True, **TINY)
     model = QtOpt("MlpPolicy", "Pendulum-v1", learning_rate=lambda progress: 1e-3 * progress, **TINY)
     model.save(tmp_path / "model.zip")
     # load(**kwargs) sets the attribute without __init__: the same check
-    with pytest.raises(ValueError, match="learning_rate must be a positive number"):
+    with pytest.raises(ValueError, match="learning_rate must be a number >= 0"):
         QtOpt.load(tmp_path / "model.zip", learning_rate=True)
     assert QtOpt.load(tmp_path / "model.zip", learning_rate=5e-4).learning_rate == 5e-4
+    # the RL Zoo's enjoy / record_video load with learning_rate=0.0
+    assert QtOpt.load(tmp_path / "model.zip", custom_objects={"learning_rate": 0.0}).learning_rate == 0.0
