@@ -7,6 +7,15 @@
 # Values the paper does not give (learning rate, batch size, tau, gamma, epsilon schedule, CAT
 # epsilon) are ours and are the same for TD3 and SAC where they share a meaning.
 
+# For environments not listed below, as in the Zoo's own td3.yml / sac.yml (`--algo qtopt --env <any Box-action
+# env>` trains with these and QtOpt's defaults, printing "Using 'default' hyperparameters"). QtOpt's default
+# buffer_size (SB3's 1M transitions) suits vector observations; size it down for images with -params buffer_size:N.
+default:
+  n_timesteps: !!float 1e6
+  policy: 'MlpPolicy'
+  train_freq: 1
+  gradient_steps: 1
+
 Excavation-v0: &excavation
   n_timesteps: !!float 250000
   policy: 'CnnPolicy'

@@ -163,3 +163,23 @@ def test_qtopt_on_pendulum(tmp_path: Path) -> None:
         cwd=tmp_path,
     )
     assert (tmp_path / "logs" / "qtopt" / "Pendulum-v1_1" / "Pendulum-v1.zip").is_file()
+
+
+def test_qtopt_trains_on_an_env_its_yaml_does_not_list(tmp_path: Path) -> None:
+    """qtopt.yml's ``default:`` entry, as in the Zoo's td3.yml: an unlisted env trains instead of failing with
+    "Hyperparameters not found"."""
+    (tmp_path / "unlisted_env.py").write_text(
+        "from gymnasium.envs.registration import register\n"
+        "register(id='UnlistedPendulum-v0', entry_point='gymnasium.envs.classic_control.pendulum:PendulumEnv',"
+        " max_episode_steps=200)\n"
+    )
+    result = zoo(
+        "train",
+        *("--algo", "qtopt", "--env", "UnlistedPendulum-v0", "--gym-packages", "unlisted_env", "-n", "150"),
+        *("-f", "logs", "-params", "learning_starts:100", "batch_size:16", "buffer_size:500", "cem_samples:8"),
+        cwd=tmp_path,
+    )
+    assert "Using 'default' hyperparameters" in result.stdout
+    config = dict(yaml.unsafe_load((tmp_path / "logs/qtopt/UnlistedPendulum-v0_1/UnlistedPendulum-v0/config.yml").read_text()))
+    assert config["policy"] == "MlpPolicy" and config["train_freq"] == 1 and config["gradient_steps"] == 1
+    assert (tmp_path / "logs/qtopt/UnlistedPendulum-v0_1/UnlistedPendulum-v0.zip").is_file()
