@@ -1,12 +1,16 @@
 """Numpy-only drawing of ``Excavation-v0`` frames (no plotting library, so it is fast enough for videos).
 
-The frame is a top view of the workspace (far side at the top, the machine at the bottom centre):
-hill-shaded soil heights (pale = bare floor, darker brown = higher soil), black outside the sensor's
-sector, the retention zone in blue, the target area outlined in white, the last bucket stroke in red
-(the part dug) and orange (the rest of the planned arc). On the right, two labelled bars: the last
-bucket fill (green, white tick at ``min_fill``) and the task progress (blue, white tick at the 90 %
-success level). Below, a status line (step, last reward, progress), a legend of the colours, and a side
-view of the soil along the last stroke with the planned arc in it (#13).
+The frame is a top view of the workspace (far side at the top, the machine below the bottom centre,
+marked MACHINE): soil heights shaded from pale (low) to dark brown (high) on the scale of the SOIL
+column at the right (metres; the hill shading from the upper left lightens slopes that face it and darkens
+the others), the bare floor pale grey, black outside the sensor's sector, the retention zone in blue,
+the target area outlined in white, the last bucket stroke in red (the part dug) and orange (the rest of
+the planned arc). On the right, two bars: the last bucket fill (green; the tick MIN is ``min_fill``:
+a scoop that fills less ends the episode) and the task progress (blue; the tick GOAL is the 90 % that
+counts as success). Below, a status line (step, last reward, progress), a legend of the colours, and a
+side view of the soil along the last stroke with the planned arc in it (#13): distance from the swing
+axis along the stroke in metres on the x axis (the machine is to the left of it), height in metres on
+the y axis, and the edge of the retention zone as the labelled blue line (#26).
 """
 
 from __future__ import annotations
@@ -22,8 +26,8 @@ if TYPE_CHECKING:
     from excavation_env.excavation import ExcavationEnv
 
 SCALE = 6  # frame pixels per soil cell
-PANEL = 76  # width of the bar panel (pixels)
-PROFILE = 72  # height of the side view along the last stroke (pixels)
+PANEL = 164  # width of the panel of bars and the height scale (pixels)
+PROFILE = 88  # height of the side view along the last stroke, its title and x-axis labels (pixels)
 FOOTER = 44 + PROFILE  # status line, legend and side view below the map (pixels)
 PROFILE_R = (2.5, 8.5)  # distances from the swing axis (m) that the side view spans, machine on the left
 PROFILE_Z = 2.0  # height (m) at the top of the side view
@@ -34,6 +38,7 @@ SOIL_HIGH = np.array([96, 52, 20], dtype=np.float64)
 # mixed with it read grey (#13).
 RETENTION_BLUE = np.array([40, 110, 235], dtype=np.float32)
 RETENTION_MIX = 0.7
+SOIL_SCALE_M = 1.6  # soil height (m) drawn darkest; higher soil is drawn as dark
 FILL_RGB = (60, 190, 60)
 PROGRESS_RGB = (60, 110, 230)
 DUG_RGB = (230, 20, 20)
@@ -52,7 +57,8 @@ _GLYPHS = {
     "N": "110101101101101", "O": "010101101101010", "P": "110101110100100", "R": "110101110101101",
     "S": "011100010001110", "T": "111010010010010", "U": "101101101101111", "W": "101101111111101",
     "K": "101101110101101", "M": "101111111101101", "H": "101101111101101", "Y": "101101010010010",
-    "V": "101101101101010",
+    "V": "101101101101010", ",": "000000000010100", "(": "010100100100010", ")": "010001001001010",
+    "<": "001010100010001", ">": "100010001010100", "X": "101101010101101", "Z": "111001010100111",
 }  # fmt: skip
 TEXT_SCALE = 2
 CHAR_ADVANCE = 4 * TEXT_SCALE  # 3 columns + 1 of spacing
@@ -119,11 +125,11 @@ def draw_text(frame: np.ndarray, text: str, left: int, top: int, rgb: tuple[int,
 
 
 def draw_frame(env: ExcavationEnv) -> np.ndarray:
-    """An ``(416, 460, 3)`` uint8 picture of the current state of ``env``: the map, the bar panel on its
+    """An ``(432, 548, 3)`` uint8 picture of the current state of ``env``: the map, the bar panel on its
     right, and the status line, legend and side view below."""
     lay = _layout()
     heights = _upsample(np.asarray(env.heights), lay)
-    index = np.clip(heights * (254.0 / 1.6), 0.0, 254.0).astype(np.intp) + 1
+    index = np.clip(heights * (254.0 / SOIL_SCALE_M), 0.0, 254.0).astype(np.intp) + 1
     index[heights < 0.01] = 0
     colour = lay["palette"][index]
     # Hill shading from the upper left makes ridges and pockets visible.
@@ -158,8 +164,11 @@ def draw_frame(env: ExcavationEnv) -> np.ndarray:
     info = env._last_info
     fill = float(info.get("bucket_fill", 0.0))
     progress = float(info.get("task_progress", 0.0))
-    _bar(frame, map_w + 8, fill, FILL_RGB, tick=env.config.min_fill, label="FILL", bottom=map_h - 8)
-    _bar(frame, map_w + 44, progress, PROGRESS_RGB, tick=0.9, label="PROG", bottom=map_h - 8)
+    _bar(frame, map_w + 8, fill, FILL_RGB, tick=env.config.min_fill, label="FILL", tick_label="MIN", bottom=map_h - 8)
+    _bar(frame, map_w + 60, progress, PROGRESS_RGB, tick=0.9, label="PROG", tick_label="GOAL", bottom=map_h - 8)
+    _height_scale(frame, map_w + 120, lay["palette"], bottom=map_h - 8)
+    # The machine (the swing axis) is below the map's bottom centre.
+    draw_text(frame, "MACHINE", map_w // 2 - 7 * CHAR_ADVANCE // 2, map_h - 12)
     # status line: step counter (and the env's own limit, if it has one), last reward, task progress
     limit = env.config.max_steps
     step = f"STEP {env._steps}" + (f"/{limit}" if limit is not None else "")
@@ -179,16 +188,19 @@ def draw_frame(env: ExcavationEnv) -> np.ndarray:
 
 
 def _side_view(frame: np.ndarray, env: ExcavationEnv, top: int, width: int) -> None:
-    """The soil surface (now) in the vertical plane of the last stroke, the retention border (blue line)
-    and the planned arc: red where the bucket dug, orange for the rest."""
+    """The soil surface (now) in the vertical plane of the last stroke, with its axes (distance from the
+    swing axis and height, in metres; the machine to the left), the retention zone's edge (the labelled
+    blue line) and the planned arc: red where the bucket dug, orange for the rest."""
     last = env.last_scoop
     phi = last.phi if last is not None else 0.0
-    label = "SIDE VIEW ALONG THE LAST STROKE" if last is not None else "SIDE VIEW STRAIGHT AHEAD: NO STROKE YET"
-    draw_text(frame, label, 8, top + 2, (200, 200, 200))
-    plot_top, plot_h = top + 14, PROFILE - 16
-    left, span = 8, width - 16
+    label = "SIDE VIEW OF THE LAST STROKE" if last is not None else "SIDE VIEW STRAIGHT AHEAD"
+    draw_text(frame, label + ", MACHINE AT LEFT", 8, top + 2, (200, 200, 200))
+    plot_top, plot_h = top + 14, PROFILE - 28
+    left = 28  # room for the height labels
+    span = width - left - 8
     frame[plot_top : plot_top + plot_h, left : left + span] = 30
-    r = PROFILE_R[0] + (np.arange(span) + 0.5) * ((PROFILE_R[1] - PROFILE_R[0]) / span)
+    r0, r1 = PROFILE_R
+    r = r0 + (np.arange(span) + 0.5) * ((r1 - r0) / span)
     rows = ((geo.Y_MAX - r * np.cos(phi)) / geo.CELL).astype(np.intp)
     cols = ((r * np.sin(phi) + geo.X_MAX) / geo.CELL).astype(np.intp)
     inside = (rows >= 0) & (rows < geo.N_ROWS) & (cols >= 0) & (cols < geo.N_COLS)
@@ -199,8 +211,22 @@ def _side_view(frame: np.ndarray, env: ExcavationEnv, top: int, width: int) -> N
     soil = z_of_row[:, None] <= surface[None, :]
     region = frame[plot_top : plot_top + plot_h, left : left + span]
     region[soil] = SOIL_LOW.astype(np.uint8)
-    border = int((geo.R_RETENTION - PROFILE_R[0]) / (PROFILE_R[1] - PROFILE_R[0]) * span)
-    region[:, border : border + 2] = RETENTION_BLUE.astype(np.uint8)
+    # axes: height ticks every metre on the left, distance ticks every metre below
+    grey = (200, 200, 200)
+    for z in range(int(PROFILE_Z) + 1):
+        y = plot_top + min(plot_h - 1, round(plot_h - 1 - z * scale))
+        frame[y, left - 4 : left] = grey
+        text = f"{z}M" if z == int(PROFILE_Z) else str(z)
+        draw_text(frame, text, left - 5 - CHAR_ADVANCE * len(text), max(top + 14, min(y - 4, plot_top + plot_h - 10)), grey)
+    for metre in range(int(np.ceil(r0)), int(r1) + 1):
+        x = left + round((metre - r0) / (r1 - r0) * span)
+        frame[plot_top + plot_h : plot_top + plot_h + 3, x] = grey
+        text = f"{metre}M" if metre == int(r1) else str(metre)
+        draw_text(frame, text, x - 3, plot_top + plot_h + 4, grey)
+    border = int((geo.R_RETENTION - r0) / (r1 - r0) * span)
+    blue = tuple(int(c) for c in RETENTION_BLUE)
+    region[:, border : border + 2] = blue
+    draw_text(frame, "RETENTION EDGE", left + border + 5, plot_top + 2, blue)  # type: ignore[arg-type]
     if last is None or last.sag <= 0.0:
         return
     from excavation_env.bucket import arc_sag
@@ -216,9 +242,36 @@ def _side_view(frame: np.ndarray, env: ExcavationEnv, top: int, width: int) -> N
         region[yy[dug], np.flatnonzero(dug)] = DUG_RGB
 
 
-def _bar(frame: np.ndarray, left: int, value: float, rgb: tuple[int, int, int], tick: float, label: str, bottom: int) -> None:
-    """A vertical bar of ``value`` in [0, 1] with a white tick at ``tick``, its label above and its value
-    in per cent below the label."""
+def _height_scale(frame: np.ndarray, left: int, palette: np.ndarray, bottom: int) -> None:
+    """The colour scale of the soil heights: the map's palette from the floor (bottom) up to
+    ``SOIL_SCALE_M`` (top), with ticks every 0.4 m."""
+    draw_text(frame, "SOIL", left - 8, 6)
+    draw_text(frame, "M", left - 8, 20)
+    top = 36
+    span = bottom - top
+    heights = (span - 0.5 - np.arange(span)) * (SOIL_SCALE_M / span)
+    index = np.clip(heights * (254.0 / SOIL_SCALE_M), 0.0, 254.0).astype(np.intp) + 1
+    index[heights < 0.01] = 0
+    frame[top:bottom, left : left + 12] = palette[index][:, None, :].astype(np.uint8)
+    for step in range(5):
+        metres = step * SOIL_SCALE_M / 4
+        mark = bottom - round(step / 4 * span)
+        frame[max(top, mark - 1) : mark + 1, left + 12 : left + 15] = 255
+        draw_text(frame, f"{metres:.1f}".removesuffix(".0"), left + 19, min(max(top, mark - 5), bottom - 10))
+
+
+def _bar(
+    frame: np.ndarray,
+    left: int,
+    value: float,
+    rgb: tuple[int, int, int],
+    tick: float,
+    label: str,
+    tick_label: str,
+    bottom: int,
+) -> None:
+    """A vertical bar of ``value`` in [0, 1] with a white tick at ``tick`` labelled ``tick_label`` on its
+    right, its label above and its value in per cent below the label."""
     draw_text(frame, label, left - 8, 6)
     draw_text(frame, f"{100 * np.clip(value, 0.0, 1.0):.0f}%", left - 8, 20)
     left += 4
@@ -230,3 +283,4 @@ def _bar(frame: np.ndarray, left: int, value: float, rgb: tuple[int, int, int], 
         frame[bottom - filled : bottom, left : left + 12] = rgb
     mark = bottom - round(tick * span)
     frame[mark - 1 : mark + 1, left - 2 : left + 14] = 255
+    draw_text(frame, tick_label, left + 16, mark - 5)
