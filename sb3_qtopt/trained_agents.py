@@ -1,0 +1,223 @@
+"""Export finished RL Zoo runs into the Zoo's ``rl-trained-agents`` layout, so that agents can be watched
+without training (#26)::
+
+    python -m sb3_qtopt.trained_agents logs/qtopt/Excavation-v0_1 [more run folders] -o rl-trained-agents
+    python -m rl_zoo3.enjoy --algo qtopt --env Excavation-v0 -f rl-trained-agents/
+
+A run folder is what ``python -m rl_zoo3.train -f LOGS`` writes, ``LOGS/<algo>/<env>_<n>``. Its final model
+``<env>.zip`` becomes ``<folder>/<algo>/<env>_1/<env>.zip`` next to a copy of the Zoo's ``<env>/``
+folder (``config.yml``, ``args.yml``, ``vecnormalize.pkl`` if any), which is all that ``enjoy`` and
+``record_video`` read (:func:`rl_zoo3.utils.get_model_path`), and a ``record.json``
+(:class:`AgentRecord`: the commands that produced the run and its final evaluation). ``<folder>/README.md``
+lists every exported agent.
+
+The exported zip is the model minus what watching does not use (:func:`slim_model`), read and written with
+SB3's own :func:`~stable_baselines3.common.save_util.load_from_zip_file` and
+:func:`~stable_baselines3.common.save_util.save_to_zip_file`:
+
+- the optimizers' state (Adam's moments, twice the critic's size) is emptied; SB3's ``load`` still
+  needs one entry per optimizer (``set_parameters(exact_match=True)``), and an empty state is valid;
+- each target network (``critic_target``, ``actor_target``) is stored as the same tensors as its online
+  network, so ``torch.save`` writes the weights once; acting never reads a target network, and a training
+  run resumed from the file starts with target = online, as at initialisation;
+- the saved ``buffer_size`` is 1: ``rl_zoo3.enjoy`` and ``record_video`` shrink the replay buffer on load
+  only for their own fixed list of off-policy algorithms (``off_policy_algos``), which has no ``qtopt``.
+  Without this, loading the paper's Excavation-v0 model reserves its whole 250k-transition buffer
+  (2.73 GB of address space). To train the exported agent further, pass
+  ``QtOpt.load(path, buffer_size=N)``. The run's own ``config.yml`` keeps the buffer size it trained with.
+
+Hand-rolled because neither SB3 nor the Zoo has an export step: the Zoo's agents are uploaded whole
+(``rl_zoo3.push_to_hub``), replay-buffer size and optimizer state included.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import json
+import shutil
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+#: Files of the run folder's ``<env>/`` sub-folder that enjoy / record_video read.
+ZOO_FILES = ("config.yml", "args.yml", "vecnormalize.pkl")
+#: The TaskEvalCallback summaries, the final evaluation on unseen landscapes first.
+EVAL_TABLES = ("task_eval_final.csv", "task_eval.csv")
+RECORD = "record.json"
+#: Columns of a TaskEvalCallback summary that the record keeps.
+FIGURES = ("timesteps", "n_episodes", "mean_return", "std_return", "mean_task_progress", "success_rate")
+
+
+@dataclasses.dataclass(frozen=True)
+class AgentRecord:
+    """What an exported agent is and how it came about (``record.json`` next to its zip)."""
+
+    algo: str
+    env_id: str
+    #: the run folder it was exported from
+    source: str
+    #: the command lines that produced the run: the run's ``command.txt`` (written by the sweep) and any given
+    commands: tuple[str, ...]
+    #: the training steps of the model
+    num_timesteps: int
+    #: the run's last evaluation: ``task_eval_final.csv`` (final evaluation) if present, else the last row of
+    #: ``task_eval.csv``; None if the run has neither
+    evaluation_file: str | None
+    evaluation: dict[str, float] | None
+    source_bytes: int
+    exported_bytes: int
+
+    def to_json(self) -> str:
+        return json.dumps(dataclasses.asdict(self), indent=2) + "\n"
+
+    @classmethod
+    def from_json(cls, text: str) -> AgentRecord:
+        fields = json.loads(text)
+        fields["commands"] = tuple(fields["commands"])
+        return cls(**fields)
+
+
+def _is_optimizer_state(state: Any) -> bool:
+    return isinstance(state, dict) and set(state) == {"state", "param_groups"}
+
+
+def slim_model(source: Path, target: Path) -> int:
+    """Write ``source`` (an SB3 zip) to ``target`` without what acting does not use (see the module
+    docstring); returns the model's ``num_timesteps``."""
+    from stable_baselines3.common.save_util import load_from_zip_file, save_to_zip_file
+
+    data, loaded, pytorch_variables = load_from_zip_file(source, device="cpu")
+    params: dict[str, dict[str, Any]] = dict(loaded)  # type: ignore[arg-type]  # typed Tensor, holds state dicts
+    if data is None:
+        raise ValueError(f"{source} has no SB3 data (is it an SB3 model zip?)")
+    slim: dict[str, Any] = {}
+    for name, state in params.items():
+        if _is_optimizer_state(state):
+            slim[name] = {"state": {}, "param_groups": state["param_groups"]}
+            continue
+        state = dict(state)
+        for key in list(state):
+            head, _, rest = key.partition(".")
+            online = f"{head.removesuffix('_target')}.{rest}"
+            if head.endswith("_target") and online in state and state[online].shape == state[key].shape:
+                state[key] = state[online]  # shared storage: torch.save writes it once
+        slim[name] = state
+    if "buffer_size" in data:
+        data["buffer_size"] = 1
+    target.parent.mkdir(parents=True, exist_ok=True)
+    save_to_zip_file(target, data=data, params=slim, pytorch_variables=pytorch_variables)
+    return int(data.get("num_timesteps", 0))
+
+
+def _last_evaluation(run_dir: Path) -> tuple[str | None, dict[str, float] | None]:
+    for name in EVAL_TABLES:
+        path = run_dir / name
+        if path.is_file():
+            with path.open() as file:
+                rows = list(csv.DictReader(file))
+            if rows:
+                return name, {key: float(rows[-1][key]) for key in FIGURES if key in rows[-1]}
+    return None, None
+
+
+def _run_parts(run_dir: Path) -> tuple[str, str]:
+    """``(algo, env_id)`` of a Zoo run folder ``<log folder>/<algo>/<env>_<n>``."""
+    env_id, sep, number = run_dir.name.rpartition("_")
+    if not sep or not number.isdigit():
+        raise ValueError(f"{run_dir} is not a Zoo run folder <log folder>/<algo>/<env id>_<n>")
+    return run_dir.parent.name, env_id
+
+
+def export_agent(run_dir: Path | str, folder: Path | str, commands: Sequence[str] = (), force: bool = False) -> AgentRecord:
+    """Export the final model of the Zoo run ``run_dir`` to ``folder/<algo>/<env>_1/`` (see the module docstring).
+
+    :param run_dir: ``<log folder>/<algo>/<env>_<n>``, with ``<env>.zip`` and the Zoo's ``<env>/config.yml``.
+    :param folder: the trained-agents folder (the Zoo's ``-f`` for enjoy / record_video).
+    :param commands: command lines to record besides the run's own ``<env>/command.txt``.
+    :param force: replace an agent already exported for the same algorithm and env.
+    :return: the record, also written to ``record.json`` next to the zip.
+    """
+    run_dir, folder = Path(run_dir), Path(folder)
+    algo, env_id = _run_parts(run_dir)
+    model, zoo_dir = run_dir / f"{env_id}.zip", run_dir / env_id
+    if not model.is_file() or not (zoo_dir / "config.yml").is_file():
+        raise FileNotFoundError(f"{run_dir} has no final model {model.name} or no {env_id}/config.yml: is the run finished?")
+    target = folder / algo / f"{env_id}_1"
+    if target.exists():
+        if not force:
+            raise FileExistsError(f"{target} exists; pass force=True (--force) to replace it")
+        shutil.rmtree(target)
+    num_timesteps = slim_model(model, target / f"{env_id}.zip")
+    (target / env_id).mkdir()
+    for name in ZOO_FILES:
+        if (zoo_dir / name).is_file():
+            shutil.copy2(zoo_dir / name, target / env_id / name)
+    own = (zoo_dir / "command.txt").read_text().strip() if (zoo_dir / "command.txt").is_file() else None
+    evaluation_file, evaluation = _last_evaluation(run_dir)
+    record = AgentRecord(
+        algo=algo,
+        env_id=env_id,
+        source=str(run_dir),
+        commands=(*([own] if own else []), *commands),
+        num_timesteps=num_timesteps,
+        evaluation_file=evaluation_file,
+        evaluation=evaluation,
+        source_bytes=model.stat().st_size,
+        exported_bytes=(target / f"{env_id}.zip").stat().st_size,
+    )
+    (target / RECORD).write_text(record.to_json())
+    write_index(folder)
+    return record
+
+
+def write_index(folder: Path | str) -> Path:
+    """Write ``folder/README.md``: one row per exported agent (its ``record.json``), and how to watch it."""
+    folder = Path(folder)
+    records = [AgentRecord.from_json(path.read_text()) for path in sorted(folder.glob(f"*/*_1/{RECORD}"))]
+    lines = [
+        "# Trained agents",
+        "",
+        "Written by `python -m sb3_qtopt.trained_agents RUN_DIR ... -o FOLDER`; watch an agent with",
+        f"`python -m rl_zoo3.enjoy --algo ALGO --env ENV -f {folder.name}/` (the `render` extra) or record it with",
+        f"`python -m rl_zoo3.record_video --algo ALGO --env ENV -f {folder.name}/ -n 200` (the `video` extra).",
+        "Each agent's `record.json` holds the commands that trained it.",
+        "",
+        "| algo | env | steps | evaluation | episodes | return | task progress | success | size |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    total = 0
+    for record in records:
+        total += record.exported_bytes
+        figures = record.evaluation or {}
+        lines.append(
+            f"| {record.algo} | {record.env_id} | {record.num_timesteps:,} | {record.evaluation_file or '-'} | "
+            f"{figures.get('n_episodes', float('nan')):.0f} | {figures.get('mean_return', float('nan')):.2f} | "
+            f"{100 * figures.get('mean_task_progress', float('nan')):.1f} % | "
+            f"{100 * figures.get('success_rate', float('nan')):.0f} % | {record.exported_bytes / 1e6:.2f} MB |"
+        )
+    lines += ["", f"{len(records)} agents, {total / 1e6:.2f} MB in all.", ""]
+    path = folder / "README.md"
+    path.write_text("\n".join(lines))
+    return path
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("runs", nargs="+", type=Path, help="Zoo run folders <log folder>/<algo>/<env>_<n>")
+    parser.add_argument("-o", "--folder", type=Path, default=Path("rl-trained-agents"), help="default: rl-trained-agents")
+    parser.add_argument("--command", action="append", default=[], help="a command line to record (repeatable)")
+    parser.add_argument("--force", action="store_true", help="replace agents already exported")
+    args = parser.parse_args(argv)
+    for run in args.runs:
+        record = export_agent(run, args.folder, commands=args.command, force=args.force)
+        print(
+            f"{run} -> {args.folder / record.algo / (record.env_id + '_1')}: "
+            f"{record.source_bytes / 1e6:.2f} MB -> {record.exported_bytes / 1e6:.2f} MB"
+        )
+    print(f"Index: {args.folder / 'README.md'}")
+
+
+if __name__ == "__main__":
+    main()
