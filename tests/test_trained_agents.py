@@ -14,6 +14,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
+from PIL import Image
 
 from sb3_qtopt import QtOpt
 from sb3_qtopt.trained_agents import AgentRecord, export_agent, main
@@ -114,3 +115,15 @@ def test_a_folder_that_is_not_a_run_is_refused(tmp_path: Path) -> None:
         export_agent(tmp_path / "logs" / "qtopt" / "Excavation-v0", tmp_path / "out")
     with pytest.raises(FileNotFoundError, match="is the run finished"):
         export_agent(tmp_path / "logs" / "qtopt" / f"{ENV}_1", tmp_path / "out")
+
+
+def test_a_gif_of_the_exported_agent_on_its_own_image_size(exported: tuple[Path, AgentRecord], tmp_path: Path) -> None:
+    from sb3_qtopt import animation
+
+    folder, _ = exported
+    model, env_kwargs = animation.trained_agent("qtopt", folder=folder)
+    assert env_kwargs == {"image_size": (36, 44)}  # from the run's args.yml: the 65x84 default would not fit the CNN
+    assert model.replay_buffer.buffer_size == 1
+    animation.main(["--algo", "qtopt", "-f", str(folder), "-o", str(tmp_path / "agent.gif"), "--seed", "2"])
+    with Image.open(tmp_path / "agent.gif") as image:
+        assert image.n_frames >= 2
