@@ -23,8 +23,13 @@ check-codestyle: lint
 
 commit-checks: format type lint
 
+# The docs need the docs extra (pip install ".[docs]"); PYTHON is the active venv's python, else .venv's, else python
+PYTHON ?= $(if $(VIRTUAL_ENV),python,$(if $(wildcard .venv/bin/python),.venv/bin/python,python))
 doc:
-	sphinx-build -W --keep-going -b html docs docs/_build/html
+	@$(PYTHON) -c "import sphinx, myst_parser, sphinx_rtd_theme" 2>/dev/null || \
+		{ echo 'make doc: $(PYTHON) has no Sphinx: pip install ".[docs]" into it first (or PYTHON=/path/to/python make doc)'; exit 1; }
+	$(PYTHON) -m sphinx -W --keep-going -b html docs docs/_build/html
+	@echo "Wrote docs/_build/html/index.html"
 
 clean:
 	rm -rf build dist docs/_build *.egg-info .pytest_cache .mypy_cache .ruff_cache

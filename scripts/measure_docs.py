@@ -2,12 +2,14 @@
 
 Every measured block of README.md and docs/*.md sits between ``<!-- begin generated: NAME -->`` and
 ``<!-- end generated: NAME -->`` and is written by this script only, so it cannot drift from what the
-command prints. Each figure is stated with the conditions it was measured under: the date, the CPU
-count, the torch thread count and the 1-minute load average (read from ``/proc/loadavg`` every 5 s
-during the run; it counts the measured process itself, about 1 on a busy machine).
+command prints. Each figure is first the CPU time of the measured process (user + system seconds, which
+moves much less with the load of a shared machine than wall-clock time; one measurement), then its
+wall-clock time with the conditions it was measured under: the date, the CPU count, the torch thread
+count and the 1-minute load average (read from ``/proc/loadavg`` every 5 s during the run; it counts the
+measured process itself, about 1 on a busy machine).
 
     python3 scripts/measure_docs.py quickstart      # bash scripts/quickstart.sh -> docs/quickstart.md, README.md
-    python3 scripts/measure_docs.py example README.md "Python API" --write readme-example
+    python3 scripts/measure_docs.py example README.md Python --write readme-example
     python3 scripts/measure_docs.py example docs/quickstart.md "Other environments" --write pendulum-example
 
 ``quickstart`` runs ``bash scripts/quickstart.sh`` (in ``$SB3_QTOPT_VENV``, default ``.venv``) with its
@@ -24,6 +26,7 @@ import argparse
 import datetime
 import os
 import re
+import resource
 import subprocess
 import sys
 import tempfile
@@ -135,12 +138,16 @@ def quickstart(args: argparse.Namespace) -> None:
             break
         table.append(line)
     timing = next(line for line in lines if line.startswith("Training and evaluation took"))
-    match = re.match(r"Training and evaluation took (\d+) min (\d+) s with (\d+) torch thread", timing)
+    match = re.match(
+        r"Training and evaluation took (\d+) min (\d+) s of CPU time \((\d+) min (\d+) s wall clock\) with (\d+) torch thread",
+        timing,
+    )
     setup = re.search(r"setting up the venv took (\d+) min (\d+) s", timing)
     assert match is not None and setup is not None, timing
-    train_s = 60 * int(match.group(1)) + int(match.group(2))
+    cpu_s = 60 * int(match.group(1)) + int(match.group(2))
+    train_s = 60 * int(match.group(3)) + int(match.group(4))
     setup_s = 60 * int(setup.group(1)) + int(setup.group(2))
-    threads = int(match.group(3))
+    threads = int(match.group(5))
     load = sampler.summary(since=train_start)
     where = conditions(
         f"{threads} torch thread{'s' if threads > 1 else ''} (`NUM_THREADS={threads}`)",
@@ -149,8 +156,8 @@ def quickstart(args: argparse.Namespace) -> None:
     )
     venv_note = "setting up a fresh venv" if fresh else "checking the existing venv"
     print(
-        f"\nquickstart: training and evaluation {minutes(train_s)}, {venv_note} {minutes(setup_s)},"
-        f" total {minutes(total)}; {where}"
+        f"\nquickstart: training and evaluation {minutes(cpu_s)} of CPU time, {minutes(train_s)} wall clock;"
+        f" {venv_note} {minutes(setup_s)}, total {minutes(total)}; {where}"
     )
     if changed:
         print(f"not writing the docs: they describe the default run, and {changed} differ")
@@ -158,14 +165,16 @@ def quickstart(args: argparse.Namespace) -> None:
     if args.dry_run:
         return
     block = (
-        f"Measured with `python3 scripts/measure_docs.py quickstart` ({where}): the training and\n"
-        f"evaluation took {minutes(train_s)}, {venv_note} {minutes(setup_s)}; the run printed\n\n"
+        f"Measured once with `python3 scripts/measure_docs.py quickstart` ({where}): the training and\n"
+        f"evaluation took {minutes(cpu_s)} of CPU time ({minutes(train_s)} wall clock), {venv_note}\n"
+        f"{minutes(setup_s)}; the run printed\n\n"
         "```\n" + "\n".join(table) + "\n```\n"
     )
     replace_block(ROOT / "docs" / "quickstart.md", "quickstart", block)
     readme_figure = (
-        f"{minutes(train_s)} of training and evaluation, and {minutes(setup_s)} {venv_note.replace('setting', 'to set')},"
-        f" on 2 CPU cores shared with other jobs ({load}, 1 torch thread, {datetime.date.today().isoformat()})"
+        f"{minutes(cpu_s)} of CPU time, 1 torch thread (one run; it took {minutes(train_s)} of wall-clock time on 2 CPU"
+        f" cores shared with other jobs, {load}, {datetime.date.today().isoformat()}; {minutes(setup_s)}"
+        f" {venv_note.replace('setting', 'to set')})"
     )
     if os.cpu_count() == 2 and threads == 1:
         replace_block(ROOT / "README.md", "quickstart-time", readme_figure, inline=True)
@@ -196,16 +205,22 @@ def example(args: argparse.Namespace) -> None:
         sampler = LoadSampler()
         sampler.start()
         start = time.monotonic()
+        children = resource.getrusage(resource.RUSAGE_CHILDREN)
         # Run from an empty folder, as a user would from anywhere; files it saves land there
         process = subprocess.run([str(python), str(script)], cwd=folder, check=False)
         wall = time.monotonic() - start
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
+        cpu = (after.ru_utime - children.ru_utime) + (after.ru_stime - children.ru_stime)
         sampler.stop()
     if process.returncode != 0:
         raise SystemExit(f"the example failed with exit code {process.returncode}")
     set_threads = re.search(r"set_num_threads\((\d+)\)", code)
     threads = f"{set_threads.group(1)} torch thread(s), set by the example" if set_threads else "torch's default threads"
     where = conditions(threads, sampler.summary(), background)
-    sentence = f'{minutes(wall)} ({where}; `python3 scripts/measure_docs.py example {args.file} "{args.section}"`)'
+    sentence = (
+        f"{minutes(cpu)} of CPU time (one run; {minutes(wall)} wall clock, {where};"
+        f' `python3 scripts/measure_docs.py example {args.file} "{args.section}"`)'
+    )
     print(f"\nexample {args.file} / {args.section}: {sentence}")
     if args.write and not args.dry_run:
         replace_block(path, args.write, sentence, inline=True)

@@ -4,7 +4,9 @@
 # real QtOpt + maxmin + CAT training on Excavation-v0 through the RL Zoo, with a progress bar (elapsed
 # and remaining time) and an evaluation without exploration every EVAL_FREQ steps (10 episodes,
 # TaskEvalCallback, one line each), then print the evaluation return, task progress and success rate
-# it reached (scripts/eval_table.py) and how long it took. Everything is saved under logs/quickstart/: the model, the Zoo's
+# it reached (scripts/eval_table.py) and how long it took: wall-clock time and CPU time (user + system
+# seconds of the training process, which moves much less than wall-clock time with the load of the machine;
+# bash's `times`). Everything is saved under logs/quickstart/: the model, the Zoo's
 # config, and task_eval.csv (one row per evaluation).
 # Sized for a 2-core CPU machine: the settings of the CPU protocol of docs/results.md (36x44 depth
 # image, batch 64), for STEPS steps instead of 3.5k. Torch runs NUM_THREADS threads (the Zoo's
@@ -22,6 +24,17 @@ bash scripts/setup_venv.sh zoo
 setup_s=$((SECONDS - start))
 py="${SB3_QTOPT_VENV:-.venv}/bin/python"
 echo "Training QtOpt + maxmin + CAT on Excavation-v0 for $STEPS steps with $NUM_THREADS torch thread(s):"
+# CHILDREN_CPU := user + system CPU seconds of this shell's finished children (the second line of bash's
+# `times`; called directly, not in $(...), whose subshell would have no children of its own yet)
+children_cpu() {
+  local out
+  out=$(mktemp)
+  times >"$out"
+  CHILDREN_CPU=$(awk 'NR == 2 { for (i = 1; i <= NF; i++) { split($i, t, "m"); sub("s", "", t[2]); s += t[1] * 60 + t[2] } printf "%d", s }' "$out")
+  rm -f "$out"
+}
+children_cpu
+cpu_start=$CHILDREN_CPU
 start=$SECONDS
 # --eval-freq -1: the Zoo's own EvalCallback is replaced by TaskEvalCallback (as in the sweep)
 "$py" -m rl_zoo3.train --algo qtopt --env Excavation-v0 -n "$STEPS" --seed "$SEED" -f logs/quickstart \
@@ -31,6 +44,8 @@ start=$SECONDS
   callback:"[{'sb3_qtopt.experiments.callbacks.TaskEvalCallback': dict(eval_freq=$EVAL_FREQ, n_eval_episodes=10, n_q_states=0)}]" \
   "$@"
 train_s=$((SECONDS - start))
+children_cpu
+cpu_s=$((CHILDREN_CPU - cpu_start))
 "$py" scripts/eval_table.py logs/quickstart
-printf "\nTraining and evaluation took %d min %02d s with %s torch thread(s) (NUM_THREADS); setting up the venv took %d min %02d s.\n" \
-  $((train_s / 60)) $((train_s % 60)) "$NUM_THREADS" $((setup_s / 60)) $((setup_s % 60))
+printf "\nTraining and evaluation took %d min %02d s of CPU time (%d min %02d s wall clock) with %s torch thread(s) (NUM_THREADS); setting up the venv took %d min %02d s.\n" \
+  $((cpu_s / 60)) $((cpu_s % 60)) $((train_s / 60)) $((train_s % 60)) "$NUM_THREADS" $((setup_s / 60)) $((setup_s % 60))

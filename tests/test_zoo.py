@@ -106,6 +106,19 @@ def test_plots_read_the_logs(trained: Path) -> None:
     zoo("plots.plot_train", "-a", "qtopt", "-e", ENV, "-f", "logs/", cwd=trained)
     zoo("plots.all_plots", "-a", "qtopt", "-e", ENV, "-f", "logs/", "--no-display", "-o", "all", cwd=trained)
     assert (trained / "all.pkl").is_file()
+    # docs/zoo.md's headless commands: the same scripts, their figures saved under plots/ (td3 has no run)
+    for tool, algos in (("plot_train", ["qtopt"]), ("all_plots", ["qtopt", "td3"])):
+        result = subprocess.run(
+            [sys.executable, "-m", "sb3_qtopt.zoo_plots", tool, "-a", *algos, "-e", ENV, "-f", "logs/"],
+            cwd=trained,
+            env={**os.environ, "MPLBACKEND": "Agg"},
+            capture_output=True,
+            text=True,
+            timeout=300,
+            check=False,
+        )
+        assert result.returncode == 0, result.stderr[-3000:]
+        assert list((trained / "plots").glob(f"{tool}_*.png")), result.stdout
 
 
 @pytest.mark.parametrize("algo", ["td3", "sac"])
