@@ -16,7 +16,7 @@ the y axis, and the edge of the retention zone as the labelled blue line (#26).
 from __future__ import annotations
 
 from functools import cache, lru_cache
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -73,7 +73,7 @@ def _axis_weights(n_out: int, n_src: int) -> tuple[np.ndarray, np.ndarray, np.nd
 
 
 @lru_cache(maxsize=1)
-def _layout() -> dict[str, np.ndarray]:
+def _layout() -> dict[str, Any]:
     """Pixel geometry of the frame (computed once)."""
     height, width = geo.N_ROWS * SCALE, geo.N_COLS * SCALE
     px = -geo.X_MAX + (np.arange(width) + 0.5) * (2 * geo.X_MAX / width)
@@ -98,7 +98,7 @@ def _layout() -> dict[str, np.ndarray]:
     }
 
 
-def _upsample(heights: np.ndarray, lay: dict[str, np.ndarray]) -> np.ndarray:
+def _upsample(heights: np.ndarray, lay: dict[str, Any]) -> np.ndarray:
     r0, r1, fr = lay["rows"]
     c0, c1, fc = lay["cols"]
     h = heights.astype(np.float32)
