@@ -171,10 +171,10 @@ def quickstart(args: argparse.Namespace) -> None:
         "```\n" + "\n".join(table) + "\n```\n"
     )
     replace_block(ROOT / "docs" / "quickstart.md", "quickstart", block)
+    # The README states CPU time only (one run's wall-clock time moves with the load: docs/quickstart.md has it)
     readme_figure = (
-        f"{minutes(cpu_s)} of CPU time, 1 torch thread (one run; it took {minutes(train_s)} of wall-clock time on 2 CPU"
-        f" cores shared with other jobs, {load}, {datetime.date.today().isoformat()}; {minutes(setup_s)}"
-        f" {venv_note.replace('setting', 'to set')})"
+        f"{minutes(cpu_s)} of CPU time with 1 torch thread (one run, {datetime.date.today().isoformat()}, on 2 CPU"
+        " cores; its wall-clock time and the load: [docs/quickstart.md](docs/quickstart.md))"
     )
     if os.cpu_count() == 2 and threads == 1:
         replace_block(ROOT / "README.md", "quickstart-time", readme_figure, inline=True)
@@ -217,10 +217,12 @@ def example(args: argparse.Namespace) -> None:
     set_threads = re.search(r"set_num_threads\((\d+)\)", code)
     threads = f"{set_threads.group(1)} torch thread(s), set by the example" if set_threads else "torch's default threads"
     where = conditions(threads, sampler.summary(), background)
-    sentence = (
-        f"{minutes(cpu)} of CPU time (one run; {minutes(wall)} wall clock, {where};"
-        f' `python3 scripts/measure_docs.py example {args.file} "{args.section}"`)'
-    )
+    command = f'`python3 scripts/measure_docs.py example {args.file} "{args.section}"`'
+    if path.name == "README.md":  # the README states CPU time only: one run's wall-clock time moves with the load
+        machine = f"{datetime.date.today().isoformat()}, {os.cpu_count()} CPU cores, {threads}"
+        sentence = f"{minutes(cpu)} of CPU time ({machine}; one run; {command})"
+    else:
+        sentence = f"{minutes(cpu)} of CPU time (one run; {minutes(wall)} wall clock, {where}; {command})"
     print(f"\nexample {args.file} / {args.section}: {sentence}")
     if args.write and not args.dry_run:
         replace_block(path, args.write, sentence, inline=True)
