@@ -6,7 +6,7 @@ Python example, in that venv. Where a command's comment says ``pip install ".[EX
 first, as a reader would. The only changes to the commands are smaller budgets, so that
 the training takes a few hundred steps (:data:`QUICKSTART_BUDGET`, :data:`TRAIN_BUDGET`, :data:`PYTHON_BUDGET`).
 
-Slow (setting up the venv takes minutes and downloads torch): CI runs it,
+The end-to-end test is slow (setting up the venv takes minutes and downloads torch): CI runs it,
 ``python -m pytest -m slow tests/test_readme.py``. ``README_TEST_VENV=/path/to/venv`` reuses a venv made
 by ``scripts/quickstart.sh`` instead (extras get installed into it).
 """
@@ -20,8 +20,6 @@ import subprocess
 from pathlib import Path
 
 import pytest
-
-pytestmark = [pytest.mark.slow, pytest.mark.zoo]
 
 ROOT = Path(__file__).resolve().parents[1]
 #: The budgets the test sets, and nothing else: scripts/quickstart.sh's STEPS / EVAL_FREQ (600 steps, of which
@@ -90,6 +88,8 @@ def test_script_runs_every_command_with_its_extras_first() -> None:
             assert install < next(j for j, run in enumerate(lines) if run.startswith(commands[i]))
 
 
+@pytest.mark.slow
+@pytest.mark.zoo
 def test_the_readme_commands_work_in_order(tmp_path: Path) -> None:
     text = (ROOT / "README.md").read_text()
     files = subprocess.run(["git", "ls-files", "-z"], cwd=ROOT, capture_output=True, check=True).stdout.split(b"\0")
