@@ -62,9 +62,10 @@ def summarize(paths: list[str]) -> None:
 
 def run(algo: str, steps: int, learning_starts: int) -> None:
     sys.path.insert(0, str(Path(__file__).parent))
-    import train_speed
+    from protocol_speed import build
+    from train_speed import BATCH_256
 
-    model = train_speed.build(algo, train_speed.make_env()[0], learning_starts, seed=0)
+    model = build(algo, learning_starts, seed=0, setup=BATCH_256)
     # Fill the buffer outside the measured call (the summary keeps learn() frames below this function only)
     steps_learned(model, learning_starts + 2)
     model.learn(steps, reset_num_timesteps=False)

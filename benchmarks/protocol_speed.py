@@ -1,39 +1,54 @@
-"""Training speed at the CPU protocol's own configuration (issue #10, item 2).
+"""Training speed of every compared configuration at the CPU protocol's configuration (issues #10 and #27).
 
 The configuration of ``sb3_qtopt.experiments.protocols`` ``"cpu"`` / ``"cpu_long"``: Excavation-v0 with
-``image_size=(36, 44)``, ``CnnPolicy`` with ``policy_kwargs=dict(net_arch=[256, 256])`` (the same critic
-for all four algorithms), batch 64, ``train_freq = gradient_steps = 1``, one torch thread. Compared:
-QtOpt + maxmin + CAT (``epsilon=1.0``, as in ``hyperparams/qtopt.yml``), plain QtOpt
-(``action_selection="single"``, no regularizer), stock SB3 TD3 and SAC.
+``image_size=(36, 44)``, ``CnnPolicy`` with ``policy_kwargs=dict(net_arch=[256, 256])``, batch 64,
+``train_freq = gradient_steps = 1``, one torch thread. Every compared configuration is one entry of
+:data:`CONFIGS` (algorithm class, policy, policy_kwargs, hyperparameters): QtOpt + maxmin + CAT
+(``epsilon=1.0``, as in ``hyperparams/qtopt.yml``), plain QtOpt (``action_selection="single"``, no
+regularizer), stock SB3 TD3 and SAC, each with shared and with separate critic networks
+(``*_separate``: one CNN per twin critic), and opt-in variants that change numerics.
 
-Every repeat runs ``learn(steps)`` (acting, env step, replay buffer, gradient step, SB3 bookkeeping) of
-each model in turn, the order alternating between repeats, and records the wall time and the process CPU
-time (``time.process_time``, more robust than wall time on a shared machine) per step. It prints the
-median [min, max] over repeats and the ratios of the medians against the goals (QtOpt + maxmin + CAT
->= 0.8x TD3's steps/s, plain QtOpt >= 1.5x), and writes them to ``--output``::
+**Timing** (the default mode). Every model is built and trained past ``learning_starts`` first. Then every
+repeat runs ``learn(steps)`` (acting, env step, replay buffer, gradient step, SB3 bookkeeping) of each
+model in turn, the order alternating between repeats (:func:`time_interleaved`, the one timing helper of
+all speed benchmarks). It records the process CPU time (``time.process_time``; on a shared machine it is
+far steadier than the wall clock) and the wall time per step. Each ratio of two configurations is
+*paired*: the ratio of their CPU times within one repeat, so that a slow moment of the machine affects
+both; the median over repeats is reported::
 
-    OMP_NUM_THREADS=1 python benchmarks/protocol_speed.py --repeats 7 --steps 40 \\
-        --output benchmarks/results/protocol_speed.json
+    OMP_NUM_THREADS=1 python benchmarks/protocol_speed.py --repeats 15 --steps 20
 
-``--breakdown`` instead runs each model for ``--steps`` steps with every stage of the loop wrapped in a
-CPU-time accumulator (exclusive times: a stage's time excludes the stages nested in it) and prints where
-the time of one step goes: acting (``predict``), env step, replay buffer add / sample, the regions of
-``QtOpt.train`` (TD target with its CEM, TD forward, CAT prepare, TD update, CAT loss and update),
-backward passes, optimizer steps, soft updates, logging, the rest of SB3's loop; and the cost of one
-``TaskEvalCallback`` evaluation (10 episodes, 20 Q states), amortized over the protocol's 2,500 steps::
+**The FLOP bound.** ``FlopCounterMode`` counts the floating-point operations of the matrix products and
+convolutions (forward and backward) of ``learn()`` over a few steps of every model (``gflop_per_step``;
+the acting CEM included; TD3's delayed actor update averaged over an even number of steps). The bound of
+a speed ratio ``X / Y`` is ``flops(Y) / flops(X)``: the ratio if both ran their arithmetic at the same
+rate. It is not a hard limit: kernels differ in efficiency (the CEM head's large GEMMs run at several
+times the FLOP rate of the small convolutions of a batch of 64 images of 36x44), so a ratio can exceed it.
+The table prints every measured ratio next to its bound and, where the issue set one, its goal:
 
-    OMP_NUM_THREADS=1 python benchmarks/protocol_speed.py --breakdown --steps 150 \\
-        --output benchmarks/results/protocol_speed_breakdown.json
+- ``X / td3`` and ``X / sac`` for every QtOpt configuration (with separate critic networks: against the
+  ``td3_separate`` / ``sac_separate`` entry when there is one, else against the shared one);
+- ``X_separate / X`` (separate against shared critics): the goal is the FLOP bound less 10 %, i.e. a
+  separate-critic step costs at most the FLOP ratio plus 10 % of the shared one.
 
-``--head-chunks`` times the CEM head alone (``SplitQHead``, 64 states x 64 candidates, the TD target's
-search) for several ``SplitQHead.CHUNK_ELEMENTS``, interleaved, and checks that all give the same bits::
+``--breakdown`` runs each model for ``--steps`` steps with every stage of the loop wrapped in a CPU-time
+accumulator (exclusive times) and prints where the time of one step goes, and the cost of one
+``TaskEvalCallback`` evaluation amortized over the protocol's 2,500 steps::
 
-    OMP_NUM_THREADS=1 python benchmarks/protocol_speed.py --head-chunks --repeats 25 \\
-        --output benchmarks/results/protocol_speed_head_chunks.json
+    OMP_NUM_THREADS=1 python benchmarks/protocol_speed.py --breakdown --steps 150
+
+``--head-chunks`` times the CEM head alone (``SplitQHead``, 64 states x 64 candidates) for several
+``SplitQHead.CHUNK_ELEMENTS`` and checks that all give the same bits::
+
+    OMP_NUM_THREADS=1 python benchmarks/protocol_speed.py --head-chunks --repeats 25
+
+All modes write their section (``timings``, ``breakdown``, ``head_chunks``) into one result file,
+``benchmarks/results/protocol_speed.json`` by default, keeping the other sections.
 """
 
 import argparse
 import contextlib
+import dataclasses
 import functools
 import json
 import os
@@ -42,91 +57,221 @@ import statistics
 import sys
 import time
 from collections import defaultdict
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from typing import Any
 
 import gymnasium as gym
 import torch as th
 from stable_baselines3 import SAC, TD3
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+from torch.utils.flop_counter import FlopCounterMode
 
 from sb3_qtopt import QtOpt
 from sb3_qtopt.qtopt.policies import SplitQHead, critic_features, preprocess_critic_obs
 
-IMAGE_SIZE = (36, 44)
-POLICY_KWARGS: dict[str, Any] = dict(net_arch=[256, 256])
-COMMON: dict[str, Any] = dict(batch_size=64, learning_rate=3e-4, gamma=0.99, tau=0.005, train_freq=1, gradient_steps=1)
 CAT_KWARGS: dict[str, Any] = dict(epsilon=1.0, xi=1e-6, adversary="max_q", virtual_target="conservative")
 CAT_MAXMIN: dict[str, Any] = dict(action_selection="maxmin", critic_regularizer="cat", critic_regularizer_kwargs=CAT_KWARGS)
 PLAIN: dict[str, Any] = dict(action_selection="single", critic_regularizer=None)
-FUSED_ADAM: dict[str, Any] = dict(policy_kwargs=dict(optimizer_kwargs=dict(fused=True)))
-#: The QtOpt variants by name: QtOpt arguments on top of COMMON; a "policy_kwargs" entry is merged into POLICY_KWARGS
-QTOPT_VARIANTS: dict[str, dict[str, Any]] = {
-    "qtopt_maxmin_cat": CAT_MAXMIN,
-    "qtopt_plain": PLAIN,
+SEPARATE: dict[str, Any] = dict(separate_critic_networks=True)
+FUSED_ADAM: dict[str, Any] = dict(optimizer_kwargs=dict(fused=True))
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """
+    One compared configuration.
+
+    :param algo: The algorithm class (``QtOpt``, ``TD3``, ``SAC``, ...)
+    :param policy: Its policy (an alias such as ``"CnnPolicy"`` or a class)
+    :param policy_kwargs: Merged into :attr:`Setup.policy_kwargs` (``net_arch``)
+    :param hyperparams: Algorithm arguments on top of :attr:`Setup.common`
+    :param shared: For a separate-critic configuration, the name of the same configuration with shared critics
+        (their speed ratio is checked against the FLOP ratio)
+    """
+
+    algo: type[OffPolicyAlgorithm]
+    policy: str | type = "CnnPolicy"
+    policy_kwargs: dict[str, Any] = dataclasses.field(default_factory=dict)
+    hyperparams: dict[str, Any] = dataclasses.field(default_factory=dict)
+    shared: str | None = None
+
+
+#: Every compared configuration by name: adding one is one entry here
+CONFIGS: dict[str, Config] = {
+    "qtopt_maxmin_cat": Config(QtOpt, hyperparams=CAT_MAXMIN),
+    "qtopt_plain": Config(QtOpt, hyperparams=PLAIN),
+    "td3": Config(TD3),
+    "sac": Config(SAC),
+    # the comparison's configuration: one CNN per twin critic
+    "qtopt_maxmin_cat_separate": Config(QtOpt, policy_kwargs=SEPARATE, hyperparams=CAT_MAXMIN, shared="qtopt_maxmin_cat"),
+    "qtopt_plain_separate": Config(QtOpt, policy_kwargs=SEPARATE, hyperparams=PLAIN, shared="qtopt_plain"),
     # opt-in, changes numerics: bfloat16 CEM scoring; torch's fused Adam (rounding-level differences)
-    "qtopt_maxmin_cat_bf16": {**CAT_MAXMIN, "cem_dtype": "bfloat16"},
-    "qtopt_plain_bf16": {**PLAIN, "cem_dtype": "bfloat16"},
-    "qtopt_maxmin_cat_fused_adam": {**CAT_MAXMIN, **FUSED_ADAM},
-    "qtopt_plain_fused_adam": {**PLAIN, **FUSED_ADAM},
-    # issue #10 item 4 ablation: one CNN per critic
-    "qtopt_maxmin_cat_separate": {**CAT_MAXMIN, "policy_kwargs": dict(separate_critic_networks=True)},
-    # the CEM head's chunk size before issue #10 (4 MB instead of 1 MB; same numbers): an in-process A/B
-    "qtopt_maxmin_cat_chunk4mb": {**CAT_MAXMIN, "chunk_elements": 1 << 20},
-    "qtopt_plain_chunk4mb": {**PLAIN, "chunk_elements": 1 << 20},
+    "qtopt_maxmin_cat_bf16": Config(QtOpt, hyperparams={**CAT_MAXMIN, "cem_dtype": "bfloat16"}),
+    "qtopt_plain_bf16": Config(QtOpt, hyperparams={**PLAIN, "cem_dtype": "bfloat16"}),
+    "qtopt_maxmin_cat_fused_adam": Config(QtOpt, policy_kwargs=FUSED_ADAM, hyperparams=CAT_MAXMIN),
+    "qtopt_plain_fused_adam": Config(QtOpt, policy_kwargs=FUSED_ADAM, hyperparams=PLAIN),
+    # without the optional log_q_change diagnostic forward of CAT
+    "qtopt_maxmin_cat_nolog": Config(
+        QtOpt, hyperparams={**CAT_MAXMIN, "critic_regularizer_kwargs": {**CAT_KWARGS, "log_q_change": False}}
+    ),
 }
-#: SplitQHead.CHUNK_ELEMENTS of each QtOpt model (a class attribute: set before each of the model's calls)
-CHUNK_ELEMENTS: dict[int, int] = {}
-GOALS = {"qtopt_maxmin_cat/td3": 0.8, "qtopt_plain/td3": 1.5}
+#: The stock algorithms every QtOpt configuration is compared with
+BASELINES = ("td3", "sac")
+#: Goals of issue #27 (speed ratio, steps/s of the first over the second)
+GOALS: dict[tuple[str, str], float] = {("qtopt_plain", "td3"): 1.1, ("qtopt_maxmin_cat", "td3"): 0.40}
+#: Separate critics: their step may cost at most the FLOP ratio plus this fraction of the shared step
+SEPARATE_OVERHEAD = 0.10
+DEFAULT_ALGOS = ["qtopt_maxmin_cat", "qtopt_plain", "td3", "sac", "qtopt_maxmin_cat_separate", "qtopt_plain_separate"]
 
 
-def make_env() -> gym.Env:
+@dataclasses.dataclass(frozen=True)
+class Setup:
+    """The shared settings of a benchmark: the protocol's by default (``train_speed.py``: batch 256 at 65x84)."""
+
+    env_kwargs: dict[str, Any] = dataclasses.field(default_factory=lambda: dict(image_size=(36, 44)))
+    policy_kwargs: dict[str, Any] = dataclasses.field(default_factory=lambda: dict(net_arch=[256, 256]))
+    common: dict[str, Any] = dataclasses.field(
+        default_factory=lambda: dict(batch_size=64, learning_rate=3e-4, gamma=0.99, tau=0.005, train_freq=1, gradient_steps=1)
+    )
+
+
+PROTOCOL = Setup()
+
+
+def make_env(setup: Setup = PROTOCOL) -> gym.Env:
     import excavation_env  # noqa: F401  (registers Excavation-v0)
 
-    return gym.make("Excavation-v0", image_size=IMAGE_SIZE)
+    return gym.make("Excavation-v0", **setup.env_kwargs)
 
 
-def build(name: str, learning_starts: int, seed: int = 0) -> Any:
+def build(name: str, learning_starts: int, seed: int = 0, setup: Setup = PROTOCOL, **extra: Any) -> Any:
+    """The model of configuration ``name`` (a new env, a buffer for ``learning_starts`` + 20k transitions)."""
+    if name not in CONFIGS:
+        raise ValueError(f"unknown configuration {name!r}: one of {list(CONFIGS)}")
+    config = CONFIGS[name]
     kwargs: dict[str, Any] = dict(
-        COMMON, buffer_size=learning_starts + 20_000, learning_starts=learning_starts, seed=seed, device="cpu"
+        setup.common, buffer_size=learning_starts + 20_000, learning_starts=learning_starts, seed=seed, device="cpu"
     )
-    if name in QTOPT_VARIANTS:
-        variant = dict(QTOPT_VARIANTS[name])
-        policy_kwargs = {**POLICY_KWARGS, **variant.pop("policy_kwargs", {})}
-        chunk_elements = variant.pop("chunk_elements", SplitQHead.CHUNK_ELEMENTS)
-        model = QtOpt("CnnPolicy", make_env(), policy_kwargs=policy_kwargs, **variant, **kwargs)
-        CHUNK_ELEMENTS[id(model)] = chunk_elements
-        return model
-    algos: dict[str, Any] = {"td3": TD3, "sac": SAC}
-    if name in algos:
-        return algos[name]("CnnPolicy", make_env(), policy_kwargs=dict(POLICY_KWARGS), **kwargs)
-    raise ValueError(f"unknown algorithm {name!r}: one of {[*QTOPT_VARIANTS, *algos]}")
+    kwargs.update(config.hyperparams)
+    kwargs.update(extra)
+    # a new dict per model: SB3 adds "use_sde" to the policy_kwargs it is given
+    policy_kwargs = {**setup.policy_kwargs, **config.policy_kwargs}
+    return config.algo(config.policy, make_env(setup), policy_kwargs=policy_kwargs, **kwargs)
 
 
 def summary(values: list[float]) -> dict[str, Any]:
     return {"median": statistics.median(values), "min": min(values), "max": max(values), "all": values}
 
 
-def learn(model: Any, steps: int) -> None:
-    default = SplitQHead.CHUNK_ELEMENTS
-    SplitQHead.CHUNK_ELEMENTS = CHUNK_ELEMENTS.get(id(model), default)
-    try:
-        model.learn(steps, reset_num_timesteps=False)
-    finally:
-        SplitQHead.CHUNK_ELEMENTS = default
+def time_interleaved(
+    tasks: Mapping[str, Callable[[], Any]],
+    repeats: int,
+    after_repeat: Callable[[int, dict[str, list[float]]], Any] | None = None,
+) -> dict[str, dict[str, list[float]]]:
+    """
+    Process CPU and wall seconds of every task per repeat, the order of the tasks alternating between repeats.
 
-
-def time_interleaved(models: dict[str, Any], repeats: int, steps: int) -> dict[str, dict[str, Any]]:
-    names = list(models)
-    wall: dict[str, list[float]] = {name: [] for name in names}
+    :param tasks: The callables to time, by name
+    :param repeats: Number of repeats
+    :param after_repeat: Called after every repeat with its index and the CPU seconds so far (e.g. to print
+        progress or to measure a latency)
+    :return: ``{"cpu_s": {name: [seconds per repeat]}, "wall_s": {...}}``
+    """
+    names = list(tasks)
     cpu: dict[str, list[float]] = {name: [] for name in names}
+    wall: dict[str, list[float]] = {name: [] for name in names}
     for rep in range(repeats):
         for name in names if rep % 2 == 0 else reversed(names):
             start_wall, start_cpu = time.perf_counter(), time.process_time()
-            learn(models[name], steps)
-            wall[name].append(steps / (time.perf_counter() - start_wall))
-            cpu[name].append(1e3 * (time.process_time() - start_cpu) / steps)
-        print(f"repeat {rep}: " + ", ".join(f"{n} {wall[n][-1]:.2f}/s {cpu[n][-1]:.1f} ms" for n in names), flush=True)
-    return {name: {"steps_per_s": summary(wall[name]), "cpu_ms_per_step": summary(cpu[name])} for name in names}
+            tasks[name]()
+            cpu[name].append(time.process_time() - start_cpu)
+            wall[name].append(time.perf_counter() - start_wall)
+        if after_repeat is not None:
+            after_repeat(rep, cpu)
+    return {"cpu_s": cpu, "wall_s": wall}
+
+
+def paired_ratio(numerator: list[float], denominator: list[float]) -> dict[str, Any]:
+    """The per-repeat ratios of two tasks' times (paired: the same repeat), summarized."""
+    return summary([n / d for n, d in zip(numerator, denominator, strict=True)])
+
+
+def flops_per_step(model: Any, steps: int = 4) -> float:
+    """FLOP of matrix products and convolutions per ``learn()`` step (forward and backward, acting included)."""
+    counter = FlopCounterMode(display=False)
+    with counter:
+        model.learn(steps, reset_num_timesteps=False)
+    return counter.get_total_flops() / steps
+
+
+def trained(name: str, learning_starts: int, setup: Setup = PROTOCOL) -> Any:
+    """A model of ``name`` filled past ``learning_starts`` and warmed up by 10 gradient steps."""
+    model = build(name, learning_starts, setup=setup)
+    model.learn(learning_starts + 2)
+    model.learn(10, reset_num_timesteps=False)
+    return model
+
+
+def comparisons(names: list[str]) -> list[tuple[str, str]]:
+    """The pairs ``(X, Y)`` whose speed ratio ``X / Y`` is reported (see the module docstring)."""
+    pairs = []
+    for name in names:
+        config = CONFIGS[name]
+        if config.algo is QtOpt:
+            for base in BASELINES:
+                separate_base = f"{base}_separate"
+                ref = separate_base if config.shared is not None and separate_base in names else base
+                if ref in names:
+                    pairs.append((name, ref))
+        if config.shared is not None and config.shared in names:
+            pairs.append((name, config.shared))
+    return pairs
+
+
+def timing(names: list[str], repeats: int, steps: int, learning_starts: int) -> dict[str, Any]:
+    models = {name: trained(name, learning_starts) for name in names}
+    gflop = {name: flops_per_step(model) / 1e9 for name, model in models.items()}
+    print("GFLOP per step: " + ", ".join(f"{name} {value:.3f}" for name, value in gflop.items()), flush=True)
+
+    def report(rep: int, cpu: dict[str, list[float]]) -> None:
+        print(f"repeat {rep}, CPU ms/step: " + ", ".join(f"{n} {1e3 * cpu[n][-1] / steps:.1f}" for n in names), flush=True)
+
+    tasks = {name: functools.partial(model.learn, steps, reset_num_timesteps=False) for name, model in models.items()}
+    times = time_interleaved(tasks, repeats, after_repeat=report)
+    per_step: dict[str, dict[str, Any]] = {
+        name: {
+            "cpu_ms_per_step": summary([1e3 * t / steps for t in times["cpu_s"][name]]),
+            "steps_per_s": summary([steps / t for t in times["wall_s"][name]]),
+            "gflop_per_step": gflop[name],
+        }
+        for name in names
+    }
+    print(f"\nmedian [min, max] over {repeats} repeats of {steps} steps, {th.get_num_threads()} torch thread(s):")
+    for name, t in per_step.items():
+        c, w = t["cpu_ms_per_step"], t["steps_per_s"]
+        print(
+            f"  {name:28s} {c['median']:6.1f} [{c['min']:.1f}, {c['max']:.1f}] CPU ms/step  "
+            f"{w['median']:6.2f} steps/s (wall)  {t['gflop_per_step']:.3f} GFLOP/step  "
+            f"{t['gflop_per_step'] / c['median'] * 1e3:5.1f} GFLOP/s"
+        )
+    ratios = {}
+    print("speed ratio X / Y = CPU time of Y / CPU time of X, paired per repeat: median [min, max]")
+    print("FLOP bound = FLOP(Y) / FLOP(X); separate / shared: goal = 1 / (1 / bound + 0.10)")
+    for x, y in comparisons(names):
+        ratio = paired_ratio(times["cpu_s"][y], times["cpu_s"][x])
+        bound = gflop[y] / gflop[x]
+        goal = GOALS.get((x, y))
+        if CONFIGS[x].shared == y:
+            # time(X) <= (flop ratio + 10 %) time(Y)  <=>  speed ratio >= 1 / (1 / bound + 0.10)
+            goal = 1 / (1 / bound + SEPARATE_OVERHEAD)
+        met = None if goal is None else ratio["median"] >= goal
+        ratios[f"{x}/{y}"] = {"cpu": ratio, "flop_bound": bound, "goal": goal, "met": met}
+        status = "" if goal is None else f"  goal >= {goal:.2f}: {'met' if met else 'NOT met'}"
+        print(
+            f"  {x + ' / ' + y:52s} {ratio['median']:.2f} [{ratio['min']:.2f}, {ratio['max']:.2f}]  "
+            f"FLOP bound {bound:.2f}{status}"
+        )
+    return {"per_step": per_step, "ratios": ratios, "repeats": repeats, "steps": steps}
 
 
 class StageTimer:
@@ -217,15 +362,13 @@ def evaluation_ms(model: Any) -> float:
 def breakdown(names: list[str], steps: int, learning_starts: int) -> dict[str, Any]:
     results: dict[str, Any] = {}
     for name in names:
-        model = build(name, learning_starts)
-        model.learn(learning_starts + 2)
-        learn(model, 20)  # warm-up
+        model = trained(name, learning_starts)
         timer = StageTimer()
         instrument(model, timer)
         with global_stages(timer):
             start = time.process_time()
             with timer.region("SB3 loop: other (collect_rollouts, callbacks, schedules)"):
-                learn(model, steps)
+                model.learn(steps, reset_num_timesteps=False)
             total = 1e3 * (time.process_time() - start) / steps
         stages = {stage: 1e3 * t / steps for stage, t in sorted(timer.totals.items(), key=lambda kv: -kv[1])}
         try:
@@ -249,106 +392,70 @@ def breakdown(names: list[str], steps: int, learning_starts: int) -> dict[str, A
 
 
 def head_chunks(repeats: int, learning_starts: int) -> dict[str, Any]:
-    """Seconds per CEM-head call (64 states x 64 candidates) by chunk size, interleaved; bit-identity checked."""
-    model = build("qtopt_maxmin_cat", learning_starts)
-    model.learn(learning_starts + 2)
-    data = model.replay_buffer.sample(COMMON["batch_size"])
+    """CPU ms per CEM-head call (64 states x 64 candidates) by chunk size, interleaved; bit-identity checked."""
+    model = trained("qtopt_maxmin_cat", learning_starts)
+    batch = PROTOCOL.common["batch_size"]
+    data = model.replay_buffer.sample(batch)
     critic = model.critic_target
-    generator = th.Generator().manual_seed(0)
-    candidates = th.rand(COMMON["batch_size"], 64, 3, generator=generator) * 2 - 1
-    heads: dict[tuple[int, tuple[int, ...]], SplitQHead] = {}
+    candidates = th.rand(batch, 64, 3, generator=th.Generator().manual_seed(0)) * 2 - 1
+    heads: dict[str, SplitQHead] = {}
     with th.no_grad():
         features = critic_features(critic, preprocess_critic_obs(critic, data.next_observations))
         for chunk_elements in (1 << 16, 1 << 17, 1 << 18, 1 << 19, 1 << 20, 1 << 22):
-            indices: tuple[int, ...]
             for indices in ((0, 1), (0,)):
                 head = SplitQHead(critic, features, indices)
                 head.CHUNK_ELEMENTS = chunk_elements
-                heads[(chunk_elements, indices)] = head
-        reference: dict[tuple[int, ...], th.Tensor] = {
-            indices: heads[(1 << 20, indices)](candidates) for indices in ((0, 1), (0,))
-        }
-        identical = all(th.equal(head(candidates), reference[key[1]]) for key, head in heads.items())
-        times: dict[tuple[int, tuple[int, ...]], list[float]] = {key: [] for key in heads}
-        for _ in range(repeats):
-            for key, head in heads.items():
-                start = time.process_time()
-                head(candidates)
-                times[key].append(1e3 * (time.process_time() - start))
-    results: dict[str, Any] = {"bit_identical_to_4mb": identical, "cpu_ms_per_call": {}}
-    print(f"CEM head, {COMMON['batch_size']} states x 64 candidates; all chunk sizes bit-identical: {identical}")
-    for (chunk_elements, indices), values in times.items():
-        states = max(1, chunk_elements // (len(indices) * 256 * 64))
-        label = f"{len(indices)} critic(s), chunk {chunk_elements * 4 >> 10} KB = {states} states"
-        results["cpu_ms_per_call"][label] = summary(values)
-        print(f"  {label:44s} {statistics.median(values):6.2f} [{min(values):.2f}, {max(values):.2f}] CPU ms")
+                states = max(1, chunk_elements // (len(indices) * 256 * 64))
+                heads[f"{len(indices)} critic(s), chunk {chunk_elements * 4 >> 10} KB = {states} states"] = head
+        reference = {n_q: SplitQHead(critic, features, tuple(range(n_q)))(candidates) for n_q in (1, 2)}
+        identical = all(th.equal(head(candidates), reference[len(head.q_nets)]) for head in heads.values())
+        times = time_interleaved({label: functools.partial(head, candidates) for label, head in heads.items()}, repeats)
+    results: dict[str, Any] = {"bit_identical_to_default": identical, "cpu_ms_per_call": {}}
+    print(f"CEM head, {batch} states x 64 candidates; all chunk sizes bit-identical: {identical}")
+    for label, values in times["cpu_s"].items():
+        results["cpu_ms_per_call"][label] = summary([1e3 * v for v in values])
+        ms = results["cpu_ms_per_call"][label]
+        print(f"  {label:44s} {ms['median']:6.2f} [{ms['min']:.2f}, {ms['max']:.2f}] CPU ms")
     return results
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--repeats", type=int, default=7)
-    parser.add_argument("--steps", type=int, default=40, help="timed steps per repeat and algorithm")
+    parser.add_argument("--repeats", type=int, default=15)
+    parser.add_argument("--steps", type=int, default=20, help="timed steps per repeat and configuration")
     parser.add_argument("--learning-starts", type=int, default=200)
-    parser.add_argument("--algos", nargs="+", default=["qtopt_maxmin_cat", "qtopt_plain", "td3", "sac"])
+    parser.add_argument("--algos", nargs="+", default=DEFAULT_ALGOS, choices=list(CONFIGS), metavar="NAME")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (the protocol uses 1)")
-    parser.add_argument("--breakdown", action="store_true", help="CPU time per stage of the loop instead of steps/s")
+    parser.add_argument("--breakdown", action="store_true", help="CPU time per stage of the loop instead")
     parser.add_argument("--head-chunks", action="store_true", help="time the CEM head by chunk size instead")
     parser.add_argument("--output", default="benchmarks/results/protocol_speed.json")
     args = parser.parse_args()
     th.set_num_threads(args.threads)
-    os.makedirs(os.path.dirname(args.output) or ".", exist_ok=True)
-    results: dict[str, Any] = {
-        "config": {"image_size": IMAGE_SIZE, "policy_kwargs": POLICY_KWARGS, "common": COMMON, "cat_kwargs": CAT_KWARGS},
-        "machine": {
-            "python": platform.python_version(),
-            "torch": th.__version__,
-            "threads": th.get_num_threads(),
-            "cpu": platform.processor() or platform.machine(),
-            "load_average_start": os.getloadavg(),
-        },
-        "args": vars(args),
+    machine = {
+        "python": platform.python_version(),
+        "torch": th.__version__,
+        "threads": th.get_num_threads(),
+        "cpu": platform.processor() or platform.machine(),
+        "load_average_start": os.getloadavg(),
     }
     if args.head_chunks:
-        results["head_chunks"] = head_chunks(args.repeats, args.learning_starts)
+        section, result = "head_chunks", head_chunks(args.repeats, args.learning_starts)
     elif args.breakdown:
-        results["breakdown"] = breakdown(args.algos, args.steps, args.learning_starts)
+        section, result = "breakdown", breakdown(args.algos, args.steps, args.learning_starts)
     else:
-        models = {}
-        for name in args.algos:
-            model = build(name, args.learning_starts)
-            model.learn(args.learning_starts + 2)
-            learn(model, 10)  # warm-up
-            models[name] = model
-        timings = time_interleaved(models, args.repeats, args.steps)
-        results["timings"] = timings
-        print(f"\nmedian [min, max] over {args.repeats} repeats of {args.steps} steps, {args.threads} torch thread(s):")
-        for name, t in timings.items():
-            w, c = t["steps_per_s"], t["cpu_ms_per_step"]
-            print(
-                f"  {name:28s} {w['median']:6.2f} [{w['min']:.2f}, {w['max']:.2f}] steps/s   "
-                f"{c['median']:6.1f} [{c['min']:.1f}, {c['max']:.1f}] CPU ms/step"
-            )
-        ratios: dict[str, dict[str, float]] = {}
-        for base in ("td3", "sac"):
-            if base not in timings:
-                continue
-            for name in timings:
-                if name.startswith("qtopt"):
-                    ratios[f"{name}/{base}"] = {
-                        "steps_per_s": timings[name]["steps_per_s"]["median"] / timings[base]["steps_per_s"]["median"],
-                        "cpu": timings[base]["cpu_ms_per_step"]["median"] / timings[name]["cpu_ms_per_step"]["median"],
-                    }
-        results["ratios"] = ratios
-        print("ratios of medians (steps/s; CPU time per step, inverted):")
-        for key, ratio in ratios.items():
-            goal = GOALS.get(key)
-            status = "" if goal is None else f"  goal >= {goal}: {'met' if min(ratio.values()) >= goal else 'NOT met'}"
-            print(f"  {key:34s} {ratio['steps_per_s']:.2f} (wall)  {ratio['cpu']:.2f} (CPU){status}")
-    results["machine"]["load_average_end"] = os.getloadavg()
+        section, result = "timings", timing(args.algos, args.repeats, args.steps, args.learning_starts)
+    machine["load_average_end"] = os.getloadavg()
+    print(f"load average {machine['load_average_start']} -> {machine['load_average_end']}")
+    results: dict[str, Any] = {}
+    if os.path.exists(args.output):
+        with open(args.output) as f:
+            results = json.load(f)
+    setup = dataclasses.asdict(PROTOCOL)
+    configs = {name: {**dataclasses.asdict(CONFIGS[name]), "algo": CONFIGS[name].algo.__name__} for name in args.algos}
+    results[section] = {"setup": setup, "configs": configs, "machine": machine, "args": vars(args), **result}
+    os.makedirs(os.path.dirname(args.output) or ".", exist_ok=True)
     with open(args.output, "w") as f:
-        json.dump(results, f, indent=2)
-    print(f"load average {results['machine']['load_average_start']} -> {results['machine']['load_average_end']}")
+        json.dump(results, f, indent=2, default=str)
 
 
 if __name__ == "__main__":

@@ -1,10 +1,10 @@
-"""Training speed of QtOpt against SB3's TD3 and SAC with the same critic (issue 6).
+"""Training speed of QtOpt against SB3's TD3 and SAC with the same critic at batch 256 (issue 6).
 
-Measures, in one process and interleaving the algorithms so that machine drift cancels:
+The configurations of ``protocol_speed.py`` (:data:`protocol_speed.CONFIGS`, built and timed by its
+``build`` and ``time_interleaved``) at Excavation-v0's default 65x84 images, batch 256 and torch's default
+number of threads. Measures, in one process and interleaving the algorithms so that machine drift cancels:
 
-- steps/s after learning starts (one env step + one gradient step, train_freq=1, gradient_steps=1) of
-  QtOpt + maxmin + CAT, plain QtOpt (single selection, no regularizer), TD3 and SAC, all with the same
-  ``policy_kwargs`` (CnnPolicy: NatureCNN features + critic net_arch [256, 256], batch 256);
+- steps/s after learning starts (one env step + one gradient step) and GFLOP per step;
 - latency of ``QtOpt.predict`` on one observation (CEM, deterministic): median, 90th percentile and
   minimum over calls made after every repeat;
 - median Excavation-v0 env step time;
@@ -12,82 +12,31 @@ Measures, in one process and interleaving the algorithms so that machine drift c
 
     python benchmarks/train_speed.py --repeats 5 --steps 10 --output benchmarks/results/train_speed_quiet.json
 
-Uses Excavation-v0 if ``excavation_env`` is importable, else a 1x65x84 uint8 stand-in env.
+``--profile N`` prints torch.profiler tables of ``N`` gradient steps per algorithm instead.
 """
 
 import argparse
+import functools
 import json
 import os
 import platform
 import statistics
+import sys
 import time
+from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 import torch as th
 from gymnasium import spaces
-from stable_baselines3 import SAC, TD3
 from stable_baselines3.common.buffers import ReplayBuffer
 
-from sb3_qtopt import QtOpt
+sys.path.insert(0, str(Path(__file__).parent))
+from protocol_speed import PROTOCOL, Setup, build, flops_per_step, make_env, summary, time_interleaved
 
-# Copied per model: SB3 adds "use_sde" to the policy_kwargs dict it is given
-POLICY_KWARGS: dict[str, Any] = dict(net_arch=[256, 256])
-COMMON: dict[str, Any] = dict(batch_size=256, learning_rate=3e-4, gamma=0.99, tau=0.005, train_freq=1, gradient_steps=1)
-CAT_KWARGS: dict[str, Any] = dict(epsilon=1.0, xi=1e-6, adversary="max_q", virtual_target="conservative")
-
-
-class FakeDepthEnv(gym.Env):
-    """Stand-in with Excavation-v0's spaces (1x65x84 uint8 depth image, 3-D action) and negligible step cost."""
-
-    observation_space = spaces.Box(0, 255, (1, 65, 84), np.uint8)
-    action_space = spaces.Box(-1.0, 1.0, (3,), np.float32)
-
-    def reset(self, *, seed=None, options=None):
-        super().reset(seed=seed)
-        return self.observation_space.sample(), {}
-
-    def step(self, action):
-        return self.observation_space.sample(), 0.0, False, False, {}
-
-
-def make_env() -> tuple[gym.Env, str]:
-    try:
-        import excavation_env  # noqa: F401
-
-        return gym.make("Excavation-v0"), "Excavation-v0"
-    except Exception:  # the env package may not exist yet
-        return FakeDepthEnv(), "FakeDepthEnv(1x65x84 uint8)"
-
-
-CAT_MAXMIN: dict[str, Any] = dict(action_selection="maxmin", critic_regularizer="cat", critic_regularizer_kwargs=CAT_KWARGS)
-PLAIN: dict[str, Any] = dict(action_selection="single", critic_regularizer=None)
-#: The QtOpt variants by name: their QtOpt arguments on top of COMMON and POLICY_KWARGS
-QTOPT_VARIANTS: dict[str, dict[str, Any]] = {
-    "qtopt_maxmin_cat": CAT_MAXMIN,
-    # without the optional log_q_change diagnostic forward
-    "qtopt_maxmin_cat_nolog": {**CAT_MAXMIN, "critic_regularizer_kwargs": {**CAT_KWARGS, "log_q_change": False}},
-    "qtopt_plain": PLAIN,
-    "qtopt_plain_bf16": {**PLAIN, "cem_dtype": "bfloat16"},
-    "qtopt_maxmin_cat_bf16": {**CAT_MAXMIN, "cem_dtype": "bfloat16"},
-}
-
-
-def build(name: str, env: gym.Env, learning_starts: int, **extra: Any):
-    kwargs: dict[str, Any] = dict(COMMON, buffer_size=learning_starts + 10_000, learning_starts=learning_starts, **extra)
-    algos: dict[str, Any] = {"td3": TD3, "sac": SAC}
-    if name in QTOPT_VARIANTS:
-        return QtOpt("CnnPolicy", env, policy_kwargs=dict(POLICY_KWARGS), **QTOPT_VARIANTS[name], **kwargs)
-    if name in algos:
-        return algos[name]("CnnPolicy", env, policy_kwargs=dict(POLICY_KWARGS), **kwargs)
-    raise ValueError(f"unknown algorithm {name!r}: one of {[*QTOPT_VARIANTS, *algos]}")
-
-
-def steps_per_second(model: Any, steps: int) -> float:
-    start = time.perf_counter()
-    model.learn(steps, reset_num_timesteps=False)
-    return steps / (time.perf_counter() - start)
+#: Excavation-v0's default images (1x65x84), batch 256
+BATCH_256 = Setup(env_kwargs={}, policy_kwargs=PROTOCOL.policy_kwargs, common={**PROTOCOL.common, "batch_size": 256})
 
 
 def buffer_bytes(observation_space: spaces.Space, action_space: spaces.Space, optimize: bool, n: int = 250_000) -> int:
@@ -106,7 +55,7 @@ def buffer_bytes(observation_space: spaces.Space, action_space: spaces.Space, op
     return int(sum(a.nbytes for a in arrays))
 
 
-def profile(models: dict[str, Any], args: argparse.Namespace) -> None:
+def profile(models: dict[str, Any], steps: int, output: str) -> None:
     """Where the time of one gradient step goes: torch.profiler tables, by op and by code region."""
     from torch.profiler import ProfilerActivity, record_function
     from torch.profiler import profile as torch_profile
@@ -115,30 +64,15 @@ def profile(models: dict[str, Any], args: argparse.Namespace) -> None:
     for name, model in models.items():
         model.train(1, model.batch_size)  # warm-up
         with torch_profile(activities=[ProfilerActivity.CPU]) as prof:
-            for _ in range(args.profile):
+            for _ in range(steps):
                 with record_function(f"{name}.train"):
                     model.train(1, model.batch_size)
         table = prof.key_averages().table(sort_by="cpu_time_total", row_limit=25)
         print(f"===== {name}\n{table}", flush=True)
         out[name] = table
-    with open(args.output.replace(".json", "_profile.txt"), "w") as f:
+    with open(output.replace(".json", "_profile.txt"), "w") as f:
         for name, table in out.items():
             f.write(f"===== {name}\n{table}\n")
-
-
-def count_flops(models: dict[str, Any]) -> dict[str, float]:
-    """GFLOP of matrix products and convolutions (forward + backward) in one gradient step, by torch's FlopCounterMode."""
-    from torch.utils.flop_counter import FlopCounterMode
-
-    flops = {}
-    for name, model in models.items():
-        # TD3 updates its actor every policy_delay=2 steps: average over two steps
-        steps = 2 if name.startswith("td3") else 1
-        counter = FlopCounterMode(display=False)
-        with counter:
-            model.train(steps, model.batch_size)
-        flops[name] = counter.get_total_flops() / steps / 1e9
-    return flops
 
 
 def env_step_ms_median(env: gym.Env, steps: int = 300) -> float:
@@ -153,39 +87,6 @@ def env_step_ms_median(env: gym.Env, steps: int = 300) -> float:
     return 1e3 * statistics.median(times)
 
 
-def time_interleaved(models: dict[str, Any], args: argparse.Namespace, obs: Any) -> tuple[dict[str, list[float]], list[float]]:
-    """
-    steps/s of every model per repeat (order alternating), and predict latencies in seconds.
-
-    The predict latency on one observation (CEM, deterministic) of the first QtOpt model is measured after
-    every repeat, so that it sees the same machine state as the training steps.
-    """
-    names = list(models)
-    qt = next((models[n] for n in names if n.startswith("qtopt")), None)
-    rates: dict[str, list[float]] = {name: [] for name in names}
-    latencies: list[float] = []
-
-    def measure_predict() -> None:
-        if qt is None:
-            return
-        for _ in range(10):  # warm-up
-            qt.predict(obs, deterministic=True)
-        for _ in range(args.predict_calls):
-            start = time.perf_counter()
-            qt.predict(obs, deterministic=True)
-            latencies.append(time.perf_counter() - start)
-
-    for rep in range(args.repeats):
-        for name in names if rep % 2 == 0 else reversed(names):
-            rates[name].append(steps_per_second(models[name], args.steps))
-        measure_predict()
-        print(f"repeat {rep}: " + ", ".join(f"{n} {rates[n][-1]:.2f}" for n in names), flush=True)
-    if not args.repeats:  # FLOP counts / latency / memory only
-        measure_predict()
-        rates = {}
-    return rates, latencies
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--repeats", type=int, default=5)
@@ -194,7 +95,6 @@ def main() -> None:
     parser.add_argument("--algos", nargs="+", default=["qtopt_maxmin_cat", "qtopt_plain", "td3", "sac"])
     parser.add_argument("--predict-calls", type=int, default=100, help="timed predict calls after every repeat")
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
-    parser.add_argument("--device", default="cpu")
     parser.add_argument("--output", default="benchmarks/results/train_speed.json")
     parser.add_argument("--profile", type=int, default=0, help="profile this many train() steps per algorithm and exit")
     args = parser.parse_args()
@@ -202,67 +102,68 @@ def main() -> None:
         th.set_num_threads(args.threads)
     os.makedirs(os.path.dirname(args.output) or ".", exist_ok=True)
 
-    env, env_name = make_env()
+    env = make_env(BATCH_256)
     results: dict[str, Any] = {
-        "env": env_name,
+        "env": "Excavation-v0",
         "machine": {
             "python": platform.python_version(),
             "torch": th.__version__,
             "threads": th.get_num_threads(),
             "cpu": platform.processor() or platform.machine(),
-            "device": args.device,
         },
-        "policy_kwargs": POLICY_KWARGS,
-        "common": COMMON,
-        "cat_kwargs": CAT_KWARGS,
+        "setup": {"policy_kwargs": BATCH_256.policy_kwargs, "common": BATCH_256.common},
         "args": vars(args),
+        "env_step_ms_median": env_step_ms_median(env),
     }
-
-    results["env_step_ms_median"] = env_step_ms_median(env)
-
     # Models: fill the buffer past learning_starts once (uniform random actions), then time interleaved
     models = {}
     for name in args.algos:
-        model = build(name, make_env()[0], args.learning_starts, seed=0, device=args.device)
+        model = build(name, args.learning_starts, setup=BATCH_256)
         model.learn(args.learning_starts + 2)
         models[name] = model
     if args.profile:
-        profile(models, args)
+        profile(models, args.profile, args.output)
         return
-    results["gflop_per_step"] = count_flops(models)
-    print("GFLOP per gradient step:", json.dumps(results["gflop_per_step"]), flush=True)
-    rates, latencies = time_interleaved(models, args, env.observation_space.sample())
-    results["steps_per_s"] = {
-        name: {
-            "median": statistics.median(v),
-            "min": min(v),
-            "max": max(v),
-            "all": v,
-        }
-        for name, v in rates.items()
-    }
-    med = {name: stats["median"] for name, stats in results["steps_per_s"].items()}
-    ratios = {}
-    if "td3" in med:
-        ratios.update({f"{n}/td3": med[n] / med["td3"] for n in med if n.startswith("qtopt")})
-    if "sac" in med:
-        ratios.update({f"{n}/sac": med[n] / med["sac"] for n in med if n.startswith("qtopt")})
-    results["ratios"] = ratios
+    results["gflop_per_step"] = {name: flops_per_step(model) / 1e9 for name, model in models.items()}
+    print("GFLOP per step:", json.dumps(results["gflop_per_step"]), flush=True)
 
+    # The predict latency on one observation of the first QtOpt model, after every repeat, so that it
+    # sees the same machine state as the training steps
+    qtopt = next((models[n] for n in args.algos if n.startswith("qtopt")), None)
+    obs = env.observation_space.sample()
+    latencies: list[float] = []
+
+    def measure_predict(rep: int, cpu: dict[str, list[float]]) -> None:
+        print(f"repeat {rep}: " + ", ".join(f"{n} {args.steps / cpu[n][-1]:.2f}/s (CPU)" for n in cpu), flush=True)
+        if qtopt is None:
+            return
+        for _ in range(10):  # warm-up
+            qtopt.predict(obs, deterministic=True)
+        for _ in range(args.predict_calls):
+            start = time.perf_counter()
+            qtopt.predict(obs, deterministic=True)
+            latencies.append(time.perf_counter() - start)
+
+    tasks = {name: functools.partial(model.learn, args.steps, reset_num_timesteps=False) for name, model in models.items()}
+    times = time_interleaved(tasks, args.repeats, after_repeat=measure_predict)
+    results["steps_per_s"] = {name: summary([args.steps / t for t in times["wall_s"][name]]) for name in args.algos}
+    results["cpu_ms_per_step"] = {name: summary([1e3 * t / args.steps for t in times["cpu_s"][name]]) for name in args.algos}
+    med = {name: stats["median"] for name, stats in results["steps_per_s"].items()}
+    results["ratios"] = {
+        f"{n}/{base}": med[n] / med[base] for base in ("td3", "sac") if base in med for n in med if n.startswith("qtopt")
+    }
     if latencies:
         results["predict_ms_median"] = 1e3 * statistics.median(latencies)
         results["predict_ms_p90"] = 1e3 * float(np.percentile(latencies, 90))
         results["predict_ms_min"] = 1e3 * min(latencies)
-
-    results["replay_buffer_250k_GB"] = buffer_bytes(env.observation_space, env.action_space, optimize=False) / 1e9
-    results["replay_buffer_250k_GB_optimize_memory_usage"] = (
-        buffer_bytes(env.observation_space, env.action_space, optimize=True) / 1e9
-    )
+    for optimize in (False, True):
+        key = "replay_buffer_250k_GB" + ("_optimize_memory_usage" if optimize else "")
+        results[key] = buffer_bytes(env.observation_space, env.action_space, optimize=optimize) / 1e9
     with open(args.output, "w") as f:
         json.dump(results, f, indent=2)
-    summary = {k: v for k, v in results.items() if k not in ("args", "steps_per_s")}
-    summary["steps_per_s_median"] = med
-    print(json.dumps(summary, indent=2))
+    brief = {k: v for k, v in results.items() if k not in ("args", "steps_per_s", "cpu_ms_per_step")}
+    brief["steps_per_s_median"] = med
+    print(json.dumps(brief, indent=2))
 
 
 if __name__ == "__main__":

@@ -198,12 +198,17 @@ class _StackedWeights(NamedTuple):
     rest: list[list[nn.Module]]
 
 
+def _stack(tensors: list[th.Tensor], dtype: th.dtype) -> th.Tensor:
+    """``th.stack(tensors).to(dtype)``, without a copy for a single float32 tensor (the CEM of ``"single"``)."""
+    return tensors[0].unsqueeze(0).to(dtype) if len(tensors) == 1 else th.stack(tensors).to(dtype)
+
+
 def _build_stacked_weights(q_nets: list[nn.Sequential], features_dim: int, dtype: th.dtype) -> _StackedWeights:
     first_layers: list[nn.Linear] = [q_net[0] for q_net in q_nets]  # type: ignore[misc]
     weights = [layer.weight for layer in first_layers]
     obs_weights = [w[:, :features_dim] for w in weights]
     obs_biases: list[th.Tensor | None] = [layer.bias for layer in first_layers]
-    act_weight = th.stack([w[:, features_dim:] for w in weights]).to(dtype)
+    act_weight = _stack([w[:, features_dim:] for w in weights], dtype)
     rest: list[list[nn.Module]] = [list(q_net)[1:] for q_net in q_nets]
     stackable = all(len(layers) == len(rest[0]) for layers in rest) and all(
         (isinstance(layer, nn.Linear) and all(isinstance(other[k], nn.Linear) for other in rest))
@@ -216,8 +221,8 @@ def _build_stacked_weights(q_nets: list[nn.Sequential], features_dim: int, dtype
         for k, layer in enumerate(rest[0]):
             if isinstance(layer, nn.Linear):
                 linears: list[nn.Linear] = [other[k] for other in rest]  # type: ignore[misc]
-                weight = th.stack([lin.weight for lin in linears]).to(dtype)
-                bias = th.stack([lin.bias for lin in linears]).unsqueeze(2).to(dtype) if layer.bias is not None else None
+                weight = _stack([lin.weight for lin in linears], dtype)
+                bias = _stack([lin.bias for lin in linears], dtype).unsqueeze(2) if layer.bias is not None else None
                 layers.append((weight, bias))
             else:
                 layers.append(layer)

@@ -410,13 +410,14 @@ class QtOpt(OffPolicyAlgorithm):
         target_features = critic_features(self.critic_target, next_obs)
         if self.target_policy == "target":
             next_actions, scores = policy.cem_select(self.critic_target, target_features)
-            if self.action_selection == "maxmin":
-                # eq. (24): the CEM score already is max_a min_i Q'_i(s', a)
-                next_q = scores
-            else:
-                # eq. (3): min_i Q'_i(s', a') with a' = argmax_a Q'_1(s', a) (eq. 4)
-                next_q = split_head_q_values(self.critic_target, target_features, next_actions.unsqueeze(1)).min(dim=0).values
-                next_q = next_q.squeeze(1)
+            # eq. (24) (maxmin): the CEM score already is max_a min_i Q'_i(s', a). eq. (3) (single):
+            # min_i Q'_i(s', a') with a' = argmax_a Q'_1(s', a) (eq. 4); the score is Q'_1(s', a'), as computed
+            # in the search, so only the other target critics are evaluated at a'
+            others = tuple(i for i in range(policy.n_critics) if i not in policy.selection_critic_indices())
+            next_q = scores
+            if others:
+                q_others = split_head_q_values(self.critic_target, target_features, next_actions.unsqueeze(1), others)
+                next_q = th.minimum(scores, q_others.min(dim=0).values.squeeze(1))
         else:
             online_features = critic_features(self.critic, preprocess_critic_obs(self.critic, replay_data.next_observations))
             next_actions, _ = policy.cem_select(self.critic, online_features)
