@@ -2,7 +2,8 @@
 
 ``grad_d Q(s + d)`` needs the input gradient of every layer of the image network, down to the first
 convolution, whose oneDNN backward-data kernel is slow for a single input channel. Interleaved in one
-process, median over repeats, batch of 1x65x84 images (Excavation-v0):
+process (``protocol_speed.time_interleaved``), median over repeats of the wall (and the CPU) time, batch
+of 1x65x84 images (Excavation-v0):
 
 - ``conv1_input_grad_*``: the input gradient of NatureCNN's first layer alone (8x8, stride 4, 1 -> 32
   channels) by ``aten.convolution_backward`` (oneDNN, the default), with oneDNN switched off (im2col
@@ -17,9 +18,10 @@ import argparse
 import json
 import os
 import statistics
-import time
+import sys
 import warnings
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 import torch as th
@@ -28,6 +30,9 @@ from stable_baselines3.common.torch_layers import NatureCNN
 from torch.nn import functional as F
 
 from sb3_qtopt.input_gradients import FoldInputGradConv2d
+
+sys.path.insert(0, str(Path(__file__).parent))
+from protocol_speed import time_interleaved
 
 
 def main() -> None:
@@ -88,17 +93,13 @@ def main() -> None:
     deviation["cnn_forward_input_grad_fold"] = float(
         (cases["cnn_forward_input_grad_fold"]() - full).abs().max() / full.abs().max()
     )
-    times: dict[str, list[float]] = {name: [] for name in cases}
-    for rep in range(args.repeats):
-        for name in cases if rep % 2 == 0 else reversed(list(cases)):
-            start = time.perf_counter()
-            cases[name]()
-            times[name].append(time.perf_counter() - start)
+    times = time_interleaved(cases, args.repeats)
     results = {
         "batch": args.batch,
         "threads": th.get_num_threads(),
-        "ms_median": {n: 1e3 * statistics.median(v) for n, v in times.items()},
-        "ms_min": {n: 1e3 * min(v) for n, v in times.items()},
+        "ms_median": {n: 1e3 * statistics.median(v) for n, v in times["wall_s"].items()},
+        "ms_min": {n: 1e3 * min(v) for n, v in times["wall_s"].items()},
+        "cpu_ms_median": {n: 1e3 * statistics.median(v) for n, v in times["cpu_s"].items()},
         "max_relative_deviation_from_default": deviation,
     }
     os.makedirs(os.path.dirname(args.output) or ".", exist_ok=True)

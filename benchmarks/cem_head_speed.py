@@ -1,7 +1,8 @@
 """Cost of one CEM search (the TD target's argmax) for a batch of states, by evaluation strategy (issue 6).
 
-Interleaved in one process, median over repeats, for the Excavation-v0 critic (NatureCNN + [256, 256],
-two critics, batch 256, N=64, M=5, 2 iterations):
+Interleaved in one process (``protocol_speed.time_interleaved``), median over repeats of the wall and
+the CPU time, for the Excavation-v0 critic (NatureCNN + [256, 256], two critics, batch 256, N=64, M=5,
+2 iterations):
 
 - ``cnn_per_candidate``: ``ContinuousCritic.forward`` on every (state, candidate) pair, i.e. the CNN
   runs batch x N times per iteration (what a naive implementation does); measured for one iteration on
@@ -19,8 +20,9 @@ import argparse
 import json
 import os
 import statistics
-import time
+import sys
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 import torch as th
@@ -28,6 +30,9 @@ from gymnasium import spaces
 
 from sb3_qtopt.cem import cem_maximize
 from sb3_qtopt.qtopt.policies import CnnPolicy, SplitQHead, critic_features
+
+sys.path.insert(0, str(Path(__file__).parent))
+from protocol_speed import time_interleaved
 
 SMALL_BATCH = 8
 
@@ -93,26 +98,24 @@ def main() -> None:
         "split_head_whole_batch": split("float32", chunk_elements=1 << 62),
         "split_head_bf16": split("bfloat16"),
     }
-    times: dict[str, list[float]] = {name: [] for name in cases}
     with th.no_grad():
         for fn in cases.values():
             fn()  # warm-up
-        for rep in range(args.repeats):
-            for name in cases if rep % 2 == 0 else reversed(list(cases)):
-                start = time.perf_counter()
-                cases[name]()
-                times[name].append(time.perf_counter() - start)
-            print(f"repeat {rep}: " + ", ".join(f"{n} {times[n][-1]:.3f}s" for n in cases), flush=True)
+
+        def report(rep: int, cpu: dict[str, list[float]]) -> None:
+            print(f"repeat {rep}: " + ", ".join(f"{n} {cpu[n][-1]:.3f}s" for n in cases), flush=True)
+
+        times = time_interleaved(cases, args.repeats, after_repeat=report)
     results = {
         "batch": args.batch,
         "threads": th.get_num_threads(),
-        "seconds_median": {n: statistics.median(v) for n, v in times.items()},
-        "seconds_all": times,
+        "seconds_median": {n: statistics.median(v) for n, v in times["wall_s"].items()},
+        "cpu_seconds_median": {n: statistics.median(v) for n, v in times["cpu_s"].items()},
+        "seconds_all": times["wall_s"],
     }
     # Linear in the number of images: scale to the full batch and 2 iterations
-    results["seconds_median"]["cnn_per_candidate_estimate"] = (
-        2 * args.batch / SMALL_BATCH * results["seconds_median"].pop("cnn_per_candidate_small")
-    )
+    for key in ("seconds_median", "cpu_seconds_median"):
+        results[key]["cnn_per_candidate_estimate"] = 2 * args.batch / SMALL_BATCH * results[key].pop("cnn_per_candidate_small")
     os.makedirs(os.path.dirname(args.output) or ".", exist_ok=True)
     with open(args.output, "w") as f:
         json.dump(results, f, indent=2)

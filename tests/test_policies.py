@@ -220,3 +220,29 @@ def test_set_training_mode_reaches_every_critic_module():
     policy.critic.features_extractor.cnn.train(True)
     policy.set_training_mode(False)
     assert not any(module.training for module in policy.critic.modules())
+
+
+@pytest.mark.parametrize("action_selection", ["single", "maxmin"])
+def test_predict_runs_only_the_extractors_the_cem_reads(action_selection):
+    """Separate critic networks: acting with "single" runs only q-network 0's CNN, with the same actions."""
+    th.manual_seed(0)
+    policy = CnnPolicy(
+        IMG_SPACE,
+        ACT_SPACE,
+        lr,
+        net_arch=[8],
+        features_extractor_kwargs=dict(features_dim=8),
+        separate_critic_networks=True,
+        action_selection=action_selection,
+    )
+    calls = [0, 0]
+    for idx, extractor in enumerate(policy.critic.features_extractors):
+        extractor.register_forward_hook(lambda *_, idx=idx: calls.__setitem__(idx, calls[idx] + 1))
+    obs = sample_obs(IMG_SPACE, 5)
+    actions = policy._predict(obs, deterministic=True)
+    assert calls == ([1, 0] if action_selection == "single" else [1, 1])
+    # the same actions as the CEM on all extractors' features
+    with th.no_grad():
+        all_features = critic_features(policy.critic, preprocess_critic_obs(policy.critic, obs))
+        reference, _ = policy.cem_select(policy.critic, all_features, deterministic=True)
+    th.testing.assert_close(actions, reference, rtol=0, atol=0)
