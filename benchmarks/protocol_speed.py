@@ -28,8 +28,14 @@ The table prints every measured ratio next to its bound and, where the issue set
 
 - ``X / td3`` and ``X / sac`` for every QtOpt configuration (with separate critic networks: against the
   ``td3_separate`` / ``sac_separate`` entry when there is one, else against the shared one);
-- ``X_separate / X`` (separate against shared critics): the goal is the FLOP bound less 10 %, i.e. a
-  separate-critic step costs at most the FLOP ratio plus 10 % of the shared one.
+- ``X_separate / X`` (separate against shared critics): a separate-critic step may cost at most the FLOP
+  ratio plus 10 % of the shared one, ``time(X_separate) / time(X) <= FLOP(X_separate) / FLOP(X) + 0.10``;
+- an opt-in variant against its default configuration (``variant_of``).
+
+``--gemm-rate`` times the CEM head's hidden-layer GEMM alone (256 x 256 weights, 16 states x 64 candidates:
+``baddbmm``, the head's shape) and prints its FLOP rate, the floor of the head's time::
+
+    OMP_NUM_THREADS=1 python benchmarks/protocol_speed.py --gemm-rate --repeats 200
 
 ``--breakdown`` runs each model for ``--steps`` steps with every stage of the loop wrapped in a CPU-time
 accumulator (exclusive times) and prints where the time of one step goes, and the cost of one
@@ -42,8 +48,13 @@ accumulator (exclusive times) and prints where the time of one step goes, and th
 
     OMP_NUM_THREADS=1 python benchmarks/protocol_speed.py --head-chunks --repeats 25
 
-All modes write their section (``timings``, ``breakdown``, ``head_chunks``) into one result file,
-``benchmarks/results/protocol_speed.json`` by default, keeping the other sections.
+All modes write their section (``timings``, ``breakdown``, ``head_chunks``, ``gemm_rate``, or the name given by
+``--section``) into one result file, ``benchmarks/results/protocol_speed.json`` by default, keeping the
+other sections. The opt-in variants that change numerics::
+
+    OMP_NUM_THREADS=1 python benchmarks/protocol_speed.py --repeats 11 --steps 20 --section timings_opt_in \
+        --algos qtopt_maxmin_cat qtopt_maxmin_cat_bf16 qtopt_maxmin_cat_fused_adam qtopt_maxmin_cat_nolog \
+                qtopt_plain qtopt_plain_bf16 qtopt_plain_fused_adam td3
 """
 
 import argparse
@@ -87,6 +98,7 @@ class Config:
     :param hyperparams: Algorithm arguments on top of :attr:`Setup.common`
     :param shared: For a separate-critic configuration, the name of the same configuration with shared critics
         (their speed ratio is checked against the FLOP ratio)
+    :param variant_of: For an opt-in variant, the name of the default configuration it is compared with
     """
 
     algo: type[OffPolicyAlgorithm]
@@ -94,6 +106,7 @@ class Config:
     policy_kwargs: dict[str, Any] = dataclasses.field(default_factory=dict)
     hyperparams: dict[str, Any] = dataclasses.field(default_factory=dict)
     shared: str | None = None
+    variant_of: str | None = None
 
 
 #: Every compared configuration by name: adding one is one entry here
@@ -106,13 +119,17 @@ CONFIGS: dict[str, Config] = {
     "qtopt_maxmin_cat_separate": Config(QtOpt, policy_kwargs=SEPARATE, hyperparams=CAT_MAXMIN, shared="qtopt_maxmin_cat"),
     "qtopt_plain_separate": Config(QtOpt, policy_kwargs=SEPARATE, hyperparams=PLAIN, shared="qtopt_plain"),
     # opt-in, changes numerics: bfloat16 CEM scoring; torch's fused Adam (rounding-level differences)
-    "qtopt_maxmin_cat_bf16": Config(QtOpt, hyperparams={**CAT_MAXMIN, "cem_dtype": "bfloat16"}),
-    "qtopt_plain_bf16": Config(QtOpt, hyperparams={**PLAIN, "cem_dtype": "bfloat16"}),
-    "qtopt_maxmin_cat_fused_adam": Config(QtOpt, policy_kwargs=FUSED_ADAM, hyperparams=CAT_MAXMIN),
-    "qtopt_plain_fused_adam": Config(QtOpt, policy_kwargs=FUSED_ADAM, hyperparams=PLAIN),
+    "qtopt_maxmin_cat_bf16": Config(QtOpt, hyperparams={**CAT_MAXMIN, "cem_dtype": "bfloat16"}, variant_of="qtopt_maxmin_cat"),
+    "qtopt_plain_bf16": Config(QtOpt, hyperparams={**PLAIN, "cem_dtype": "bfloat16"}, variant_of="qtopt_plain"),
+    "qtopt_maxmin_cat_fused_adam": Config(
+        QtOpt, policy_kwargs=FUSED_ADAM, hyperparams=CAT_MAXMIN, variant_of="qtopt_maxmin_cat"
+    ),
+    "qtopt_plain_fused_adam": Config(QtOpt, policy_kwargs=FUSED_ADAM, hyperparams=PLAIN, variant_of="qtopt_plain"),
     # without the optional log_q_change diagnostic forward of CAT
     "qtopt_maxmin_cat_nolog": Config(
-        QtOpt, hyperparams={**CAT_MAXMIN, "critic_regularizer_kwargs": {**CAT_KWARGS, "log_q_change": False}}
+        QtOpt,
+        hyperparams={**CAT_MAXMIN, "critic_regularizer_kwargs": {**CAT_KWARGS, "log_q_change": False}},
+        variant_of="qtopt_maxmin_cat",
     ),
 }
 #: The stock algorithms every QtOpt configuration is compared with
@@ -223,8 +240,9 @@ def comparisons(names: list[str]) -> list[tuple[str, str]]:
                 ref = separate_base if config.shared is not None and separate_base in names else base
                 if ref in names:
                     pairs.append((name, ref))
-        if config.shared is not None and config.shared in names:
-            pairs.append((name, config.shared))
+        for other in (config.shared, config.variant_of):
+            if other is not None and other in names:
+                pairs.append((name, other))
     return pairs
 
 
@@ -419,6 +437,22 @@ def head_chunks(repeats: int, learning_starts: int) -> dict[str, Any]:
     return results
 
 
+def gemm_rate(repeats: int) -> dict[str, Any]:
+    """GFLOP/s of the CEM head's hidden-layer ``baddbmm`` (one critic, one chunk of 16 states x 64 candidates)."""
+    generator = th.Generator().manual_seed(0)
+    hidden, columns = 256, 16 * 64
+    weight = th.randn(1, hidden, hidden, generator=generator)
+    bias = th.randn(1, hidden, 1, generator=generator)
+    x = th.randn(1, hidden, columns, generator=generator).relu_()
+    times = time_interleaved({"baddbmm": functools.partial(th.baddbmm, bias, weight, x)}, repeats)
+    rates = [2 * hidden * hidden * columns / t / 1e9 for t in times["cpu_s"]["baddbmm"]]
+    result = {"gflop_per_s": summary(rates), "shape": [hidden, hidden, columns]}
+    print(
+        f"CEM head GEMM (256 x 256) @ (256 x {columns}): median {statistics.median(rates):.1f}, max {max(rates):.1f} GFLOP/s"
+    )
+    return result
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--repeats", type=int, default=15)
@@ -428,7 +462,9 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1, help="torch threads (the protocol uses 1)")
     parser.add_argument("--breakdown", action="store_true", help="CPU time per stage of the loop instead")
     parser.add_argument("--head-chunks", action="store_true", help="time the CEM head by chunk size instead")
+    parser.add_argument("--gemm-rate", action="store_true", help="time the CEM head's GEMM alone instead")
     parser.add_argument("--output", default="benchmarks/results/protocol_speed.json")
+    parser.add_argument("--section", help="name of the result's section in --output (default: the mode's)")
     args = parser.parse_args()
     th.set_num_threads(args.threads)
     machine = {
@@ -438,7 +474,9 @@ def main() -> None:
         "cpu": platform.processor() or platform.machine(),
         "load_average_start": os.getloadavg(),
     }
-    if args.head_chunks:
+    if args.gemm_rate:
+        section, result = "gemm_rate", gemm_rate(args.repeats)
+    elif args.head_chunks:
         section, result = "head_chunks", head_chunks(args.repeats, args.learning_starts)
     elif args.breakdown:
         section, result = "breakdown", breakdown(args.algos, args.steps, args.learning_starts)
@@ -452,7 +490,7 @@ def main() -> None:
             results = json.load(f)
     setup = dataclasses.asdict(PROTOCOL)
     configs = {name: {**dataclasses.asdict(CONFIGS[name]), "algo": CONFIGS[name].algo.__name__} for name in args.algos}
-    results[section] = {"setup": setup, "configs": configs, "machine": machine, "args": vars(args), **result}
+    results[args.section or section] = {"setup": setup, "configs": configs, "machine": machine, "args": vars(args), **result}
     os.makedirs(os.path.dirname(args.output) or ".", exist_ok=True)
     with open(args.output, "w") as f:
         json.dump(results, f, indent=2, default=str)
