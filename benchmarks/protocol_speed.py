@@ -5,8 +5,11 @@ The configuration of ``sb3_qtopt.experiments.protocols`` ``"cpu"`` / ``"cpu_long
 ``train_freq = gradient_steps = 1``, one torch thread. Every compared configuration is one entry of
 :data:`CONFIGS` (algorithm class, policy, policy_kwargs, hyperparameters): QtOpt + maxmin + CAT
 (``epsilon=1.0``, as in ``hyperparams/qtopt.yml``), plain QtOpt (``action_selection="single"``, no
-regularizer), stock SB3 TD3 and SAC, each with shared and with separate critic networks
-(``*_separate``: one CNN per twin critic), and opt-in variants that change numerics.
+regularizer) and stock SB3 TD3 and SAC; QtOpt also with separate critic networks (``*_separate``: one CNN
+per twin critic, the comparison's configuration), and opt-in variants that change numerics. TD3 and SAC
+with separate critics are one entry each once their policies exist, e.g.
+``"td3_separate": Config(TD3, policy=..., policy_kwargs=..., shared="td3")``: the ratios against them and
+against their shared entries are then printed too.
 
 **Timing** (the default mode). Every model is built and trained past ``learning_starts`` first. Then every
 repeat runs ``learn(steps)`` (acting, env step, replay buffer, gradient step, SB3 bookkeeping) of each
@@ -22,8 +25,8 @@ both; the median over repeats is reported::
 convolutions (forward and backward) of ``learn()`` over a few steps of every model (``gflop_per_step``;
 the acting CEM included; TD3's delayed actor update averaged over an even number of steps). The bound of
 a speed ratio ``X / Y`` is ``flops(Y) / flops(X)``: the ratio if both ran their arithmetic at the same
-rate. It is not a hard limit: kernels differ in efficiency (the CEM head's large GEMMs run at several
-times the FLOP rate of the small convolutions of a batch of 64 images of 36x44), so a ratio can exceed it.
+rate. It is not a hard limit: kernels differ in efficiency (the CEM head's large GEMMs run at a higher
+FLOP rate than the small convolutions of a batch of 64 images of 36x44), so a ratio can exceed it.
 The table prints every measured ratio next to its bound and, where the issue set one, its goal:
 
 - ``X / td3`` and ``X / sac`` for every QtOpt configuration (with separate critic networks: against the
@@ -52,8 +55,8 @@ All modes write their section (``timings``, ``breakdown``, ``head_chunks``, ``ge
 ``--section``) into one result file, ``benchmarks/results/protocol_speed.json`` by default, keeping the
 other sections. The opt-in variants that change numerics::
 
-    OMP_NUM_THREADS=1 python benchmarks/protocol_speed.py --repeats 11 --steps 20 --section timings_opt_in \
-        --algos qtopt_maxmin_cat qtopt_maxmin_cat_bf16 qtopt_maxmin_cat_fused_adam qtopt_maxmin_cat_nolog \
+    OMP_NUM_THREADS=1 python benchmarks/protocol_speed.py --repeats 11 --steps 20 --section timings_opt_in \\
+        --algos qtopt_maxmin_cat qtopt_maxmin_cat_bf16 qtopt_maxmin_cat_fused_adam qtopt_maxmin_cat_nolog \\
                 qtopt_plain qtopt_plain_bf16 qtopt_plain_fused_adam td3
 """
 
