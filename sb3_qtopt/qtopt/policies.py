@@ -118,12 +118,17 @@ class _StackedWeights(NamedTuple):
     rest: list[list[nn.Module]]
 
 
+def _stack(tensors: list[th.Tensor], dtype: th.dtype) -> th.Tensor:
+    """``th.stack(tensors).to(dtype)``, without a copy for a single float32 tensor (the CEM of ``"single"``)."""
+    return tensors[0].unsqueeze(0).to(dtype) if len(tensors) == 1 else th.stack(tensors).to(dtype)
+
+
 def _build_stacked_weights(q_nets: list[nn.Sequential], features_dim: int, dtype: th.dtype) -> _StackedWeights:
     first_layers: list[nn.Linear] = [q_net[0] for q_net in q_nets]  # type: ignore[misc]
     weights = [layer.weight for layer in first_layers]
     obs_weights = [w[:, :features_dim] for w in weights]
     obs_biases: list[th.Tensor | None] = [layer.bias for layer in first_layers]
-    act_weight = th.stack([w[:, features_dim:] for w in weights]).to(dtype)
+    act_weight = _stack([w[:, features_dim:] for w in weights], dtype)
     rest: list[list[nn.Module]] = [list(q_net)[1:] for q_net in q_nets]
     stackable = all(len(layers) == len(rest[0]) for layers in rest) and all(
         (isinstance(layer, nn.Linear) and all(isinstance(other[k], nn.Linear) for other in rest))
@@ -136,8 +141,8 @@ def _build_stacked_weights(q_nets: list[nn.Sequential], features_dim: int, dtype
         for k, layer in enumerate(rest[0]):
             if isinstance(layer, nn.Linear):
                 linears: list[nn.Linear] = [other[k] for other in rest]  # type: ignore[misc]
-                weight = th.stack([lin.weight for lin in linears]).to(dtype)
-                bias = th.stack([lin.bias for lin in linears]).unsqueeze(2).to(dtype) if layer.bias is not None else None
+                weight = _stack([lin.weight for lin in linears], dtype)
+                bias = _stack([lin.bias for lin in linears], dtype).unsqueeze(2) if layer.bias is not None else None
                 layers.append((weight, bias))
             else:
                 layers.append(layer)
@@ -519,9 +524,26 @@ class QtOptPolicy(SeparateCriticsMixin):
         # deterministic: CEM with fixed common random numbers (a function of the observation only);
         # otherwise CEM samples from torch's global RNG. Epsilon-greedy exploration is in QtOpt.predict.
         with th.inference_mode():
-            features = critic_features(self.critic, preprocess_critic_obs(self.critic, observation))
+            features = self._selection_features(self.critic, preprocess_critic_obs(self.critic, observation))
             actions, _ = self.cem_select(self.critic, features, deterministic=deterministic)
         return actions.clone()
+
+    def _selection_features(self, critic: ContinuousCritic, preprocessed_obs: PyTorchObs) -> th.Tensor:
+        """
+        :func:`critic_features` for :meth:`cem_select` with this policy's action selection: with separate critic
+        networks and ``"single"``, only the extractor of q-network 0 runs (the CEM evaluates no other).
+
+        :param critic: The critic
+        :param preprocessed_obs: Output of :func:`preprocess_critic_obs`
+        :return: features as :func:`critic_features` returns them; entries of q-networks outside the selection
+            hold a copy of a selected one's and must not be read (only ``cem_select`` reads them, and it does not)
+        """
+        indices = self.selection_critic_indices()
+        if not isinstance(critic, SeparateFeaturesCritic) or len(indices) == critic.n_critics:
+            return critic_features(critic, preprocessed_obs)
+        extractors = critic.features_extractors
+        selected = {i: extractors[i](preprocessed_obs) for i in indices}
+        return th.stack([selected.get(i, selected[indices[0]]) for i in range(critic.n_critics)])
 
     def set_training_mode(self, mode: bool) -> None:
         """
