@@ -20,10 +20,12 @@ from typing import Any
 import numpy as np
 import pytest
 import torch as th
+import yaml
 from stable_baselines3 import SAC, TD3
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.noise import NormalActionNoise
+from test_experiments_registration import EXAMPLE, committed_registration
 
 from sb3_qtopt import QtOpt
 from sb3_qtopt.experiments.callbacks import TaskEvalCallback
@@ -127,30 +129,44 @@ def test_bad_arguments_are_named() -> None:
 REPO = Path(__file__).resolve().parent.parent
 
 
-def _sweep_command(sweep_dir: Path) -> list[str]:
+RUN = Path("Excavation-v0") / "qtopt_maxmin_cat" / "seed0"
+
+
+def _sweep_command(sweep_dir: Path, registration: Path) -> list[str]:
     return [
-        sys.executable, "-m", "sb3_qtopt.experiments.sweep", "--protocol", "smoke", "--methods", "qtopt_maxmin_cat",
+        sys.executable, "-m", "sb3_qtopt.experiments.sweep", "--registration", str(registration),
         "--sweep-dir", str(sweep_dir), "--n-workers", "1",
         "--heartbeat-interval", "1", "--grace-period", "3", "--poll-interval", "0.5",
     ]  # fmt: skip
 
 
 def _eval_rows(sweep_dir: Path) -> list[dict[str, str]]:
-    marker = sweep_dir / "runs" / "qtopt_maxmin_cat" / "seed0" / "complete.json"
-    run_dir = marker.parent / json.loads(marker.read_text())["run_dir"]
-    (path,) = run_dir.rglob("task_eval.csv")
+    record = json.loads((sweep_dir / "runs" / RUN / "run.json").read_text())
+    (path,) = (sweep_dir / "runs" / RUN / f"trial{record['trial']}").rglob("task_eval.csv")
+    # the finished run is also readable as SB3's evaluations.npz (the Zoo's plots, rliable)
+    npz = np.load(path.parent / "evaluations.npz")
+    assert list(npz["timesteps"]) == [int(row["timesteps"]) for row in _rows(path)]
+    assert npz["results"].shape == (len(npz["timesteps"]), 2)  # the registration's n_eval_episodes
     return _rows(path)
 
 
 def test_sweep_trial_killed_after_its_first_checkpoint_resumes_exactly(tmp_path: Path) -> None:
     """SIGKILL of the worker and its Zoo run after the first checkpoint; the same command resumes it."""
+    content = yaml.safe_load(EXAMPLE.read_text())
+    del content["tuning"], content["methods"]["sac"]
+    content["seeds"] = [0]
+    registration = committed_registration(tmp_path, content)
     reference = tmp_path / "reference"
-    subprocess.run(_sweep_command(reference), cwd=REPO, check=True, capture_output=True, timeout=600)
+    subprocess.run(_sweep_command(reference, registration), cwd=REPO, check=True, capture_output=True, timeout=600)
 
     killed = tmp_path / "killed"
-    latest = killed / "checkpoints" / "qtopt_maxmin_cat" / "seed0" / "latest"
+    latest = killed / "checkpoints" / RUN / "latest"
     process = subprocess.Popen(
-        _sweep_command(killed), cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
+        _sweep_command(killed, registration),
+        cwd=REPO,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
     )
     deadline = time.time() + 600
     while not latest.exists() and process.poll() is None and time.time() < deadline:
@@ -158,11 +174,13 @@ def test_sweep_trial_killed_after_its_first_checkpoint_resumes_exactly(tmp_path:
     assert latest.exists(), "no checkpoint was written"
     os.killpg(process.pid, signal.SIGKILL)
     process.wait()
-    assert not (killed / "runs" / "qtopt_maxmin_cat" / "seed0" / "complete.json").exists()
+    assert not (killed / "runs" / RUN / "run.json").exists()
 
-    result = subprocess.run(_sweep_command(killed), cwd=REPO, check=True, capture_output=True, text=True, timeout=600)
+    result = subprocess.run(
+        _sweep_command(killed, registration), cwd=REPO, check=True, capture_output=True, text=True, timeout=600
+    )
     assert "COMPLETE: 1, FAIL: 1" in result.stdout  # the killed attempt, then its resumed retry
-    logs = sorted((killed / "runs" / "qtopt_maxmin_cat" / "seed0").glob("trial*/stdout.log"))
+    logs = sorted((killed / "runs" / RUN).glob("trial*/stdout.log"))
     assert "[checkpoint] resumed from" in logs[-1].read_text()
     assert _eval_rows(killed) == _eval_rows(reference)
     assert [row["timesteps"] for row in _eval_rows(killed)] == ["150", "300"]

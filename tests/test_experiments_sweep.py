@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import collections
 import csv
+import dataclasses
 import importlib.metadata
 import json
 import os
@@ -24,10 +25,31 @@ from pathlib import Path
 
 import optuna
 import pytest
+import yaml
 from optuna.trial import FrozenTrial, TrialState
+from test_experiments_registration import committed_registration
 
 from sb3_qtopt.experiments import sweep
-from sb3_qtopt.experiments.protocols import FIGURES, PROTOCOLS
+from sb3_qtopt.experiments.protocols import PROTOCOLS
+from sb3_qtopt.experiments.trial import (
+    RegistrationRef,
+    RunLayout,
+    RunRecord,
+    TrialSpec,
+    cpu_type,
+    machine_info,
+    spec_from_protocol,
+    zoo_yaml_entry,
+)
+
+#: The registration of the specs the tests enqueue by hand (a sweep refuses trials without one)
+REF = RegistrationRef("test", "registrations/test.yml", "0" * 40)
+
+
+def _specs(methods: list[str], seeds: list[int], protocol: str = "smoke") -> list[TrialSpec]:
+    """Registered specs of (method, seed) under a protocol, without reading the Zoo's YAML files."""
+    return [spec_from_protocol(m, s, protocol, read_yaml=False, registration=REF) for s in seeds for m in methods]
+
 
 REPO = Path(__file__).resolve().parent.parent
 POSTGRES_URL = os.environ.get("SB3_QTOPT_TEST_POSTGRES_URL")
@@ -36,6 +58,7 @@ DUMMY_TRIAL = textwrap.dedent(
     """
     import os, sys, time
     run_dir, method, seed, trial = sys.argv[1:5]
+    method = method.replace("/", "-")  # a run_id
     markers = os.environ["SWEEP_TEST_MARKERS"]
     if len(sys.argv) > 5:  # the checkpoint folder, and whether an earlier attempt left a checkpoint there
         checkpoint_dir = sys.argv[5]
@@ -66,21 +89,21 @@ def test_killed_worker_loses_and_duplicates_nothing(tmp_path: Path, kind: str, c
     markers.mkdir()
     sweep_dir = tmp_path / "sweep"
     study_name = f"test-{uuid.uuid4().hex[:8]}"
+    registration = committed_registration(tmp_path)  # 2 methods x 2 settings x 1 tuning seed
     common = [
-        "--protocol", "smoke", "--methods", "table1", "--seeds", "0", "1",
+        "--registration", str(registration), "--phase", "tuning",
         "--sweep-dir", str(sweep_dir), "--study-name", study_name,
         "--heartbeat-interval", "1", "--grace-period", "3", "--poll-interval", "0.5",
-        "--command-template", f"{{python}} {script} {{run_dir}} {{method}} {{seed}} {{trial_number}}",
+        "--command-template", f"{{python}} {script} {{run_dir}} {{run_id}} {{seed}} {{trial_number}}",
         *_storage_args(kind),
     ]  # fmt: skip
     env = {**os.environ, "SWEEP_TEST_MARKERS": str(markers), "PYTHONPATH": str(REPO)}
     command = [sys.executable, "-m", "sb3_qtopt.experiments.sweep", *common]
 
     assert sweep.main([*common, "--n-workers", "0", "--snapshot-code"]) == 0
-    assert "enqueued 8 new trial(s)" in capsys.readouterr().out
+    assert "enqueued 4 new trial(s)" in capsys.readouterr().out
     assert (sweep_dir / "code" / "sb3_qtopt" / "hyperparams" / "qtopt.yml").is_file()
     assert "excavation_env/excavation.py" in (sweep_dir / "code" / "SHA256SUMS").read_text()
-    assert (sweep_dir / "protocol_smoke.json").is_file()
     # Enqueueing again is idempotent.
     assert sweep.main([*common, "--n-workers", "0"]) == 0
     assert "enqueued 0 new trial(s)" in capsys.readouterr().out
@@ -111,7 +134,7 @@ def test_killed_worker_loses_and_duplicates_nothing(tmp_path: Path, kind: str, c
     storage = sweep.make_storage(POSTGRES_URL if kind == "postgres" else None, str(sweep_dir))
     study = optuna.load_study(study_name=study_name, storage=storage)
     trials = study.get_trials(deepcopy=False)
-    keys = {f"{m}/seed{s}" for m in FIGURES["table1"]["methods"] for s in (0, 1)}
+    keys = {f"tuning/Excavation-v0/{m}/setting{k}/seed100" for m in ("qtopt_maxmin_cat", "sac") for k in (0, 1)}
     complete = collections.Counter(t.user_attrs["key"] for t in trials if t.state == TrialState.COMPLETE)
     assert complete == collections.Counter({key: 1 for key in keys})  # none lost, none duplicated
     assert not [t for t in trials if t.state in (TrialState.RUNNING, TrialState.WAITING)]
@@ -126,47 +149,80 @@ def test_killed_worker_loses_and_duplicates_nothing(tmp_path: Path, kind: str, c
     assert retries[0].state == TrialState.COMPLETE
 
     # Outputs: exactly one finished training process per key (the killed one died with its worker).
-    done = collections.Counter("/".join(p.name.split("-")[1:3]) for p in markers.glob("done-*"))
-    assert done == collections.Counter({key: 1 for key in keys})
+    done = collections.Counter(p.name.rsplit("-", 1)[0] for p in markers.glob("done-*"))
+    assert done == collections.Counter({f"done-{key.replace('/', '-')}-seed100": 1 for key in keys})
     assert not list(markers.glob(f"done-*-trial{killed_trial}"))
+    commit = subprocess.run(
+        ["git", "-C", str(registration.parent), "rev-parse", "HEAD"], capture_output=True, text=True, check=True
+    ).stdout.strip()
     for key in keys:
-        method, seed = key.split("/")
-        marker = json.loads((sweep_dir / "runs" / method / seed / "complete.json").read_text())
-        assert study.trials[marker["trial_number"]].state == TrialState.COMPLETE
-        assert marker["key"] == key
+        record = RunLayout(str(sweep_dir), key).read_record()
+        assert record is not None and study.trials[record.trial].state == TrialState.COMPLETE
+        assert record.spec.run_id == key
+        assert record.spec.registration is not None and record.spec.registration.commit == commit
+        # the run records the code snapshot's commit, and the CPU of every attempt
+        assert record.code_commit == (sweep_dir / "code" / "SOURCE").read_text().strip()
+        assert record.attempts[-1].trial == record.trial and record.attempts[-1].machine == machine_info()
 
 
-def test_trial_spec_merges_yaml_dicts_and_protocol() -> None:
-    protocol = PROTOCOLS["cpu"]
-    spec = sweep.trial_spec("qtopt_maxmin_cat_smooth_smooth", 3, protocol)
-    regularizer = spec["hyperparams"]["critic_regularizer_kwargs"]
+def test_trial_spec_merges_yaml_dicts_and_protocol_and_reaches_the_zoo_as_one_file(tmp_path: Path) -> None:
+    protocol = PROTOCOLS["cpu_long"]
+    spec = spec_from_protocol("qtopt_maxmin_cat_smooth_smooth", 3, "cpu_long", registration=REF)
+    regularizer = spec.hyperparams["critic_regularizer_kwargs"]
     assert regularizer["adversary"] == "smooth" and regularizer["virtual_target"] == "smooth"
     # the YAML's CAT epsilon survives the override of the adversary and target
-    yaml_kwargs = sweep._zoo_hyperparams("qtopt", "Excavation-v0").get("critic_regularizer_kwargs", {})
-    assert regularizer.get("epsilon") == yaml_kwargs.get("epsilon")
-    assert spec["hyperparams"]["batch_size"] == protocol["hyperparams"]["batch_size"]
-    callback = spec["hyperparams"]["callback"][0]["sb3_qtopt.experiments.callbacks.TaskEvalCallback"]
-    assert callback["eval_freq"] == protocol["eval_freq"]
-    command = sweep.zoo_command(spec, "/tmp/run")
+    yaml_kwargs = zoo_yaml_entry("qtopt", "Excavation-v0").get("critic_regularizer_kwargs", {})
+    assert regularizer.get("epsilon") == yaml_kwargs.get("epsilon") == 1.0
+    assert spec.hyperparams["batch_size"] == protocol["hyperparams"]["batch_size"]
+    assert spec.hyperparams["exploration_fraction"] == 1400 / 37_500  # the protocol's, for qtopt only
+    assert spec.hyperparams["policy_kwargs"] == {"net_arch": [256, 256]}  # the YAML's "dict(...)" as data
+    assert TrialSpec.from_json(spec.to_json()) == spec
+    layout = sweep.RunLayout(str(tmp_path), spec.run_id)
+    command = sweep.zoo_command(spec, layout, "/tmp/run", "/tmp/ck")
     assert command[command.index("--seed") + 1] == "3"
-    assert command[command.index("-n") + 1] == str(protocol["n_timesteps"])
-    assert f"image_size:{protocol['env_kwargs']['image_size']!r}" in command
-    assert sweep.trial_spec("td3", 0, protocol)["algo"] == "td3"
+    assert "-params" not in command and "--env-kwargs" not in command  # no value as a string argument
+    config = yaml.safe_load(Path(command[command.index("--conf-file") + 1]).read_text())["Excavation-v0"]
+    assert config["n_timesteps"] == protocol["n_timesteps"] and config["env_kwargs"] == {"image_size": [36, 44]}
+    assert config["policy_kwargs"] == {"net_arch": [256, 256]} and config["critic_regularizer_kwargs"] == regularizer
+    (evaluation, checkpoint) = config["callback"]
+    assert evaluation["sb3_qtopt.experiments.callbacks.TaskEvalCallback"]["eval_freq"] == protocol["eval_freq"]
+    assert checkpoint["sb3_qtopt.experiments.checkpoint.TrialCheckpointCallback"]["run_id"] == spec.run_id
+    assert spec_from_protocol("td3", 0, "cpu").algo == "td3"
+    with pytest.raises(ValueError, match="policy_kwargs must be plain data"):
+        dataclasses.replace(spec, hyperparams={"policy_kwargs": "dict(net_arch=[1])"})
 
 
 def test_bad_input_is_rejected(tmp_path: Path) -> None:
-    with pytest.raises(ValueError, match="nonsense"):
-        sweep.main(["--methods", "nonsense", "--sweep-dir", str(tmp_path), "--n-workers", "0"])
-    with pytest.raises(ValueError, match="protocol"):
-        sweep.main(["--protocol", "nope", "--sweep-dir", str(tmp_path), "--n-workers", "0"])
     with pytest.raises(ValueError, match="storage"):
         sweep.make_storage("not-a-url", str(tmp_path))
     with pytest.raises(ValueError, match="grace_period=2"):
         sweep.Heartbeat(5, 2)
     with pytest.raises(ValueError, match="grace_period=2"):
-        sweep.main(["--sweep-dir", str(tmp_path), "--heartbeat-interval", "5", "--grace-period", "2", "--n-workers", "0"])
+        sweep.main(["--sweep-dir", str(tmp_path), "--heartbeat-interval", "5", "--grace-period", "2", "--worker"])
     with pytest.raises(ValueError, match="max_retry"):
         sweep.Heartbeat(1, 3, max_retry=-1)
+
+
+def test_a_resume_on_another_cpu_type_restarts_from_scratch(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    layout = sweep.RunLayout(str(tmp_path), "Excavation-v0/td3/seed0")
+    checkpoint = tmp_path / "ck"
+    first = sweep._attempt(layout, 0, str(checkpoint))
+    assert not first.resumed and json.loads((checkpoint / "machine.json").read_text()) == machine_info()
+    (checkpoint / "step_000000000150").mkdir()
+    (checkpoint / "step_000000000150" / "state.pkl").write_bytes(b"")
+    (checkpoint / "latest").write_text("step_000000000150\n")
+    same = sweep._attempt(layout, 1, str(checkpoint))
+    assert same.resumed and not same.restarted_cpu_changed and (checkpoint / "latest").exists()
+    other = {**machine_info(), "isa": "avx2 avx512f amx_tile" if "amx_tile" not in machine_info()["isa"] else "avx2"}
+    monkeypatch.setattr(sweep, "machine_info", lambda: other)
+    moved = sweep._attempt(layout, 2, str(checkpoint))
+    assert moved.restarted_cpu_changed and not moved.resumed
+    assert not (checkpoint / "latest").exists()  # the other CPU's checkpoint is gone: the run starts again
+    assert json.loads((checkpoint / "machine.json").read_text()) == other
+    assert [a.trial for a in sweep._attempts(layout)] == [0, 1, 2]
+    record = RunRecord(spec=_specs(["td3"], [0])[0], trial=2, wall_time_s=1, final_return=0, machine=other,
+                       attempts=sweep._attempts(layout))  # fmt: skip
+    assert record.cpu_types == [cpu_type(other)]  # only the attempts since the restart count
 
 
 def _open(kind: str, tmp_path: Path, study_name: str, sampler: optuna.samplers.BaseSampler | None = None) -> optuna.Study:
@@ -224,7 +280,7 @@ def test_stale_trial_is_failed_once_and_retried_max_retry_times(tmp_path: Path, 
 
     study_b = _open(kind, tmp_path, study_name, sampler=FailedMeanwhile(seed=0))
     watcher_b = sweep.Heartbeat(interval, GRACE, max_retry=1, clock=clock)
-    assert sweep.enqueue(study_a, ["td3"], [0], "smoke", read_yaml=False) == ["td3/seed0"]
+    assert sweep.enqueue(study_a, _specs(["td3"], [0])) == ["Excavation-v0/td3/seed0"]
     assert study_a.ask().number == 0  # claimed by a worker that dies before its first heartbeat
 
     assert watcher_a.fail_stale_trials(study_a) == [] and watcher_b.fail_stale_trials(study_b) == []  # first look
@@ -234,8 +290,8 @@ def test_stale_trial_is_failed_once_and_retried_max_retry_times(tmp_path: Path, 
     assert watcher_b.fail_stale_trials(study_b) == []  # A failed it first: B's FAIL is rejected, B enqueues nothing
     trials = study_a.get_trials()
     assert [t.state for t in trials] == [TrialState.FAIL, TrialState.WAITING]  # exactly one retry
-    assert trials[1].user_attrs["key"] == "td3/seed0" and trials[1].system_attrs["retry_history"] == [0]
-    assert sweep.enqueue(study_a, ["td3"], [0], "smoke", read_yaml=False) == []  # its retry is waiting
+    assert trials[1].user_attrs["key"] == "Excavation-v0/td3/seed0" and trials[1].system_attrs["retry_history"] == [0]
+    assert sweep.enqueue(study_a, _specs(["td3"], [0])) == []  # its retry is waiting
 
     # The retry runs with a heartbeat: never stale, however long it runs (here 10 grace periods between
     # two looks of worker B), as long as its thread beats between two looks.
@@ -258,29 +314,7 @@ def test_stale_trial_is_failed_once_and_retried_max_retry_times(tmp_path: Path, 
     # ... and the second interruption exceeds max_retry=1, so no retry is enqueued ...
     assert [t.state for t in study_a.get_trials()] == [TrialState.FAIL, TrialState.FAIL]
     # ... and rerunning the command enqueues the key afresh.
-    assert sweep.enqueue(study_a, ["td3"], [0], "smoke", read_yaml=False) == ["td3/seed0"]
-
-
-@pytest.mark.parametrize("kind", STORAGES)
-def test_trial_beating_as_the_previous_version_did_is_alive(tmp_path: Path, kind: str) -> None:
-    """A worker of the previous version (heartbeat: the system attribute "heartbeat") sharing the sweep."""
-    clock = FakeClock()
-    study_name = f"test-{uuid.uuid4().hex[:8]}"
-    study = _open(kind, tmp_path, study_name)
-    sweep.enqueue(study, ["td3"], [0], "smoke", read_yaml=False)
-    number = study.ask().number
-    old_worker = sweep.make_storage(POSTGRES_URL if kind == "postgres" else f"journal:{tmp_path / 'sweep.journal'}", "")
-    trial_id = old_worker.get_trial_id_from_study_id_trial_number(old_worker.get_study_id_from_name(study_name), number)
-    watcher = sweep.Heartbeat(1.0, GRACE, clock=clock)
-    for beat in range(4):  # 10 grace periods between two looks, a new beat in between each time
-        if beat:
-            clock.advance(10 * GRACE)
-        old_worker.set_trial_system_attr(trial_id, "heartbeat", 1.7e9 + beat)  # the Unix time it wrote
-        assert watcher.fail_stale_trials(study) == []
-    clock.advance(GRACE)  # the old worker died
-    assert watcher.fail_stale_trials(study) == []
-    clock.advance(JUST_OVER)
-    assert watcher.fail_stale_trials(study) == [number]
+    assert sweep.enqueue(study_a, _specs(["td3"], [0])) == ["Excavation-v0/td3/seed0"]
 
 
 @pytest.mark.parametrize("kind", STORAGES)
@@ -296,7 +330,7 @@ def test_run_stops_when_another_worker_failed_its_trial(
     study_name = f"test-{uuid.uuid4().hex[:8]}"
     study = _open(kind, tmp_path, study_name)
     other_worker = _open(kind, tmp_path, study_name)
-    sweep.enqueue(study, ["td3"], [0], "smoke", read_yaml=False)
+    sweep.enqueue(study, _specs(["td3"], [0]))
     trial = sweep._claim(study)
     assert trial is not None
     template = f"{{python}} {script} {{run_dir}} {{method}} {{seed}} {{trial_number}}"
@@ -317,54 +351,7 @@ def test_run_stops_when_another_worker_failed_its_trial(
     assert outcome == [TrialState.FAIL]
     assert "run stopped" in capsys.readouterr().out
     assert not list(markers.glob("done-*"))
-    assert not (tmp_path / "sweep" / "runs" / "td3" / "seed0" / "complete.json").exists()
-
-
-def test_sweep_started_by_the_previous_version_is_resumed(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
-) -> None:
-    """``tests/data/legacy_sweep.journal`` was written by the previous sweep module (commit 82e3577, system
-    attribute heartbeats) on ``--protocol smoke --methods table1 --seeds 0``, its workers SIGKILLed: #0
-    qtopt_maxmin_cat COMPLETE, #1 qtopt FAIL (stale) with its retry #4 WAITING, #2 td3 RUNNING (stale),
-    #3 sac WAITING. The same command resumes it: the stale trial is failed and retried from its checkpoint
-    folder, the complete one is not run again, nothing runs twice."""
-    sweep_dir = tmp_path / "sweep"
-    sweep_dir.mkdir()
-    (sweep_dir / "sweep.journal").write_bytes((REPO / "tests" / "data" / "legacy_sweep.journal").read_bytes())
-    checkpoint = sweep_dir / "checkpoints" / "td3" / "seed0"  # the stale trial's checkpoint
-    checkpoint.mkdir(parents=True)
-    (checkpoint / "latest").write_text("step_150\n")
-    script = tmp_path / "dummy_trial.py"
-    script.write_text(DUMMY_TRIAL)
-    markers = tmp_path / "markers"
-    markers.mkdir()
-    common = [
-        "--protocol", "smoke", "--methods", "table1", "--seeds", "0", "--sweep-dir", str(sweep_dir),
-        "--heartbeat-interval", "1", "--grace-period", "3", "--poll-interval", "0.5",
-        "--command-template", f"{{python}} {script} {{run_dir}} {{method}} {{seed}} {{trial_number}} {{checkpoint_dir}}",
-    ]  # fmt: skip
-    monkeypatch.setenv("SWEEP_TEST_MARKERS", str(markers))
-    monkeypatch.setenv("SWEEP_TEST_SLEEP", "0.2")
-    # The command's two steps (enqueue, then work) in this process
-    assert sweep.main([*common, "--n-workers", "0"]) == 0
-    assert sweep.main([*common, "--worker"]) == 0
-    out = capsys.readouterr().out
-    assert "enqueued 0 new trial(s)" in out
-    assert "trial 2 td3/seed0: no heartbeat, failed as stale" in out
-
-    study = optuna.load_study(study_name="sweep-smoke", storage=sweep.make_storage(None, str(sweep_dir)))
-    trials = study.get_trials()
-    assert [t.state for t in trials] == [TrialState.COMPLETE, TrialState.FAIL, TrialState.FAIL] + [TrialState.COMPLETE] * 3
-    assert [t.user_attrs["key"] for t in trials] == [
-        "qtopt_maxmin_cat/seed0", "qtopt/seed0", "td3/seed0", "sac/seed0", "qtopt/seed0", "td3/seed0"
-    ]  # fmt: skip
-    assert trials[4].system_attrs["retry_history"] == [1] and trials[5].system_attrs["retry_history"] == [2]
-    # Exactly the three unfinished keys ran, once each; the stale one from its checkpoint folder.
-    done = sorted(p.name for p in markers.glob("done-*"))
-    assert done == ["done-qtopt-seed0-trial4", "done-sac-seed0-trial3", "done-td3-seed0-trial5"]
-    assert (markers / "checkpoint-td3-seed0-trial5").read_text() == f"{checkpoint}\nTrue"
-    assert not checkpoint.exists()  # deleted once the trial is complete
-    assert not (sweep_dir / "runs" / "qtopt_maxmin_cat" / "seed0").exists()  # the complete trial was not rerun
+    assert not (tmp_path / "sweep" / "runs" / "Excavation-v0" / "td3" / "seed0" / "run.json").exists()
 
 
 def test_claim_fails_the_empty_trial_ask_creates_when_the_queue_emptied_meanwhile(
@@ -372,7 +359,7 @@ def test_claim_fails_the_empty_trial_ask_creates_when_the_queue_emptied_meanwhil
 ) -> None:
     study_name = f"test-{uuid.uuid4().hex[:8]}"
     study_a, study_b = _open("journal", tmp_path, study_name), _open("journal", tmp_path, study_name)
-    sweep.enqueue(study_a, ["td3"], [0], "smoke", read_yaml=False)
+    sweep.enqueue(study_a, _specs(["td3"], [0]))
     get_trials = study_b.get_trials
 
     def a_claims_after_b_looked(deepcopy: bool = True, states: tuple[TrialState, ...] | None = None) -> list[FrozenTrial]:
@@ -420,23 +407,23 @@ class _FakeRuns:
 
 def test_a_key_enqueued_twice_runs_once(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     study = _open("journal", tmp_path, f"test-{uuid.uuid4().hex[:8]}")
-    assert sweep.enqueue(study, ["td3", "sac"], [0], "smoke", read_yaml=False) == ["td3/seed0", "sac/seed0"]
+    assert sweep.enqueue(study, _specs(["td3", "sac"], [0])) == ["Excavation-v0/td3/seed0", "Excavation-v0/sac/seed0"]
     assert _enqueue_copy(study, 0) == 2
     fake = _FakeRuns()
     monkeypatch.setattr(sweep, "run_trial", fake)
     heartbeat = sweep.Heartbeat(1.0, GRACE, clock=FakeClock())
     assert sweep.work(study, str(tmp_path / "sweep"), poll_interval=0.0, heartbeat=heartbeat) == 2
-    assert fake.ran == [(0, "td3/seed0"), (1, "sac/seed0")]  # the copy #2 was claimed, not run
+    assert fake.ran == [(0, "Excavation-v0/td3/seed0"), (1, "Excavation-v0/sac/seed0")]  # the copy #2 was claimed, not run
     trials = study.get_trials()
     assert [t.state for t in trials] == [TrialState.COMPLETE, TrialState.COMPLETE, TrialState.FAIL]
     assert trials[2].user_attrs["dropped_as_duplicate_of"] == 0
-    assert sweep.enqueue(study, ["td3", "sac"], [0], "smoke", read_yaml=False) == []  # and nothing to enqueue again
+    assert sweep.enqueue(study, _specs(["td3", "sac"], [0])) == []  # and nothing to enqueue again
 
 
 def test_a_waiting_copy_of_a_key_another_worker_runs_is_dropped(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     study_name = f"test-{uuid.uuid4().hex[:8]}"
     study, other_worker = _open("journal", tmp_path, study_name), _open("journal", tmp_path, study_name)
-    sweep.enqueue(study, ["td3"], [0], "smoke", read_yaml=False)
+    sweep.enqueue(study, _specs(["td3"], [0]))
     claimed = sweep._claim(other_worker)
     assert claimed is not None and claimed.number == 0
     running: optuna.Trial = claimed
@@ -466,13 +453,13 @@ def test_a_waiting_copy_of_a_key_another_worker_runs_is_dropped(tmp_path: Path, 
 def test_duplicate_of_names_the_complete_copy_or_the_running_one_with_the_smaller_number(tmp_path: Path) -> None:
     study_name = f"test-{uuid.uuid4().hex[:8]}"
     study, other_worker = _open("journal", tmp_path, study_name), _open("journal", tmp_path, study_name)
-    sweep.enqueue(study, ["td3", "sac"], [0], "smoke", read_yaml=False)  # #0 td3, #1 sac
+    sweep.enqueue(study, _specs(["td3", "sac"], [0]))  # #0 td3, #1 sac
     assert [_enqueue_copy(study, 0), _enqueue_copy(study, 0)] == [2, 3]  # td3 copies
     claimed = [sweep._claim(worker) for worker in (study, other_worker, study, other_worker)]
     assert [t.number for t in claimed if t is not None] == [0, 1, 2, 3]  # all RUNNING
 
     def duplicate_of(watcher: optuna.Study, number: int) -> int | None:
-        other = sweep._duplicate_of(watcher, number, "td3/seed0")
+        other = sweep._duplicate_of(watcher, number, "Excavation-v0/td3/seed0")
         return None if other is None else other.number
 
     study.tell(1, 1.0)  # sac complete: another key's trial is no duplicate
@@ -519,7 +506,7 @@ def test_a_zoo_run_that_exits_0_before_its_last_step_is_not_complete(
     """The RL Zoo exits with status 0 after a Ctrl-C (KeyboardInterrupt) too: such a run is a FAIL (and is
     retried), not a COMPLETE trial with the return of its last evaluation before the interruption."""
     study = _open("journal", tmp_path, f"test-{uuid.uuid4().hex[:8]}")
-    sweep.enqueue(study, ["td3"], [0], "smoke", read_yaml=False)
+    sweep.enqueue(study, _specs(["td3"], [0]))
     n_timesteps = study.trials[0].user_attrs["spec"]["n_timesteps"]
     assert n_timesteps == 300
     rows = tmp_path / "rows.csv"
@@ -531,7 +518,7 @@ def test_a_zoo_run_that_exits_0_before_its_last_step_is_not_complete(
     monkeypatch.setattr(
         sweep,
         "zoo_command",
-        lambda spec, run_dir, checkpoint_dir=None: [sys.executable, "-c", writes_rows_and_exits_0, run_dir, str(rows)],
+        lambda spec, layout, run_dir, checkpoint_dir=None: [sys.executable, "-c", writes_rows_and_exits_0, run_dir, str(rows)],
     )
     trial = sweep._claim(study)
     assert trial is not None
@@ -539,13 +526,14 @@ def test_a_zoo_run_that_exits_0_before_its_last_step_is_not_complete(
     state = sweep.run_trial(study, trial, str(sweep_dir), sweep.DEFAULT_COMMAND, None, sweep.Heartbeat(1.0, GRACE))
     stored = study.get_trials()[0]
     assert stored.user_attrs["returncode"] == 0
-    marker = sweep_dir / "runs" / "td3" / "seed0" / "complete.json"
+    marker = sweep_dir / "runs" / "Excavation-v0" / "td3" / "seed0" / "run.json"
     if last_step < n_timesteps:
         assert state == stored.state == TrialState.FAIL
         assert not marker.exists()
     else:
         assert state == stored.state == TrialState.COMPLETE
         assert stored.value == 300.0 and json.loads(marker.read_text())["final_return"] == 300.0
+        assert json.loads(marker.read_text())["spec"]["registration"]["commit"] == REF.commit
         machine = json.loads(marker.read_text())["machine"]  # runs are exact only on one kind of CPU
         assert machine["cpu"] and machine["torch"] == importlib.metadata.version("torch")
 

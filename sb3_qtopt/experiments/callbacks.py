@@ -404,3 +404,36 @@ class TaskEvalCallback(BaseCallback):
                 file.write(content)
                 file.flush()
                 os.fsync(file.fileno())
+
+
+def write_evaluations_npz(episodes_csv: str, path: str) -> str:
+    """SB3's ``evaluations.npz`` (the format of :class:`stable_baselines3.common.callbacks.EvalCallback`) from
+    the periodic evaluation episodes of a :class:`TaskEvalCallback` CSV, so that the RL Zoo's plots
+    (``rl_zoo3.plots.all_plots``) and rliable's loaders read the run.
+
+    Arrays: ``timesteps`` (n_evaluations,), ``results`` and ``ep_lengths`` (n_evaluations, n_eval_episodes)
+    and ``successes`` (the same shape, booleans), as EvalCallback writes them.
+
+    :param episodes_csv: the per-episode CSV (``task_eval_episodes.csv``).
+    :param path: the ``.npz`` file to write.
+    :return: ``path``.
+    """
+    import pandas as pd
+
+    episodes = pd.read_csv(episodes_csv)
+    evals = episodes[episodes.kind == "eval"].sort_values(["timesteps", "episode"], kind="stable")
+    groups = [rows for _, rows in evals.groupby("timesteps", sort=True)]
+    if len({len(rows) for rows in groups}) > 1:
+        raise ValueError(f"{episodes_csv}: evaluations with different numbers of episodes cannot form evaluations.npz")
+
+    def stack(column: str, dtype: type) -> np.ndarray:
+        return np.array([rows[column].to_numpy(dtype=dtype) for rows in groups]).reshape(len(groups), -1)
+
+    np.savez(
+        path,
+        timesteps=np.array([int(rows.timesteps.iloc[0]) for rows in groups], dtype=np.int64),
+        results=stack("return", float),
+        ep_lengths=stack("length", int),
+        successes=stack("is_success", float) > 0.5,  # NaN (no success reported) is False
+    )
+    return path

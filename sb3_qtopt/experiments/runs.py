@@ -26,6 +26,7 @@ from typing import Any
 import pandas as pd
 
 from sb3_qtopt.experiments.protocols import PROTOCOLS
+from sb3_qtopt.experiments.trial import RunLayout, RunRecord, TrialSpec
 
 TAGS = ["method", "seed", "status", "trial"]
 
@@ -41,8 +42,10 @@ class Run:
     :param folder: the folder holding that attempt's ``task_eval.csv``.
     :param wall_time_s: the wall-clock time of the finishing attempt (complete runs).
     :param spec: the trial's specification, as stored in ``complete.json``.
-    :param machine: the CPU that finished the run (:func:`sb3_qtopt.experiments.sweep.machine_info`), where
+    :param machine: the CPU that finished the run (:func:`sb3_qtopt.experiments.trial.machine_info`), where
         ``complete.json`` records it.
+    :param record: a registered run's :class:`~sb3_qtopt.experiments.trial.RunRecord` (its spec,
+        registration, code commit and the CPU of every attempt).
     """
 
     method: str
@@ -53,6 +56,7 @@ class Run:
     wall_time_s: float | None = None
     spec: dict[str, Any] = field(default_factory=dict)
     machine: dict[str, str] = field(default_factory=dict)
+    record: RunRecord | None = None
 
     @property
     def model_path(self) -> str | None:
@@ -65,12 +69,42 @@ def _trial_number(folder: str) -> int:
     return int(os.path.basename(folder)[len("trial") :])
 
 
+def _registered_runs(sweep_dir: str) -> list[Run]:
+    """The runs of a registered sweep: ``run.json`` where complete, else the newest attempt with rows."""
+    runs = []
+    for spec_path in sorted(glob.glob(os.path.join(sweep_dir, "runs", "**", "spec.json"), recursive=True)):
+        with open(spec_path) as file:
+            spec = TrialSpec.from_json(file.read())
+        layout = RunLayout(sweep_dir, spec.run_id)
+        record = layout.read_record()
+        spec_data = spec.to_dict()
+        if record is not None:
+            csv = layout.eval_csv(layout.attempt_dir(record.trial))
+            if csv is not None:
+                runs.append(
+                    Run(spec.method, spec.seed, "complete", record.trial, os.path.dirname(csv), record.wall_time_s,
+                        spec=spec_data, machine=record.machine, record=record)
+                )  # fmt: skip
+                continue
+        for attempt in reversed(layout.attempts()):
+            csv = layout.eval_csv(attempt)
+            if csv is not None and os.path.getsize(csv) > 0:
+                runs.append(
+                    Run(spec.method, spec.seed, "partial", _trial_number(attempt), os.path.dirname(csv), spec=spec_data)
+                )
+                break
+    return sorted(runs, key=lambda run: (run.method, run.seed))
+
+
 def discover_runs(sweep_dir: str) -> list[Run]:
     """Complete and partial runs under ``<sweep_dir>/runs``.
 
     :param sweep_dir: the sweep folder.
     :return: one :class:`Run` per (method, seed) that has evaluation rows, sorted by method and seed.
     """
+    registered = _registered_runs(sweep_dir)
+    if registered:
+        return registered
     runs = []
     for seed_dir in sorted(glob.glob(os.path.join(sweep_dir, "runs", "*", "seed*"))):
         method = os.path.basename(os.path.dirname(seed_dir))
@@ -139,6 +173,18 @@ def load_protocol(sweep_dir: str, runs: list[Run], name: str | None = None) -> t
     :param name: the protocol name; None: the one the complete runs name, else the sweep's stored one, else ``cpu``.
     :return: ``(name, protocol)``.
     """
+    registered = next((r.record.spec for r in runs if r.record is not None), None)
+    if registered is not None and registered.registration is not None:
+        # a registered sweep's protocol is its registration's run settings, recorded in every spec
+        seeds = sorted({r.seed for r in runs if r.record is not None})
+        return registered.protocol, {
+            "description": f"the run settings of registration `{registered.registration.path}` "
+            f"(commit {registered.registration.commit[:12]})",
+            "env_id": registered.env_id,
+            "seeds": seeds,
+            "n_eval_episodes": registered.evaluation.n_eval_episodes,
+            "env_kwargs": registered.env_kwargs,
+        }
     stored = sorted(glob.glob(os.path.join(sweep_dir, "protocol_*.json")))
     default_name = os.path.basename(stored[0])[len("protocol_") : -len(".json")] if stored else "cpu"
     name = name or next((str(r.spec["protocol"]) for r in runs if r.spec.get("protocol")), default_name)
@@ -156,6 +202,9 @@ def env_kwargs_of(runs: list[Run], protocol: dict[str, Any]) -> dict[str, Any]:
     :param protocol: the sweep's protocol.
     :return: the kwargs, with JSON's lists turned back into the tuples the runs had.
     """
+    registered = next((r.record.spec for r in runs if r.record is not None), None)
+    if registered is not None:
+        return {k: tuple(v) if isinstance(v, list) else v for k, v in registered.env_kwargs.items()}
     stored = next((r.spec for r in runs if r.spec), {}).get("env_kwargs_repr")
     kwargs = {k: ast.literal_eval(v) for k, v in stored.items()} if stored else dict(protocol["env_kwargs"])
     return {k: tuple(v) if isinstance(v, list) else v for k, v in kwargs.items()}

@@ -26,8 +26,7 @@ its own trial failed by another (after a stall longer than the grace period) sto
 trials are never run again: enqueueing skips keys that are waiting, running or complete, and a claimed
 trial whose key already has a completed (or an older running) trial is dropped. Rerunning the command
 resumes: it re-enqueues only keys with no waiting, running or complete trial (for example a crashed
-run), then works; trials left running by a sweep that was stopped (this module's earlier versions
-included, whose heartbeat was a system attribute) are failed as stale and retried.
+run), then works; trials left running by a sweep that was stopped are failed as stale and retried.
 
 Storage: default is an embedded Optuna journal file ``<sweep_dir>/sweep.journal`` (file-locked appends:
 safe for concurrent processes on one machine, no server). Any SQLAlchemy URL (``postgresql://...``,
@@ -41,16 +40,12 @@ complete.json`` naming its attempt, which :mod:`sb3_qtopt.experiments.report` re
 from __future__ import annotations
 
 import argparse
-import ast
 import contextlib
-import copy
 import ctypes
-import glob
-import importlib.metadata
+import dataclasses
 import importlib.util
 import json
 import os
-import platform
 import shlex
 import shutil
 import signal
@@ -69,13 +64,12 @@ from optuna.storages import BaseStorage, JournalStorage, RDBStorage, RetryHeartb
 from optuna.storages.journal import JournalFileBackend
 from optuna.trial import FrozenTrial, TrialState
 
-from sb3_qtopt.experiments.protocols import CALLBACK, METHODS, expand_methods, get_protocol
-
-CHECKPOINT_CALLBACK = "sb3_qtopt.experiments.checkpoint.TrialCheckpointCallback"
+from sb3_qtopt.experiments.registration import RegistrationError, load_registration, load_selection
+from sb3_qtopt.experiments.trial import Attempt, RunLayout, RunRecord, TrialSpec, cpu_type, machine_info
 
 KEY_ATTR = "key"
 SPEC_ATTR = "spec"
-#: User attribute of a running trial: Unix time of its last heartbeat (before, a system attribute)
+#: User attribute of a running trial: Unix time of its last heartbeat
 HEARTBEAT_ATTR = "heartbeat"
 EMPTY_CLAIM_ATTR = "empty_claim"
 DEFAULT_COMMAND = "zoo"
@@ -130,9 +124,7 @@ class Heartbeat:
     this process's monotonic clock (no two machines' clocks are compared), and enqueues its retry with
     :class:`optuna.storages.RetryHeartbeatStaleTrialCallback`. A process that starts watching (a
     restarted sweep) therefore fails the trials left running ``grace_period`` seconds after its first
-    look. The system attribute ``"heartbeat"`` that the earlier versions of this module wrote counts as a
-    heartbeat too, so the trials of a sweep they started, and their workers if still running, are judged
-    the same way.
+    look.
 
     Optuna's own heartbeat exists only for :class:`~optuna.storages.RDBStorage` and only inside
     :meth:`optuna.Study.optimize`; this one works the same for the journal storage and for a sweep
@@ -167,9 +159,9 @@ class Heartbeat:
         self._watched: dict[int, tuple[Any, float]] = {}  # trial number -> (beat, clock time it was first seen)
 
     @staticmethod
-    def beat_of(trial: FrozenTrial) -> tuple[Any, Any]:
-        """What changes while ``trial`` is alive: its heartbeat, and the heartbeat of the earlier versions."""
-        return trial.user_attrs.get(HEARTBEAT_ATTR), trial.system_attrs.get(HEARTBEAT_ATTR)
+    def beat_of(trial: FrozenTrial) -> Any:
+        """What changes while ``trial`` is alive: its heartbeat."""
+        return trial.user_attrs.get(HEARTBEAT_ATTR)
 
     @contextlib.contextmanager
     def beating(self, trial: optuna.Trial, on_lost: Callable[[], object]) -> Iterator[threading.Event]:
@@ -239,150 +231,45 @@ class Heartbeat:
 
 
 # --------------------------------------------------------------------------------------- trial specs
-def trial_key(method: str, seed: int) -> str:
-    return f"{method}/seed{seed}"
+def zoo_command(spec: TrialSpec, layout: RunLayout, run_dir: str, checkpoint_dir: str | None = None) -> list[str]:
+    """The RL Zoo training command of one trial, with its settings in one generated file.
 
-
-def _zoo_hyperparams(algo: str, env_id: str) -> dict[str, Any]:
-    """This package's YAML entry for (algo, env_id), {} if there is none."""
+    The spec's :meth:`~sb3_qtopt.experiments.trial.TrialSpec.zoo_config` is written to the run's
+    ``zoo_hyperparams.yml`` and passed with ``--conf-file``; the command line carries only the Zoo's own
+    typed options. With ``checkpoint_dir``, the run checkpoints there and resumes from it.
+    """
     import yaml
 
-    from sb3_qtopt.zoo import config_for
-
-    path = config_for(algo, env_id)
-    if path is None:
-        return {}
-    with open(path) as file:
-        return dict((yaml.safe_load(file) or {}).get(env_id, {}))
-
-
-def _merge(base: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:
-    merged = dict(base)
-    for key, value in overrides.items():
-        if isinstance(value, dict) and isinstance(merged.get(key), dict):
-            merged[key] = {**merged[key], **value}
-        else:
-            merged[key] = copy.deepcopy(value)
-    return merged
+    os.makedirs(layout.folder, exist_ok=True)
+    with open(layout.zoo_config_path, "w") as file:
+        yaml.safe_dump(spec.zoo_config(checkpoint_dir, run_id=spec.run_id), file, sort_keys=True)
+    return [
+        sys.executable, "-m", "rl_zoo3.train",
+        "--algo", spec.algo, "--env", spec.env_id, "--seed", str(spec.seed), "-f", run_dir,
+        "--conf-file", layout.zoo_config_path,
+        "--eval-freq", "-1",  # the Zoo's own EvalCallback is replaced by TaskEvalCallback
+        "--num-threads", str(spec.num_threads),
+    ]  # fmt: skip
 
 
-def trial_spec(method: str, seed: int, protocol: dict[str, Any], read_yaml: bool = True) -> dict[str, Any]:
-    """Everything a worker needs to run one (method, seed) of a protocol; stored with the trial."""
-    if method not in METHODS:
-        raise ValueError(f"Unknown method {method!r}: choose from {sorted(METHODS)}")
-    entry = METHODS[method]
-    env_id = protocol["env_id"]
-    yaml_entry = _zoo_hyperparams(entry["algo"], env_id) if read_yaml else {}
-    # Only the overridden keys are passed with -params; dicts are merged with the YAML's so that, e.g.,
-    # overriding the CAT adversary keeps the YAML's epsilon.
-    overrides = _merge({}, entry["hyperparams"])
-    overrides = _merge(overrides, protocol["hyperparams"])
-    overrides = _merge(overrides, protocol.get("algo_hyperparams", {}).get(entry["algo"], {}))
-    for key, value in overrides.items():
-        if isinstance(value, dict) and isinstance(yaml_entry.get(key), dict):
-            overrides[key] = {**yaml_entry[key], **value}
-    eval_kwargs = {
-        "eval_freq": protocol["eval_freq"],
-        "n_eval_episodes": protocol["n_eval_episodes"],
-        "n_q_states": protocol["n_q_states"],
-    }
-    if protocol.get("final_n_eval_episodes", 0):
-        eval_kwargs["final_n_eval_episodes"] = protocol["final_n_eval_episodes"]
-    overrides["callback"] = [{CALLBACK: eval_kwargs}]
-    return {
-        "method": method,
-        "seed": int(seed),
-        "algo": entry["algo"],
-        "env_id": env_id,
-        "n_timesteps": int(protocol["n_timesteps"]),
-        "env_kwargs": dict(protocol["env_kwargs"]),
-        "hyperparams": overrides,
-        "num_threads": int(protocol.get("num_threads", -1)),
-        "checkpoint_freq": int(protocol.get("checkpoint_freq", 0)),
-    }
+def spec_from_attrs(attrs: dict[str, Any]) -> TrialSpec:
+    """The trial's :class:`~sb3_qtopt.experiments.trial.TrialSpec`, from its user attributes."""
+    return TrialSpec.from_dict(attrs[SPEC_ATTR])
 
 
-def _jsonable(value: Any) -> Any:
-    """Tuples become lists in JSON; keep them as tuples by storing their repr where needed."""
-    return json.loads(json.dumps(value, default=repr))
+def enqueue(study: optuna.Study, specs: list[TrialSpec]) -> list[str]:
+    """Enqueue every spec whose run has no waiting, running or complete trial; return the keys added.
 
-
-def checkpoint_dir_of(checkpoint_root: str, spec: dict[str, Any]) -> str:
-    """The checkpoint folder of a trial's key: every attempt at (method, seed) resumes from it."""
-    return os.path.join(checkpoint_root, spec["method"], f"seed{spec['seed']}")
-
-
-def zoo_command(spec: dict[str, Any], run_dir: str, checkpoint_dir: str | None = None) -> list[str]:
-    """The RL Zoo training command of one trial; with ``checkpoint_dir``, the run checkpoints there and resumes from it."""
-    spec = dict(spec, hyperparams=dict(spec["hyperparams"]))
-    if checkpoint_dir is not None and spec.get("checkpoint_freq", 0) > 0:
-        spec["hyperparams"]["callback"] = [
-            *spec["hyperparams"].get("callback", []),
-            {
-                # No run_id: trials run on their sweep's code snapshot, whose callback may predate it; the
-                # folder is already one per sweep and key (do not share --checkpoint-dir between sweeps)
-                CHECKPOINT_CALLBACK: {"checkpoint_dir": checkpoint_dir, "save_freq": spec["checkpoint_freq"]}
-            },
-        ]
-    command = [
-        sys.executable,
-        "-m",
-        "rl_zoo3.train",
-        "--algo",
-        spec["algo"],
-        "--env",
-        spec["env_id"],
-        "--seed",
-        str(spec["seed"]),
-        "-f",
-        run_dir,
-        "-n",
-        str(spec["n_timesteps"]),
-        "--eval-freq",
-        "-1",  # the Zoo's own EvalCallback is replaced by TaskEvalCallback
-        "--num-threads",
-        str(spec["num_threads"]),
-    ]
-    if spec["hyperparams"]:
-        command += ["-params", *[f"{key}:{value!r}" for key, value in spec["hyperparams"].items()]]
-    if spec["env_kwargs"]:
-        command += ["--env-kwargs", *[f"{key}:{value!r}" for key, value in spec["env_kwargs"].items()]]
-    return command
-
-
-def spec_from_attrs(attrs: dict[str, Any]) -> dict[str, Any]:
-    """The trial specification that :func:`zoo_command` takes, from a trial's user attributes (or the
-    ``{"spec": ...}`` of its ``complete.json``)."""
-    spec = dict(attrs[SPEC_ATTR])
-    # JSON storage turned tuples into lists; the env kwargs were stored as repr strings for that reason.
-    spec["env_kwargs"] = {key: ast.literal_eval(value) for key, value in spec["env_kwargs_repr"].items()}
-    spec["hyperparams"] = {key: ast.literal_eval(value) for key, value in spec["hyperparams_repr"].items()}
-    spec.setdefault("checkpoint_freq", 0)  # trials enqueued before checkpoints existed
-    return spec
-
-
-def enqueue(
-    study: optuna.Study, methods: list[str], seeds: list[int], protocol_name: str, read_yaml: bool = True
-) -> list[str]:
-    """Enqueue every (method, seed) that has no waiting, running or complete trial; return the keys added."""
-    protocol = get_protocol(protocol_name)
+    :param study: the sweep's study.
+    :param specs: the trials (:meth:`sb3_qtopt.experiments.registration.Registration.trials`), in order.
+    """
     existing = {t.user_attrs.get(KEY_ATTR) for t in study.get_trials(deepcopy=False, states=_ACTIVE)}
     added = []
-    # Seed-major order: a sweep stopped early has every method at the first seeds, not some methods only.
-    for seed in seeds:
-        for method in methods:
-            key = trial_key(method, seed)
-            if key in existing:
-                continue
-            spec = trial_spec(method, seed, protocol, read_yaml=read_yaml)
-            stored = {
-                **{k: v for k, v in spec.items() if k not in ("env_kwargs", "hyperparams")},
-                "protocol": protocol_name,
-                "env_kwargs_repr": {k: repr(v) for k, v in spec["env_kwargs"].items()},
-                "hyperparams_repr": {k: repr(v) for k, v in spec["hyperparams"].items()},
-            }
-            study.enqueue_trial({}, user_attrs={KEY_ATTR: key, SPEC_ATTR: _jsonable(stored)})
-            added.append(key)
+    for spec in specs:
+        if spec.run_id in existing or spec.run_id in added:
+            continue
+        study.enqueue_trial({}, user_attrs={KEY_ATTR: spec.run_id, SPEC_ATTR: spec.to_dict()})
+        added.append(spec.run_id)
     return added
 
 
@@ -433,27 +320,6 @@ def _copy_from_commit(repo: str, commit: str, tmp: str) -> None:
     os.makedirs(tmp)
     subprocess.run(["tar", "-x", "-C", tmp], input=archive, check=True)
     os.replace(os.path.join(tmp, "hyperparams"), os.path.join(tmp, "sb3_qtopt", "hyperparams"))
-
-
-def machine_info() -> dict[str, str]:
-    """The CPU that finished a trial, for its ``complete.json``.
-
-    Results are exact only on one kind of CPU: another instruction set (AVX2 against AVX-512 or AMX)
-    makes oneDNN and the BLAS round differently, so the same seed takes another trajectory.
-    """
-    info = {"cpu": platform.processor() or platform.machine(), "isa": "", "torch": ""}
-    with contextlib.suppress(OSError), open("/proc/cpuinfo") as file:
-        for line in file:
-            key, _, value = line.partition(":")
-            if key.strip() == "model name":
-                info["cpu"] = value.strip()
-            elif key.strip() == "flags":
-                flags = set(value.split())
-                info["isa"] = " ".join(f for f in ("avx2", "avx512f", "avx512_bf16", "amx_tile") if f in flags)
-                break
-    with contextlib.suppress(importlib.metadata.PackageNotFoundError):
-        info["torch"] = importlib.metadata.version("torch")
-    return info
 
 
 def snapshot_code(sweep_dir: str) -> str:
@@ -565,18 +431,85 @@ def final_return(run_dir: str, n_timesteps: int | None = None) -> float | None:
     :param n_timesteps: if given, None unless the last row is at (or after) this step: the RL Zoo exits
         with status 0 after a ``KeyboardInterrupt`` too, and such a run is not finished.
     """
-    paths = sorted(glob.glob(os.path.join(run_dir, "**", "task_eval.csv"), recursive=True))
-    if not paths:
+    import pandas as pd
+
+    path = RunLayout.eval_csv(run_dir)
+    if path is None or os.path.getsize(path) == 0:
         return None
-    with open(paths[0]) as file:
-        lines = [line for line in file.read().splitlines() if line.strip()]
-    if len(lines) < 2:
+    rows = pd.read_csv(path)
+    if rows.empty or (n_timesteps is not None and rows.timesteps.iloc[-1] < n_timesteps):
         return None
-    header = lines[0].split(",")
-    last = lines[-1].split(",")
-    if n_timesteps is not None and float(last[header.index("timesteps")]) < n_timesteps:
-        return None
-    return float(last[header.index("mean_return")])
+    return float(rows.mean_return.iloc[-1])
+
+
+def code_provenance(sweep_dir: str) -> tuple[str, str]:
+    """``(commit, excavation_env version)`` of the code the sweep's trials run.
+
+    The commit is the code snapshot's (``code/SOURCE``) where the sweep has one, else the working tree's
+    ``HEAD`` (``<commit>-dirty`` when the packages differ from it); the version is ``excavation_env``'s
+    ``__version__`` in that code ("unversioned" where it has none: the level ids are the versions then).
+    """
+    code = os.path.join(sweep_dir, "code")
+    if os.path.exists(os.path.join(code, "SOURCE")):
+        commit = Path(os.path.join(code, "SOURCE")).read_text().strip()
+        package = os.path.join(code, "excavation_env")
+    else:
+        package = os.path.dirname(os.path.abspath(str(sys.modules["excavation_env"].__file__)))
+        commit = "uncommitted"
+        with contextlib.suppress(OSError, subprocess.CalledProcessError):
+            repo = _git(package, "rev-parse", "--show-toplevel")
+            commit = _git(repo, "rev-parse", "HEAD")
+            if _git(repo, "status", "--porcelain", "--", *SNAPSHOT_PACKAGES, "hyperparams"):
+                commit += "-dirty"
+    version = "unversioned"
+    for name in ("__init__.py", "version.py"):
+        with contextlib.suppress(OSError):
+            for line in Path(package, name).read_text().splitlines():
+                if line.startswith("__version__"):
+                    version = line.split("=", 1)[1].strip().strip("\"'")
+    return commit, version
+
+
+def _attempt(layout: RunLayout, trial_number: int, checkpoint_dir: str | None) -> Attempt:
+    """Record this attempt (``attempts.jsonl``); a checkpoint written on another CPU type is deleted first.
+
+    Results are exact only on one kind of CPU, so a run that would resume on another CPU type starts from
+    scratch instead (flagged ``restarted_cpu_changed``); ``machine.json`` in the checkpoint folder names
+    the CPU that wrote its checkpoints.
+    """
+    from sb3_qtopt.experiments.checkpoint import latest_checkpoint  # imports torch: only where needed
+
+    machine = machine_info()
+    attempt = Attempt(trial_number, machine)
+    if checkpoint_dir is not None:
+        os.makedirs(checkpoint_dir, exist_ok=True)
+        machine_path = os.path.join(checkpoint_dir, "machine.json")
+        resumable = latest_checkpoint(checkpoint_dir) is not None
+        if resumable and os.path.exists(machine_path):
+            written_on = json.loads(Path(machine_path).read_text())
+            if cpu_type(written_on) != cpu_type(machine):
+                print(
+                    f"[sweep] {layout.run_id}: its checkpoint was written on {cpu_type(written_on)!r}, this is "
+                    f"{cpu_type(machine)!r}: restarting from scratch",
+                    flush=True,
+                )
+                shutil.rmtree(checkpoint_dir)
+                os.makedirs(checkpoint_dir)
+                attempt.restarted_cpu_changed, resumable = True, False
+        attempt.resumed = resumable
+        if not resumable:
+            Path(machine_path).write_text(json.dumps(machine))
+    os.makedirs(layout.folder, exist_ok=True)
+    with open(os.path.join(layout.folder, "attempts.jsonl"), "a") as file:
+        file.write(json.dumps(dataclasses.asdict(attempt)) + "\n")
+    return attempt
+
+
+def _attempts(layout: RunLayout) -> list[Attempt]:
+    path = os.path.join(layout.folder, "attempts.jsonl")
+    if not os.path.exists(path):
+        return []
+    return [Attempt(**json.loads(line)) for line in Path(path).read_text().splitlines() if line.strip()]
 
 
 def run_trial(
@@ -589,9 +522,11 @@ def run_trial(
 ) -> TrialState:
     """Run one claimed trial to completion in a subprocess, under a heartbeat; report its outcome.
 
-    With ``checkpoint_root`` (and a protocol with ``checkpoint_freq``), the run checkpoints to
-    ``<checkpoint_root>/<method>/seed<seed>`` and an earlier attempt's checkpoint there is resumed; the
-    folder is deleted once the trial is complete.
+    With ``checkpoint_root`` (and a spec with ``checkpoint_freq``), the run checkpoints to
+    ``<checkpoint_root>/<run_id>`` and an earlier attempt's checkpoint there is resumed, if it was written
+    on the same CPU type (:func:`_attempt`); the folder is deleted once the trial is complete. A complete
+    run writes its :class:`~sb3_qtopt.experiments.trial.RunRecord` (``run.json``) and SB3's
+    ``evaluations.npz`` beside its ``task_eval.csv``.
 
     :param study: the sweep's study.
     :param trial: a trial claimed by this worker (:func:`_claim`).
@@ -604,15 +539,24 @@ def run_trial(
     attrs = trial.user_attrs  # read once: the heartbeat thread adds to the trial's attributes
     key = attrs[KEY_ATTR]
     spec = spec_from_attrs(attrs)
-    trial_dir = os.path.join(sweep_dir, "runs", spec["method"], f"seed{spec['seed']}")
-    run_dir = os.path.join(trial_dir, f"trial{trial.number}")
+    if spec.registration is None:
+        raise RegistrationError(f"Trial {trial.number} ({key}) has no registration: the sweep runs registered trials only")
+    layout = RunLayout(sweep_dir, spec.run_id)
+    run_dir = layout.attempt_dir(trial.number)
     os.makedirs(run_dir, exist_ok=True)
-    checkpoint_dir = checkpoint_dir_of(checkpoint_root, spec) if checkpoint_root and spec["checkpoint_freq"] > 0 else None
+    checkpoint_dir = layout.checkpoint_dir(checkpoint_root) if checkpoint_root and spec.checkpoint_freq > 0 else None
+    attempt = _attempt(layout, trial.number, checkpoint_dir)
+    Path(layout.spec_path).write_text(spec.to_json())
     if command_template == DEFAULT_COMMAND:
-        command = zoo_command(spec, run_dir, checkpoint_dir)
+        command = zoo_command(spec, layout, run_dir, checkpoint_dir)
     else:
         fields = {
-            **spec,
+            "method": spec.method,
+            "seed": spec.seed,
+            "algo": spec.algo,
+            "env_id": spec.env_id,
+            "n_timesteps": spec.n_timesteps,
+            "run_id": spec.run_id,
             "python": sys.executable,
             "run_dir": run_dir,
             "trial_number": trial.number,
@@ -628,8 +572,8 @@ def run_trial(
             # never fall through silently to the working tree's code
             raise RuntimeError(f"The sweep's code snapshot {code} is incomplete: rerun the sweep command to rebuild it")
         environment["PYTHONPATH"] = os.pathsep.join(p for p in (code, environment.get("PYTHONPATH")) if p)
-    if spec["num_threads"] > 0:
-        environment.update({"OMP_NUM_THREADS": str(spec["num_threads"]), "MKL_NUM_THREADS": str(spec["num_threads"])})
+    if spec.num_threads > 0:
+        environment.update({"OMP_NUM_THREADS": str(spec.num_threads), "MKL_NUM_THREADS": str(spec.num_threads)})
     start = time.time()
     print(f"[sweep] trial {trial.number} {key}: {shlex.join(command)}", flush=True)
     with open(os.path.join(run_dir, "stdout.log"), "ab") as log:
@@ -648,7 +592,7 @@ def run_trial(
     if lost.is_set():  # e.g. this machine stalled for longer than the grace period
         print(f"{dropped}: run stopped", flush=True)
         return TrialState.FAIL
-    finished_at = spec["n_timesteps"] if command_template == DEFAULT_COMMAND else None
+    finished_at = spec.n_timesteps if command_template == DEFAULT_COMMAND else None
     value = final_return(run_dir, finished_at) if returncode == 0 else None
     try:
         trial.set_user_attr("wall_time_s", wall_time)
@@ -657,32 +601,34 @@ def run_trial(
             study.tell(trial, state=TrialState.FAIL)
             print(f"[sweep] trial {trial.number} FAILED (returncode {returncode}), see {run_dir}/stdout.log", flush=True)
             return TrialState.FAIL
-        marker = {
-            "trial_number": trial.number,
-            "key": key,
-            "run_dir": os.path.relpath(run_dir, trial_dir),
-            "wall_time_s": wall_time,
-            "final_return": value,
-            "spec": attrs[SPEC_ATTR],
-            "machine": machine_info(),
-        }
-        # The marker first, then the storage: a kill in between leaves a marker of a trial that is not
-        # COMPLETE (its retry runs again and replaces the marker), never a COMPLETE trial without one
-        marker_path = os.path.join(trial_dir, "complete.json")
-        previous = Path(marker_path).read_text() if os.path.exists(marker_path) else None
-        tmp = os.path.join(trial_dir, f".complete.json.{os.getpid()}")
-        with open(tmp, "w") as file:
-            json.dump(marker, file, indent=2)
-            file.flush()
-            os.fsync(file.fileno())
-        os.replace(tmp, marker_path)
+        commit, env_version = code_provenance(sweep_dir)
+        record = RunRecord(
+            spec=spec,
+            trial=trial.number,
+            wall_time_s=wall_time,
+            final_return=value,
+            machine=attempt.machine,
+            attempts=_attempts(layout),
+            code_commit=commit,
+            excavation_env_version=env_version,
+        )
+        csv_path = layout.eval_csv(run_dir)
+        episodes_csv = os.path.join(os.path.dirname(csv_path), "task_eval_episodes.csv") if csv_path else ""
+        if os.path.exists(episodes_csv):
+            from sb3_qtopt.experiments.callbacks import write_evaluations_npz
+
+            write_evaluations_npz(episodes_csv, os.path.join(os.path.dirname(episodes_csv), "evaluations.npz"))
+        # The record first, then the storage: a kill in between leaves a record of a trial that is not
+        # COMPLETE (its retry runs again and replaces the record), never a COMPLETE trial without one
+        previous = Path(layout.record_path).read_text() if os.path.exists(layout.record_path) else None
+        layout.write_record(record)
         try:
             study.tell(trial, value)
         except BaseException:
             if previous is None:
-                os.remove(marker_path)
+                os.remove(layout.record_path)
             else:
-                Path(marker_path).write_text(previous)
+                Path(layout.record_path).write_text(previous)
             raise
     except (ValueError, optuna.exceptions.UpdateFinishedTrialError):
         # Failed as stale between the run's end and now
@@ -748,11 +694,15 @@ def status(study: optuna.Study) -> str:
 # ------------------------------------------------------------------------------------------------ CLI
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m sb3_qtopt.experiments.sweep", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--protocol", default="cpu", help="protocol name (sb3_qtopt.experiments.protocols.PROTOCOLS)")
-    parser.add_argument("--methods", nargs="+", default=["table1"], help="method names, figure groups (fig8, ...) or 'all'")
-    parser.add_argument("--seeds", nargs="+", type=int, default=None, help="default: the protocol's seeds")
-    parser.add_argument("--sweep-dir", default=None, help="default: logs/sweeps/<protocol>")
-    parser.add_argument("--study-name", default=None, help="default: sweep-<protocol>")
+    parser.add_argument(
+        "--registration",
+        default=None,
+        help="the sweep's registration file (registrations/<name>.yml), committed and unmodified; "
+        "needed to enqueue (sb3_qtopt.experiments.registration)",
+    )
+    parser.add_argument("--phase", choices=["evaluation", "tuning"], default="evaluation")
+    parser.add_argument("--sweep-dir", default=None, help="default: logs/sweeps/<registration name>[-tuning]")
+    parser.add_argument("--study-name", default=None, help="default: sweep-<registration name>-<phase>")
     parser.add_argument(
         "--storage", default=None, help="SQLAlchemy URL (postgresql://...) or journal:PATH; default: <sweep-dir>/sweep.journal"
     )
@@ -777,22 +727,48 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--command-template",
         default=DEFAULT_COMMAND,
-        help="'zoo' (python -m rl_zoo3.train ...) or a command with {python} {run_dir} {method} {seed} {algo} "
-        "{env_id} {n_timesteps} {trial_number} {checkpoint_dir} fields, e.g. to wrap the run for a cluster",
+        help="'zoo' (python -m rl_zoo3.train ...) or a command with {python} {run_dir} {run_id} {method} {seed} "
+        "{algo} {env_id} {n_timesteps} {trial_number} {checkpoint_dir} fields, e.g. to wrap the run for a cluster",
     )
     return parser
+
+
+def registered_trials(path: str, phase: str) -> tuple[str, list[TrialSpec]]:
+    """The registration's name and trial set of ``phase``; refuses a registration (or, for the evaluation
+    of a tuned one, a selection) that is not committed and unmodified."""
+    registration = load_registration(path)
+    selected = None
+    if phase == "evaluation" and registration.tuning is not None:
+        selected, selection_commit = load_selection(registration)
+        specs = registration.trials(phase, selected)
+        return registration.name, [
+            dataclasses.replace(spec, registration=dataclasses.replace(spec.registration, selection_commit=selection_commit))
+            for spec in specs
+            if spec.registration is not None
+        ]
+    return registration.name, registration.trials(phase, selected)
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    protocol = get_protocol(args.protocol)
-    methods = expand_methods(args.methods)
-    seeds = protocol["seeds"] if args.seeds is None else args.seeds
     if args.n_workers < 0:
         raise ValueError(f"--n-workers must be >= 0, got {args.n_workers}")
-    sweep_dir = os.path.abspath(args.sweep_dir or os.path.join("logs", "sweeps", args.protocol))
-    study_name = args.study_name or f"sweep-{args.protocol}"
+    enqueueing = not (args.worker or args.status or args.no_enqueue)
+    specs: list[TrialSpec] = []
+    name = None
+    if args.registration is not None:
+        name, specs = registered_trials(args.registration, args.phase)  # refuses an unregistered plan
+    elif enqueueing:
+        raise RegistrationError(
+            "The sweep runs registered trials only: pass --registration registrations/<name>.yml, committed "
+            "in git (sb3_qtopt.experiments.registration); --worker, --status and --no-enqueue work on a queue"
+        )
+    suffix = "-tuning" if args.phase == "tuning" else ""
+    if args.sweep_dir is None and name is None:
+        raise ValueError("--sweep-dir is needed without --registration")
+    sweep_dir = os.path.abspath(args.sweep_dir or os.path.join("logs", "sweeps", f"{name}{suffix}"))
+    study_name = args.study_name or f"sweep-{name}-{args.phase}"
     heartbeat = Heartbeat(args.heartbeat_interval, args.grace_period)
     os.makedirs(sweep_dir, exist_ok=True)
     study = open_study(make_storage(args.storage, sweep_dir), study_name)
@@ -816,16 +792,12 @@ def main(argv: list[str] | None = None) -> int:
         time.sleep(heartbeat.grace_period + 1)
         failed = heartbeat.fail_stale_trials(study)
         print(f"[sweep] {len(failed or [])} trial(s) left running without a heartbeat failed and retried", flush=True)
-    if not args.no_enqueue:
-        protocol_path = os.path.join(sweep_dir, f"protocol_{args.protocol}.json")
-        if not os.path.exists(protocol_path):  # the definition used, for the report (protocols may change later)
-            with open(protocol_path, "w") as file:
-                json.dump(_jsonable(protocol), file, indent=2)
-        added = enqueue(study, methods, seeds, args.protocol, read_yaml=args.command_template == DEFAULT_COMMAND)
+    if enqueueing:
+        added = enqueue(study, specs)
         print(f"[sweep] {study_name}: enqueued {len(added)} new trial(s) {added}", flush=True)
     if args.n_workers == 0:
         return 0
-    worker_argv = [sys.executable, "-m", "sb3_qtopt.experiments.sweep", "--worker", "--protocol", args.protocol]
+    worker_argv = [sys.executable, "-m", "sb3_qtopt.experiments.sweep", "--worker", "--phase", args.phase]
     worker_argv += ["--sweep-dir", sweep_dir, "--study-name", study_name, "--command-template", args.command_template]
     worker_argv += ["--heartbeat-interval", str(args.heartbeat_interval), "--grace-period", str(args.grace_period)]
     worker_argv += ["--poll-interval", str(args.poll_interval), "--checkpoint-dir", checkpoint_root or "none"]

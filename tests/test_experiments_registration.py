@@ -1,0 +1,192 @@
+"""registration: the format, its validation, the git check the sweep relies on, the tuning selection."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+from pathlib import Path
+from typing import Any
+
+import pytest
+import yaml
+
+from sb3_qtopt.experiments import registration, sweep
+from sb3_qtopt.experiments.registration import RegistrationError, load_registration
+from sb3_qtopt.experiments.trial import RunLayout, RunRecord
+
+EXAMPLE = Path(__file__).resolve().parent / "data" / "registration_example.yml"
+
+
+def git(repo: Path, *args: str) -> str:
+    command = ["git", "-C", str(repo), "-c", "user.name=t", "-c", "user.email=t@e.org", "-c", "commit.gpgsign=false"]
+    return subprocess.run([*command, *args], check=True, capture_output=True, text=True).stdout.strip()
+
+
+def committed_registration(tmp_path: Path, content: dict[str, Any] | None = None) -> Path:
+    """The example registration (or ``content``) committed in a new repository; returns its path."""
+    repo = tmp_path / "repo"
+    (repo / "registrations").mkdir(parents=True)
+    git(repo, "init", "-q")
+    path = repo / "registrations" / "example.yml"
+    if content is None:
+        shutil.copy(EXAMPLE, path)
+    else:
+        path.write_text(yaml.safe_dump(content))
+    git(repo, "add", "registrations/example.yml")
+    git(repo, "commit", "-q", "-m", "register")
+    return path
+
+
+def example(**changes: Any) -> dict[str, Any]:
+    data = yaml.safe_load(EXAMPLE.read_text())
+    for dotted, value in changes.items():
+        target = data
+        *parents, last = dotted.split("__")
+        for key in parents:
+            target = target[key]
+        if value is None:
+            del target[last]
+        else:
+            target[last] = value
+    return data
+
+
+def test_trials_of_both_phases_carry_the_commit_and_the_tuned_setting_wins(tmp_path: Path) -> None:
+    path = committed_registration(tmp_path)
+    reg = load_registration(str(path))
+    commit = git(path.parent.parent, "rev-parse", "HEAD")
+    tuning = reg.trials("tuning")
+    assert len(tuning) == 2 * 2 * 1  # methods x settings x tuning seeds
+    assert {spec.registration.commit for spec in tuning if spec.registration} == {commit}
+    qtopt = [s for s in tuning if s.method == "qtopt_maxmin_cat"]
+    # the setting is applied last: the run settings' algo_hyperparams (0.4) must not override the tuned 0.1
+    assert [s.hyperparams["exploration_fraction"] for s in qtopt] == [0.1, 0.4]
+    assert [s.setting for s in qtopt] == [0, 1] and {s.seed for s in tuning} == {100}
+    assert qtopt[0].run_id == "tuning/Excavation-v0/qtopt_maxmin_cat/setting0/seed100"
+    # a tuned registration's evaluation needs the selected settings first
+    with pytest.raises(RegistrationError, match="has a tuning phase"):
+        reg.trials("evaluation")
+    evaluation = reg.trials("evaluation", {"qtopt_maxmin_cat": {"exploration_fraction": 0.1}, "sac": {"learning_rate": 0.001}})
+    assert [(s.method, s.seed) for s in evaluation] == [
+        ("qtopt_maxmin_cat", 0),
+        ("sac", 0),
+        ("qtopt_maxmin_cat", 1),
+        ("sac", 1),
+    ]
+    assert evaluation[0].hyperparams["exploration_fraction"] == 0.1 and evaluation[1].hyperparams["learning_rate"] == 0.001
+    # policy_kwargs stay plain data, and the YAML entry's critic settings merge with the method's
+    assert evaluation[0].hyperparams["policy_kwargs"] == {"net_arch": [64, 64]}
+    assert evaluation[0].hyperparams["critic_regularizer_kwargs"]["epsilon"] == 1.0  # from hyperparams/qtopt.yml
+    assert evaluation[0].env_kwargs == {"image_size": [36, 44]}
+
+
+def test_an_uncommitted_or_modified_registration_is_refused(tmp_path: Path) -> None:
+    path = committed_registration(tmp_path)
+    repo = path.parent.parent
+    assert registration.committed_file(str(path))[2] == git(repo, "rev-parse", "HEAD")
+    path.write_text(path.read_text().replace("seeds: [0, 1]", "seeds: [0, 1, 2]"))
+    with pytest.raises(RegistrationError, match="differs from its last commit"):
+        load_registration(str(path)).reference()
+    git(repo, "add", str(path))  # staged is not committed either
+    with pytest.raises(RegistrationError, match="differs from its last commit"):
+        registration.committed_file(str(path))
+    untracked = repo / "registrations" / "new.yml"
+    shutil.copy(EXAMPLE, untracked)
+    with pytest.raises(RegistrationError, match="is not committed"):
+        registration.committed_file(str(untracked))
+    outside = tmp_path / "elsewhere.yml"
+    shutil.copy(EXAMPLE, outside)
+    with pytest.raises(RegistrationError, match="not in a git repository"):
+        registration.committed_file(str(outside))
+
+
+@pytest.mark.parametrize(
+    ("changes", "message"),
+    [
+        ({"seed": [0]}, "unknown key 'seed' \\(did you mean 'seeds'\\?\\)"),
+        ({"reading_rule": None}, "missing key\\(s\\) \\['reading_rule'\\]"),
+        ({"levels": ["Excavation-v9"]}, "'Excavation-v9' is not a registered Gymnasium id"),
+        ({"seeds": [0, 0]}, "seeds must be distinct"),
+        ({"methods__sac__algo": "ppo"}, "unknown algorithm 'ppo'"),
+        ({"methods__sac__hyperparams": {"policy_kwargs": "dict(net_arch=[64])"}}, "must be a mapping \\(plain data\\)"),
+        ({"run__n_timestep": 5}, "unknown key 'n_timestep' \\(did you mean 'n_timesteps'\\?\\)"),
+        ({"run__eval_freq": 0}, "must be >= 1"),
+        ({"metrics": ["final_succes"]}, "unknown metric 'final_succes'"),
+        ({"tuning__seeds": [1, 100]}, "disjoint from the evaluation seeds; both have \\[1\\]"),
+        ({"tuning__settings__sac": [{"learning_rate": 0.001}]}, "same number of settings"),
+        ({"tuning__settings__sac": None}, "same tuning budget; no settings for \\['sac'\\]"),
+        (
+            {"tuning__selection_rule": {"metric": "last_task_progress", "aggregate": "max"}},
+            "choose from \\['mean', 'median'\\]",
+        ),
+    ],
+)
+def test_bad_registrations_name_the_key_and_value(tmp_path: Path, changes: dict[str, Any], message: str) -> None:
+    path = tmp_path / "bad.yml"
+    path.write_text(yaml.safe_dump(example(**changes)))
+    with pytest.raises(RegistrationError, match=message):
+        load_registration(str(path))
+
+
+def _complete_tuning_run(sweep_dir: Path, spec: Any, last_progress: float) -> None:
+    layout = RunLayout(str(sweep_dir), spec.run_id)
+    folder = Path(layout.attempt_dir(7)) / spec.algo / f"{spec.env_id}_1"
+    folder.mkdir(parents=True)
+    (folder / "task_eval.csv").write_text(
+        f"timesteps,mean_return,mean_task_progress,success_rate\n150,0.0,0.9,0.0\n300,1.0,{last_progress},0.0\n"
+    )
+    Path(layout.spec_path).write_text(spec.to_json())
+    layout.write_record(RunRecord(spec=spec, trial=7, wall_time_s=1.0, final_return=1.0, machine={"cpu": "x"}))
+
+
+def test_selection_applies_the_registered_rule_to_the_tuning_runs(tmp_path: Path) -> None:
+    path = committed_registration(tmp_path)
+    reg = load_registration(str(path))
+    sweep_dir = tmp_path / "tuning"
+    # the *last* evaluation decides (not the best one: every run had 0.9 at step 150); sac ties -> first setting
+    scores = {("qtopt_maxmin_cat", 0): 0.2, ("qtopt_maxmin_cat", 1): 0.5, ("sac", 0): 0.3, ("sac", 1): 0.3}
+    specs = reg.trials("tuning")
+    for spec in specs[:-1]:
+        _complete_tuning_run(sweep_dir, spec, scores[(spec.method, spec.setting)])
+    with pytest.raises(RegistrationError, match="1 tuning run\\(s\\) are not complete"):
+        registration.select(reg, str(sweep_dir))
+    _complete_tuning_run(sweep_dir, specs[-1], scores[(specs[-1].method, specs[-1].setting)])
+    assert registration.main(["select", str(path), str(sweep_dir)]) == 0
+    selection = yaml.safe_load(Path(reg.selection_path).read_text())
+    assert selection["registration_commit"] == reg.reference().commit
+    assert {m: e["setting"] for m, e in selection["selected"].items()} == {"qtopt_maxmin_cat": 1, "sac": 0}
+    assert selection["selected"]["qtopt_maxmin_cat"]["hyperparams"] == {"exploration_fraction": 0.4}
+    # the evaluation refuses the selection until it is committed, then uses it
+    with pytest.raises(RegistrationError, match="is not committed"):
+        registration.load_selection(reg)
+    repo = path.parent.parent
+    git(repo, "add", "registrations/example.selected.yml")
+    git(repo, "commit", "-q", "-m", "select")
+    selected, commit = registration.load_selection(reg)
+    assert selected == {"qtopt_maxmin_cat": {"exploration_fraction": 0.4}, "sac": {"learning_rate": 0.0003}}
+    assert commit == git(repo, "rev-parse", "HEAD")
+    _, specs = sweep.registered_trials(str(path), "evaluation")
+    assert {s.registration.selection_commit for s in specs if s.registration} == {commit}
+    assert [s.hyperparams["learning_rate"] for s in specs if s.method == "sac"] == [0.0003, 0.0003]
+
+
+def test_sweep_refuses_to_enqueue_without_a_committed_registration(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(RegistrationError, match="registered trials only"):
+        sweep.main(["--sweep-dir", str(tmp_path / "s"), "--n-workers", "0"])
+    path = committed_registration(tmp_path)
+    path.write_text(path.read_text() + "\n# edited after the commit\n")
+    with pytest.raises(RegistrationError, match="differs from its last commit"):
+        sweep.main(["--registration", str(path), "--phase", "tuning", "--sweep-dir", str(tmp_path / "s"), "--n-workers", "0"])
+    assert not (tmp_path / "s").exists()  # refused before anything was written
+    git(path.parent.parent, "checkout", "--", "registrations/example.yml")
+    assert (
+        sweep.main(["--registration", str(path), "--phase", "tuning", "--sweep-dir", str(tmp_path / "s"), "--n-workers", "0"])
+        == 0
+    )
+    assert "enqueued 4 new trial(s)" in capsys.readouterr().out
+    storage = sweep.make_storage(None, str(tmp_path / "s"))
+    study = sweep.open_study(storage, "sweep-example-tuning")
+    stored = [sweep.spec_from_attrs(t.user_attrs) for t in study.trials]
+    assert {s.registration.commit for s in stored if s.registration} == {git(path.parent.parent, "rev-parse", "HEAD")}
+    assert json.loads(stored[0].to_json())["hyperparams"]["policy_kwargs"] == {"net_arch": [64, 64]}
