@@ -13,9 +13,12 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from sb3_qtopt.experiments import report
+from sb3_qtopt.experiments import dataset, report
 from sb3_qtopt.experiments.callbacks import EPISODE_COLUMNS, SUMMARY_COLUMNS
 from sb3_qtopt.experiments.runs import discover_runs, load_evaluations
+from sb3_qtopt.experiments.trial import RegistrationRef, RunLayout, RunRecord, spec_from_protocol
+
+REF = RegistrationRef("test", "registrations/test.yml", "1" * 40)
 
 N_EPISODES = 4
 # Fewer bootstrap replicates than the report's 2,000: the intervals' arithmetic is what is under test here.
@@ -54,11 +57,15 @@ def _write_run(
     final: bool = False,
     offset: float = 0.0,
     env_id: str = "Excavation-v0",
+    code_commit: str = "c0de",
+    env_version: str = "unversioned",
 ) -> None:
     """A run's CSVs as TaskEvalCallback writes them; ``offset`` shifts every return (a stale attempt's rows)."""
-    seed_dir = sweep / "runs" / method / f"seed{seed}"
-    folder = seed_dir / f"trial{trial}" / "algo" / "Excavation-v0_1"
+    spec = spec_from_protocol(method, seed, "cpu_long" if final else "cpu", read_yaml=False, registration=REF, env_id=env_id)
+    layout = RunLayout(str(sweep), spec.run_id)
+    folder = Path(layout.attempt_dir(trial)) / "algo" / "Excavation-v0_1"
     folder.mkdir(parents=True)
+    Path(layout.spec_path).write_text(spec.to_json())
     summaries, episodes = [], []
     for k, step in enumerate(steps):
         returns = _episode_returns(method_index, seed, step) + offset
@@ -124,19 +131,16 @@ def _write_run(
     pd.DataFrame(summaries, columns=list(SUMMARY_COLUMNS)).to_csv(folder / "task_eval.csv", index=False)
     pd.DataFrame(episodes, columns=list(EPISODE_COLUMNS)).to_csv(folder / "task_eval_episodes.csv", index=False)
     if complete:
-        marker = {
-            "trial_number": trial,
-            "key": f"{method}/seed{seed}",
-            "run_dir": f"trial{trial}",
-            "wall_time_s": 400.0,
-            "final_return": summaries[-1]["mean_return"],
-            "spec": {
-                "protocol": "cpu_long" if final else "cpu",
-                "env_id": env_id,
-                "env_kwargs_repr": {"image_size": "(36, 44)"},
-            },
-        }
-        (seed_dir / "complete.json").write_text(json.dumps(marker))
+        machine = {"cpu": "Test CPU", "isa": "avx2"}
+        record = RunRecord(spec, trial, 400.0, summaries[-1]["mean_return"], machine, [], code_commit, env_version)
+        layout.write_record(record)
+
+
+def _dataset(sweep: Path) -> str:
+    """The dataset of a sweep folder (the report reads datasets only), next to it."""
+    out = sweep.parent / f"{sweep.name}_dataset"
+    dataset.export(str(sweep), str(out))
+    return str(out)
 
 
 @pytest.fixture
@@ -212,7 +216,7 @@ def test_report_on_partial_sweep(sweep_dir: Path, tmp_path: Path, monkeypatch: p
 
     calls = _fake_reference_policies(monkeypatch)
     out = tmp_path / "results"
-    argv = [str(sweep_dir), "--out", str(out), *FAST, "--reference-episodes", "3", "--no-qmap"]
+    argv = [_dataset(sweep_dir), "--out", str(out), *FAST, "--reference-episodes", "3", "--no-qmap"]
     assert report.main(argv) == 0
 
     evaluations = pd.read_csv(out / "evaluations.csv")
@@ -262,13 +266,14 @@ def test_report_on_partial_sweep(sweep_dir: Path, tmp_path: Path, monkeypatch: p
 def test_report_on_empty_sweep_says_everything_is_missing(tmp_path: Path) -> None:
     (tmp_path / "sweep").mkdir()
     out = tmp_path / "out"
-    assert report.main([str(tmp_path / "sweep"), "--out", str(out), *FAST, "--reference-episodes", "0", "--no-qmap"]) == 0
+    empty = _dataset(tmp_path / "sweep")
+    assert report.main([empty, "--out", str(out), *FAST, "--reference-episodes", "0", "--no-qmap"]) == 0
     text = _read_page(out / "README.md")
     assert "Runs: 0 of 12 expected complete" in text
-    with pytest.raises(ValueError, match="not a folder"):
+    with pytest.raises(ValueError, match="is not a dataset"):
         report.main([str(tmp_path / "nope"), "--out", str(out), *FAST])
     with pytest.raises(ValueError, match="--bootstrap-reps must be >= 1, got 0"):
-        report.main([str(tmp_path / "sweep"), "--out", str(out), "--bootstrap-reps", "0"])
+        report.main([empty, "--out", str(out), "--bootstrap-reps", "0"])
 
 
 def test_a_complete_run_is_read_from_its_finishing_attempt_only(tmp_path: Path) -> None:
@@ -289,6 +294,22 @@ def test_a_complete_run_is_read_from_its_finishing_attempt_only(tmp_path: Path) 
     assert list(qtopt.timesteps) == list(STEPS)
     np.testing.assert_allclose(qtopt.mean_return, [_episode_returns(1, 0, s).mean() for s in STEPS])
     assert len(episodes[episodes.method == "qtopt"]) == len(STEPS) * N_EPISODES and finals.empty
+    # the dataset gives the report the same frames, value for value (the CSV cells are kept as written)
+    loaded = dataset.load(_dataset(sweep))
+    assert [(r.method, r.status, r.trial) for r in loaded.runs] == [("qtopt", "complete", 6), ("sac", "partial", 8)]
+    for from_dataset, from_sweep in zip(loaded.frames(loaded.runs), (evaluations, episodes, finals), strict=True):
+        pd.testing.assert_frame_equal(from_dataset, from_sweep)
+    # a sweep continued in a fresh clone (its earlier runs only in the dataset) keeps them on export
+    fresh = tmp_path / "fresh"
+    _write_run(fresh, "td3", 0, 0, trial=1, complete=True, steps=STEPS)
+    dataset.export(str(fresh), str(tmp_path / "sweep_dataset"))
+    merged = dataset.load(str(tmp_path / "sweep_dataset"))
+    assert sorted((r.method, r.status) for r in merged.runs) == [
+        ("qtopt", "complete"),
+        ("sac", "partial"),
+        ("td3", "complete"),
+    ]
+    assert set(merged.evaluations.method) == {"qtopt", "sac", "td3"}
 
 
 def test_report_of_a_long_sweep_shows_the_final_evaluation_beside_the_reference_policies(
@@ -300,7 +321,7 @@ def test_report_of_a_long_sweep_shows_the_final_evaluation_beside_the_reference_
             _write_run(sweep, method, index, seed, trial=10 * index + seed, complete=True, steps=STEPS, final=True)
     calls = _fake_reference_policies(monkeypatch)
     out = tmp_path / "results"
-    argv = [str(sweep), "--out", str(out), *FAST, "--reference-episodes", "3", "--no-qmap", "--seeds", "0", "1"]
+    argv = [_dataset(sweep), "--out", str(out), *FAST, "--reference-episodes", "3", "--no-qmap", "--seeds", "0", "1"]
     assert report.main(argv) == 0
     # the reference policies ran on the final evaluation's landscapes (and on the periodic ones, 3 episodes)
     assert {(n, e, s) for n, e, s in calls} == {
@@ -374,7 +395,16 @@ def test_report_with_sweeps_merges_ablation_runs_and_the_main_sweep_wins(
         )
 
     monkeypatch.setattr(report, "action_diagnostics", fake_action_diagnostics)
-    argv = [str(main_sweep), "--with-sweeps", str(ablations), "--out", str(out), *FAST, "--reference-episodes", "3"]
+    argv = [
+        _dataset(main_sweep),
+        "--with-datasets",
+        _dataset(ablations),
+        "--out",
+        str(out),
+        *FAST,
+        "--reference-episodes",
+        "3",
+    ]
     argv += ["--no-qmap", "--seeds", "0", "1", "--methods", "table1", "ablations"]
     assert report.main(argv) == 0
     actions = pd.read_csv(out / "actions.csv")
@@ -413,13 +443,13 @@ def test_report_with_sweeps_merges_ablation_runs_and_the_main_sweep_wins(
     assert "qtopt_maxmin_cat_separate/seed0" in text.split("missing:")[1].split("\n")[0]
 
     with pytest.raises(ValueError, match="no-such-folder"):
-        report.main([str(main_sweep), "--with-sweeps", str(tmp_path / "no-such-folder"), "--out", str(out), *FAST])
+        report.main([_dataset(main_sweep), "--with-datasets", str(tmp_path / "no-such-folder"), "--out", str(out), *FAST])
 
 
 def test_q_gaps_leave_out_partial_runs(sweep_dir: Path, tmp_path: Path) -> None:
     # td3 seed 2 is partial (2 of 3 evaluations): with it, "the last step every seed reached" would be 2,000
     out = tmp_path / "results"
-    assert report.main([str(sweep_dir), "--out", str(out), *FAST, "--reference-episodes", "0", "--no-qmap"]) == 0
+    assert report.main([_dataset(sweep_dir), "--out", str(out), *FAST, "--reference-episodes", "0", "--no-qmap"]) == 0
     gaps = pd.read_csv(out / "q_gaps.csv").set_index("method")
     assert gaps.loc["td3", "n_seeds"] == 2 and gaps.loc["td3", "timesteps"] == STEPS[-1]
 
@@ -434,7 +464,19 @@ def test_report_of_an_order_sweep_reruns_references_on_its_level_beside_the_plan
     # the references must run on ExcavationOrder-v0's pile, which the runs' own env kwargs do not hold
     calls = _fake_reference_policies(monkeypatch, {"pile_shape": "trenches", "image_size": (36, 44)})
     out = tmp_path / "results"
-    argv = [str(sweep), "--out", str(out), *FAST, "--reference-episodes", "3", "--no-qmap", "--seeds", "0", "1", "--planner"]
+    argv = [
+        _dataset(sweep),
+        "--out",
+        str(out),
+        *FAST,
+        "--reference-episodes",
+        "3",
+        "--no-qmap",
+        "--seeds",
+        "0",
+        "1",
+        "--planner",
+    ]
     assert report.main(argv) == 0
     # the planner runs on the final evaluation's landscapes only (it takes seconds per episode)
     assert ("planner", N_FINAL, FINAL_SEED) in calls and ("planner", 3, 1_000_000) not in calls
@@ -454,41 +496,43 @@ def test_report_of_an_order_sweep_reruns_references_on_its_level_beside_the_plan
     assert report.main(argv) == 0 and calls == []
 
 
-def test_report_compares_the_episodes_of_an_env_whose_files_changed_since_the_snapshot(
+def test_report_prints_the_registration_and_refuses_mixed_code_or_cpus(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    import shutil
-
-    import excavation_env
-
     sweep = tmp_path / "sweep"
     for seed in (0, 1):
         _write_run(sweep, "qtopt", 1, seed, trial=seed, complete=True, steps=STEPS, final=True)
     _fake_reference_policies(monkeypatch)
-    # the fingerprint of a snapshot whose excavation.py differs by bytes from the installed one
-    (sweep / "code").mkdir()
-    (sweep / "code" / "SHA256SUMS").write_text(f"{'0' * 64}  excavation_env/excavation.py\n")
-    argv = [str(sweep), "--out", str(tmp_path / "results"), *FAST, "--reference-episodes", "3", "--no-qmap"]
-    assert report.main(argv) == 0
-    text = _read_page(tmp_path / "results" / "README.md")
-    assert "differ from the snapshot by bytes: excavation_env/" in text and "episodes were not compared" in text
-
-    # with the snapshot's copy on the machine (here: the installed code itself, byte-changed)
-    copy = sweep / "code" / "excavation_env"
-    shutil.copytree(Path(excavation_env.__file__).parent, copy, ignore=shutil.ignore_patterns("__pycache__"))
-    (copy / "excavation.py").write_text((copy / "excavation.py").read_text() + "\n# a comment\n")
-    assert report.main(argv) == 0
-    text = _read_page(tmp_path / "results" / "README.md")
-    assert "so the difference is a refactoring of the same environment" in text and "Warning" not in text
-
-    shifted = (
-        "\n_step = ExcavationEnv.step\n"
-        "ExcavationEnv.step = lambda self, a: (lambda o, r, *x: (o, r + 1, *x))(*_step(self, a))\n"
+    out = tmp_path / "results"
+    argv = ["--out", str(out), *FAST, "--reference-episodes", "3", "--no-qmap"]
+    assert report.main([_dataset(sweep), *argv]) == 0
+    text = _read_page(out / "README.md")
+    assert (
+        f"Registration: `registrations/test.yml` at commit `{REF.commit}`. Code: commit `c0de`. CPU type: Test CPU / avx2."
+        in text
     )
-    (copy / "excavation.py").write_text((copy / "excavation.py").read_text() + shifted)  # one more reward per step
-    assert report.main(argv) == 0
-    text = _read_page(tmp_path / "results" / "README.md")
-    assert "**Warning:**" in text and "plays these episodes differently from the snapshot: seed 0, min_fill=0" in text
+    assert "Warning" not in text
+    # a run of the same comparison on other code: refused, or reported with a loud warning
+    _write_run(sweep, "qtopt", 1, 2, trial=2, complete=True, steps=STEPS, final=True, code_commit="beef")
+    with pytest.raises(ValueError, match="mixes 2 code versions \\(beef, c0de\\)"):
+        report.main([_dataset(sweep), *argv])
+    assert report.main([_dataset(sweep), *argv, "--allow-mixed"]) == 0
+    assert "**Warning: this comparison mixes 2 code versions (beef, c0de).**" in _read_page(out / "README.md")
+
+
+def test_report_warns_when_the_installed_env_is_another_version_than_the_runs(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    sweep = tmp_path / "sweep"
+    for seed in (0, 1):
+        _write_run(sweep, "qtopt", 1, seed, trial=seed, complete=True, steps=STEPS, final=True, env_version="0.9")
+    _fake_reference_policies(monkeypatch)
+    out = tmp_path / "results"
+    assert report.main([_dataset(sweep), "--out", str(out), *FAST, "--reference-episodes", "3", "--no-qmap"]) == 0
+    text = _read_page(out / "README.md")
+    assert "**Warning:** the runs recorded excavation_env 0.9; the reference policies ran on the installed unversioned" in text
+    with pytest.raises(ValueError, match="'ExcavationNope-v3' is not registered"):
+        report._env_version_notes([], "ExcavationNope-v3")
 
 
 def test_report_keeps_earlier_diagnostics_when_the_models_are_not_in_the_checkout(sweep_dir: Path, tmp_path: Path) -> None:
@@ -499,7 +543,7 @@ def test_report_keeps_earlier_diagnostics_when_the_models_are_not_in_the_checkou
     ).to_csv(out / "actions.csv", index=False)
     (out / report.QMAP_NAME).write_bytes(b"\x89PNG fake")
     (out / report.QMAP_COMMAND).write_text(json.dumps({"seed": 0, "command": "python -m sb3_qtopt.experiments.qmap m.zip"}))
-    assert report.main([str(sweep_dir), "--out", str(out), *FAST, "--reference-episodes", "0"]) == 0
+    assert report.main([_dataset(sweep_dir), "--out", str(out), *FAST, "--reference-episodes", "0"]) == 0
     text = _read_page(out / "README.md")
     assert "| td3 " in text.split("## Actions of the final policies")[1] and "kept from an earlier report" in text
     assert f"]({report.QMAP_NAME})" in text and "Made by `python -m sb3_qtopt.experiments.qmap m.zip`" in text

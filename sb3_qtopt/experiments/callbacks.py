@@ -35,6 +35,8 @@ from excavation_env.evaluation import SUMMARY_KEYS, Episode, episode_record, run
 from sb3_qtopt.checks import check_int
 from sb3_qtopt.experiments.values import critic_values
 
+#: First reset seed of the periodic evaluation's episodes (``eval_seed``), of the Q states and of the final evaluation
+EVAL_SEED, Q_SEED, FINAL_EVAL_SEED = 1_000_000, 2_000_000, 3_000_000
 #: Columns of the summary CSV (one row per evaluation point).
 SUMMARY_COLUMNS = (
     "timesteps",
@@ -121,8 +123,8 @@ class TaskEvalCallback(BaseCallback):
         n_eval_episodes: int = 10,
         n_q_states: int = 20,
         q_rollouts: bool = True,
-        eval_seed: int = 1_000_000,
-        q_seed: int = 2_000_000,
+        eval_seed: int = EVAL_SEED,
+        q_seed: int = Q_SEED,
         deterministic: bool = True,
         log_path: str | None = None,
         csv_name: str = "task_eval.csv",
@@ -131,7 +133,7 @@ class TaskEvalCallback(BaseCallback):
         env_kwargs: dict[str, Any] | None = None,
         eval_at_start: bool = False,
         final_n_eval_episodes: int = 0,
-        final_eval_seed: int = 3_000_000,
+        final_eval_seed: int = FINAL_EVAL_SEED,
         final_csv_name: str = "task_eval_final.csv",
         verbose: int = 1,
     ) -> None:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+import re
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from typing import Any
@@ -39,6 +41,7 @@ class ReportContent:
     progress_times: pd.DataFrame | None = None
     q_gaps: pd.DataFrame | None = None
     env_id: str = "Excavation-v0"
+    provenance: list[str] = field(default_factory=list)  # registration and code commits, CPU type
 
 
 def _table(frame: pd.DataFrame) -> str:
@@ -86,6 +89,7 @@ def _header(c: ReportContent) -> list[str]:
         "",
         f"Protocol `{c.protocol_name}`: {c.protocol.get('description', '(unknown)')}",
         "",
+        *c.provenance,
         f"Runs: {len(complete)} of {len(c.expected)} expected complete"
         + (f"; {len(partial)} partial (in the curves only)" if partial else "")
         + (f"; missing: {', '.join(f'{m}/seed{s}' for m, s in missing)}" if missing else "; none missing")
@@ -348,5 +352,16 @@ def write_markdown(path: str, content: ReportContent) -> None:
         for title, file in content.figures:
             title, _, made_by = title.partition(" | ")
             lines += [f"### {title}", "", f"![{title}]({file})", "", f"Made by `{made_by or content.command}`.", ""]
+    text = "\n".join(lines) + "\n"
+    if os.path.exists(path):
+        # the same page but for its "Generated" time is not rewritten: a report regenerates bit-identically
+        with open(path) as page:
+            earlier = page.read()
+        if _without_time(earlier) == _without_time(text):
+            return
     with open(path, "w") as out:
-        out.write("\n".join(lines) + "\n")
+        out.write(text)
+
+
+def _without_time(page: str) -> str:
+    return re.sub(r"^Generated \d{4}-\d\d-\d\d \d\d:\d\d UTC ", "Generated ", page, count=1, flags=re.MULTILINE)

@@ -45,23 +45,20 @@ import json
 import os
 import sys
 import warnings
-from typing import Any
 
 import numpy as np
 import pandas as pd
 
-from sb3_qtopt.experiments import plots, stats
+from sb3_qtopt.experiments import dataset, plots, stats
 from sb3_qtopt.experiments.markdown import ReportContent, write_markdown
 from sb3_qtopt.experiments.protocols import FIGURES, METHODS, expand_methods
 from sb3_qtopt.experiments.reevaluate import (
     PLANNER,
     REFERENCE_POLICIES,
     action_diagnostics,
-    env_code_changes,
-    env_episodes_differ,
     reference_policies,
 )
-from sb3_qtopt.experiments.runs import Run, discover_runs, env_id_of, env_kwargs_of, load_evaluations, load_protocol
+from sb3_qtopt.experiments.runs import Run, env_id_of, env_kwargs_of
 
 CURVE_FIGURES = ("table1", "fig8", "fig9", "fig10", "ablations")
 QMAP_NAME = "qmap_qtopt_maxmin_cat.png"
@@ -98,30 +95,67 @@ def _qmap(runs: list[Run], env_id: str, out: str, figures: list[tuple[str, str]]
     return True
 
 
-def _env_code_notes(code_dir: str, env_id: str, env_kwargs: dict[str, Any]) -> list[str]:
-    """What the report says when the installed env code, which plays the reference policies, is not the
-    snapshot's that played the runs: a note that the episodes are the same, or a warning that they are not."""
-    changed = env_code_changes(code_dir)
-    if not changed:
-        return []
-    files = ", ".join(changed)
-    prefix = (
-        "The reference policies are evaluated with the installed env code, not the sweep's code snapshot "
-        f"(and cached in reference_policies.json). These env files differ from the snapshot by bytes: {files}."
-    )
-    differ = env_episodes_differ(code_dir, env_id, env_kwargs)
-    if differ is None:
-        return [f"{prefix} The snapshot's copy is not on this machine, so its episodes were not compared."]
-    if differ:
+def _env_version_notes(runs: list[Run], env_id: str) -> list[str]:
+    """What the report says when the installed env, which plays the reference policies, is not the version
+    that played the runs: levels are versioned Gymnasium ids (a level's id is its version), so the runs'
+    id must be registered here and the ``excavation_env`` version the runs recorded must be the installed one."""
+    import gymnasium as gym
+
+    import excavation_env
+
+    if env_id not in gym.registry:
+        raise ValueError(
+            f"The runs' level {env_id!r} is not registered by the installed excavation_env: no reference policies"
+        )
+    installed = getattr(excavation_env, "__version__", "unversioned")
+    recorded = sorted({r.provenance.get("excavation_env_version", "") for r in runs} - {""})
+    if recorded and recorded != [installed]:
         return [
-            f"**Warning:** {prefix} The installed env plays these episodes differently from the snapshot: "
-            f"{', '.join(differ)}. The reference policies are not comparable with the runs."
+            f"**Warning:** the runs recorded excavation_env {', '.join(recorded)}; the reference policies ran on "
+            f"the installed {installed}. Same level id ({env_id}), but the reference numbers are not the runs' version's."
         ]
-    return [
-        f"{prefix} Both play the same checked episodes (5 landscapes, seeded random actions, with the runs' "
-        "kwargs and with `min_fill=0`: observations, rewards, flags and final heights), so the difference "
-        "is a refactoring of the same environment."
-    ]
+    return []
+
+
+def comparison_provenance(runs: list[Run], allow_mixed: bool = False) -> tuple[list[str], list[str]]:
+    """The page's lines on where a comparison's complete runs come from, and its warnings.
+
+    One code version and one CPU type per comparison (issue #24): the runs of a registered comparison that
+    mix code commits or CPU types are refused (``ValueError``) unless ``allow_mixed``, in which case the
+    page says so loudly. Runs of the sweeps made before registrations record neither reliably: for them a
+    warning goes to stderr only, and their pages stay as they were.
+
+    :return: ``(header lines, warning notes)``.
+    """
+    complete = [r for r in runs if r.status == "complete"]
+    registered = [r for r in complete if r.provenance.get("registration")]
+    codes = sorted({r.provenance.get("code_commit", "") or "unknown" for r in complete})
+    cpus = sorted({t for r in complete for t in (r.provenance.get("cpu_types", "") or "unknown").split(" | ")})
+    mixed = [f"{len(codes)} code versions ({', '.join(codes)})"] if len(codes) > 1 else []
+    mixed += [f"{len(cpus)} CPU types ({'; '.join(cpus)})"] if len(cpus) > 1 else []
+    if not registered:
+        if mixed:
+            print(f"[report] warning: this comparison mixes {' and '.join(mixed)}", file=sys.stderr)
+        return [], []
+    registrations = sorted({(r.provenance["registration_path"], r.provenance["registration_commit"]) for r in registered})
+    header = [
+        "Registration: " + "; ".join(f"`{path}` at commit `{commit}`" for path, commit in registrations)
+        + (f" (selected settings: commit `{registered[0].provenance['selection_commit']}`)"
+           if registered[0].provenance.get("selection_commit") else "")
+        + f". Code: commit `{', '.join(codes)}`. CPU type: {'; '.join(cpus)}.",
+        "",
+    ]  # fmt: skip
+    if len(registered) < len(complete):
+        mixed.append(f"{len(complete) - len(registered)} unregistered run(s)")
+    if len(registrations) > 1:
+        mixed.append(f"{len(registrations)} registrations")
+    if not mixed:
+        return header, []
+    message = f"this comparison mixes {' and '.join(mixed)}"
+    if not allow_mixed:
+        raise ValueError(f"Refusing to report: {message}. One code version and one CPU type per comparison; "
+                         "rerun the odd runs, or pass --allow-mixed to report them with a warning")  # fmt: skip
+    return header, [f"**Warning: {message}.** Its differences may come from the code or the CPU, not the methods."]
 
 
 def _earlier_actions(path: str, notes: list[str]) -> pd.DataFrame:
@@ -217,7 +251,7 @@ def _curves(
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m sb3_qtopt.experiments.report", description=__doc__.split("\n\n")[0])
-    parser.add_argument("sweep_dir")
+    parser.add_argument("dataset", help="a sweep's dataset (results/<name>, sb3_qtopt.experiments.dataset)")
     parser.add_argument("--out", default="docs/results")
     parser.add_argument("--methods", nargs="+", default=["table1"], help="expected methods (names, figure groups, 'all')")
     parser.add_argument("--seeds", nargs="+", type=int, default=None, help="expected seeds (default: the protocol's)")
@@ -230,11 +264,11 @@ def main(argv: list[str] | None = None) -> int:
         "the final evaluation's landscapes: seconds per episode, cached in reference_policies.json",
     )
     parser.add_argument(
-        "--with-sweeps",
+        "--with-datasets",
         nargs="*",
         default=[],
-        help="more sweep folders of the same protocol whose runs join the report (e.g. ablations run later on "
-        "their own code snapshot); a (method, seed) already in sweep_dir is taken from sweep_dir",
+        help="more datasets of the same protocol whose runs join the report (e.g. ablations run later on "
+        "their own code snapshot); a (method, seed) already in the first dataset is taken from it",
     )
     parser.add_argument(
         "--bootstrap-reps", type=int, default=2000, help="bootstrap replicates of every 95%% interval (rliable)"
@@ -243,10 +277,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--action-states", type=int, default=10, help="evaluation landscapes for the action diagnostics (0: none)"
     )
+    parser.add_argument(
+        "--allow-mixed",
+        action="store_true",
+        help="report a registered comparison whose runs mix code versions or CPU types (with a warning)",
+    )
     args = parser.parse_args(argv)
 
-    if not os.path.isdir(args.sweep_dir):
-        raise ValueError(f"sweep_dir {args.sweep_dir!r} is not a folder")
     if args.reference_episodes < 0 or args.action_states < 0:
         raise ValueError("--reference-episodes and --action-states must be >= 0")
     if args.bootstrap_reps < 1:
@@ -258,14 +295,16 @@ def main(argv: list[str] | None = None) -> int:
         written.append(os.path.join(args.out, name))
         return written[-1]
 
-    runs = discover_runs(args.sweep_dir)
-    for extra in args.with_sweeps:
-        if not os.path.isdir(extra):
-            raise ValueError(f"--with-sweeps folder {extra!r} is not a folder")
-        seen = {(run.method, run.seed) for run in runs}
-        runs += [run for run in discover_runs(extra) if (run.method, run.seed) not in seen]
-    evaluations, episodes, finals = load_evaluations(runs)
-    protocol_name, protocol = load_protocol(args.sweep_dir, runs, args.protocol)
+    main_dataset = dataset.load(args.dataset)
+    taken = [(main_dataset, run) for run in main_dataset.runs]
+    for extra in args.with_datasets:
+        seen = {(run.method, run.seed) for _, run in taken}
+        other = dataset.load(extra)
+        taken += [(other, run) for run in other.runs if (run.method, run.seed) not in seen]
+    runs = [run for _, run in taken]
+    evaluations, episodes, finals = dataset.frames_of(taken)
+    protocol_name, protocol = args.protocol or main_dataset.meta["protocol_name"], main_dataset.meta["protocol"]
+    provenance, mixed_notes = comparison_provenance(runs, args.allow_mixed)
     seeds = args.seeds if args.seeds is not None else protocol["seeds"]
     methods = expand_methods(args.methods)
     expected = [(m, s) for m in methods for s in seeds]
@@ -284,16 +323,15 @@ def main(argv: list[str] | None = None) -> int:
     progress_times = stats.time_to_progress(run_df, evaluations, table_methods) if not run_df.empty else pd.DataFrame()
     progress_times.to_csv(out("progress_times.csv"), index=False)
 
-    from sb3_qtopt.experiments.callbacks import TaskEvalCallback
+    from sb3_qtopt.experiments.callbacks import EVAL_SEED
 
-    defaults = TaskEvalCallback()
     env_kwargs = env_kwargs_of(runs, protocol)
     env_id = env_id_of(runs, protocol)
-    notes: list[str] = []
+    notes: list[str] = list(mixed_notes)
     cache = os.path.join(args.out, "reference_policies.json")
     references = {}
     if args.reference_episodes > 0:
-        references = reference_policies(env_kwargs, args.reference_episodes, defaults.eval_seed, cache, env_id=env_id)
+        references = reference_policies(env_kwargs, args.reference_episodes, EVAL_SEED, cache, env_id=env_id)
     final, final_seed = pd.DataFrame(), None
     final_episodes = episodes[episodes.kind == "final"] if len(episodes) else episodes
     if len(final_episodes):
@@ -308,7 +346,7 @@ def main(argv: list[str] | None = None) -> int:
         final.to_csv(out("final.csv"), index=False)
     if references or not final.empty:
         out("reference_policies.json")
-        notes += _env_code_notes(os.path.join(args.sweep_dir, "code"), env_id, env_kwargs)
+        notes += _env_version_notes(runs, env_id)
     # complete runs only, like every table: a partial run would move "the last step every seed reached" back
     complete = evaluations[evaluations.status == "complete"] if len(evaluations) else evaluations
     q_gaps = stats.q_gaps(complete, plots.q_estimate_methods(complete))
@@ -317,7 +355,7 @@ def main(argv: list[str] | None = None) -> int:
     figures: list[tuple[str, str]] = []
     actions = pd.DataFrame()
     if args.action_states > 0 and runs:
-        actions = _actions(runs, env_id, env_kwargs, args.action_states, defaults.eval_seed, args.out, notes)
+        actions = _actions(runs, env_id, env_kwargs, args.action_states, EVAL_SEED, args.out, notes)
         written.append(os.path.join(args.out, "actions.csv"))
     _curves(evaluations, references, args.out, figures, notes, written, methods)
     if plots.plot_q_estimates(evaluations, os.path.join(args.out, "q_estimates.png")):
@@ -328,7 +366,8 @@ def main(argv: list[str] | None = None) -> int:
 
     command = "python -m sb3_qtopt.experiments.report " + " ".join(argv if argv is not None else sys.argv[1:])
     content = ReportContent(
-        sweep_dir=args.sweep_dir,
+        sweep_dir=args.dataset,
+        provenance=provenance,
         command=command,
         protocol_name=protocol_name,
         env_id=env_id,

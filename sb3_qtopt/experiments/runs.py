@@ -46,6 +46,8 @@ class Run:
         ``complete.json`` records it.
     :param record: a registered run's :class:`~sb3_qtopt.experiments.trial.RunRecord` (its spec,
         registration, code commit and the CPU of every attempt).
+    :param provenance: where the run comes from, as a dataset records it (:data:`sb3_qtopt.experiments.dataset.RUN_COLUMNS`:
+        ``code_commit``, ``cpu_types``, ``registration_commit``, ...).
     """
 
     method: str
@@ -57,10 +59,13 @@ class Run:
     spec: dict[str, Any] = field(default_factory=dict)
     machine: dict[str, str] = field(default_factory=dict)
     record: RunRecord | None = None
+    provenance: dict[str, str] = field(default_factory=dict)
 
     @property
     def model_path(self) -> str | None:
         """The saved model of the run, if it is in this checkout (``*.zip`` files are not in git)."""
+        if not self.folder or not os.path.isdir(self.folder):
+            return None
         paths = sorted(glob.glob(os.path.join(self.folder, "*.zip")))
         return paths[0] if paths else None
 
@@ -205,8 +210,13 @@ def env_kwargs_of(runs: list[Run], protocol: dict[str, Any]) -> dict[str, Any]:
     registered = next((r.record.spec for r in runs if r.record is not None), None)
     if registered is not None:
         return {k: tuple(v) if isinstance(v, list) else v for k, v in registered.env_kwargs.items()}
-    stored = next((r.spec for r in runs if r.spec), {}).get("env_kwargs_repr")
-    kwargs = {k: ast.literal_eval(v) for k, v in stored.items()} if stored else dict(protocol["env_kwargs"])
+    spec = next((r.spec for r in runs if r.spec), {})
+    if "env_kwargs" in spec:  # a dataset's spec: plain data
+        kwargs = dict(spec["env_kwargs"])
+    elif "env_kwargs_repr" in spec:  # read from a sweep folder of the earlier sweeps
+        kwargs = {k: ast.literal_eval(v) for k, v in spec["env_kwargs_repr"].items()}
+    else:
+        kwargs = dict(protocol["env_kwargs"])
     return {k: tuple(v) if isinstance(v, list) else v for k, v in kwargs.items()}
 
 
