@@ -3,12 +3,12 @@
 A sweep's trials run on its code snapshot (:func:`sb3_qtopt.experiments.sweep.snapshot_code`). When a
 later sweep (the #10 ablations, ``ExcavationOrder-v0``) runs on a newer snapshot and is compared with
 the first one, its code must give the same numbers for the same trial. This reruns one complete trial
-of ``SWEEP_DIR`` (the same RL Zoo command, rebuilt from its ``complete.json``) on the code in ``--code``,
+of ``SWEEP_DIR`` (the same RL Zoo command, rebuilt from its ``run.json``) on the code in ``--code``,
 stops it after the evaluation at ``--steps``, and compares, column by column and except the timing
 columns, its evaluation rows, evaluation episodes and training episodes (``Monitor``) up to that step
 with the trial's own::
 
-    python benchmarks/snapshot_equivalence.py logs/sweeps/cpu_long qtopt_maxmin_cat/seed0 \\
+    python benchmarks/snapshot_equivalence.py logs/sweeps/NAME Excavation-v0/qtopt_maxmin_cat/seed0 \\
         --code logs/sweeps/cpu_long_ablations/code --steps 2500
 
 Prints ``IDENTICAL`` or the first rows that differ, and exits 0 or 1. Minutes of CPU (one torch thread).
@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import glob
-import json
 import os
 import subprocess
 import sys
@@ -27,7 +26,8 @@ import time
 
 import pandas as pd
 
-from sb3_qtopt.experiments.sweep import spec_from_attrs, zoo_command
+from sb3_qtopt.experiments.sweep import zoo_command
+from sb3_qtopt.experiments.trial import RunLayout
 
 TIMING = ("wall_time_s", "cpu_time_s", "eval_time_total_s", "t")
 
@@ -63,25 +63,23 @@ def _wait_for_evaluation(process: subprocess.Popen, run_dir: str, steps: int) ->
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("sweep_dir")
-    parser.add_argument("key", help="METHOD/seedK of a complete trial")
+    parser.add_argument("key", help="the run_id of a complete run (ENV_ID/METHOD/seedK)")
     parser.add_argument("--code", required=True, help="folder with the sb3_qtopt and excavation_env to test")
     parser.add_argument("--steps", type=int, default=2500, help="compare up to the evaluation at this step")
     args = parser.parse_args()
-    marker_path = os.path.join(args.sweep_dir, "runs", args.key, "complete.json")
-    if not os.path.exists(marker_path):
-        raise ValueError(f"{args.key!r} is not a complete trial of {args.sweep_dir} (no {marker_path})")
+    record = RunLayout(args.sweep_dir, args.key).read_record()
+    if record is None:
+        raise ValueError(f"{args.key!r} is not a complete run of {args.sweep_dir} (no run.json)")
     if not os.path.isdir(os.path.join(args.code, "sb3_qtopt")):
         raise ValueError(f"--code {args.code!r} holds no sb3_qtopt package")
-    with open(marker_path) as file:
-        marker = json.load(file)
-    original = _folder(os.path.join(os.path.dirname(marker_path), marker["run_dir"]))
-    spec = spec_from_attrs(marker)
+    original = _folder(RunLayout(args.sweep_dir, args.key).attempt_dir(record.trial))
+    spec = record.spec
     with tempfile.TemporaryDirectory() as tmp:
         run_dir = os.path.join(tmp, "run")
         # without the trial's checkpoint callback: it saves after the evaluation at the same step
-        command = zoo_command(spec, run_dir)
+        command = zoo_command(spec, RunLayout(tmp, spec.run_id), run_dir)
         environment = dict(os.environ, PYTHONPATH=os.path.abspath(args.code))
-        environment.update(OMP_NUM_THREADS=str(spec["num_threads"]), MKL_NUM_THREADS=str(spec["num_threads"]))
+        environment.update(OMP_NUM_THREADS=str(spec.num_threads), MKL_NUM_THREADS=str(spec.num_threads))
         started = time.perf_counter()
         with open(os.path.join(tmp, "stdout.log"), "wb") as log:
             process = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, env=environment)

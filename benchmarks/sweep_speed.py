@@ -21,7 +21,8 @@ import tempfile
 import time
 
 from sb3_qtopt.experiments.protocols import expand_methods, get_protocol
-from sb3_qtopt.experiments.sweep import trial_spec, zoo_command
+from sb3_qtopt.experiments.sweep import zoo_command
+from sb3_qtopt.experiments.trial import RunLayout, spec_from_protocol
 
 
 def main() -> None:
@@ -44,11 +45,12 @@ def main() -> None:
     protocol["eval_freq"] = learning_starts
     results = {}
     for method in expand_methods(args.methods):
-        spec = trial_spec(method, 0, protocol)
+        spec = spec_from_protocol(method, 0, args.protocol, protocol=protocol)
         with tempfile.TemporaryDirectory() as run_dir:
             env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
             start = time.time()
-            subprocess.run(zoo_command(spec, run_dir), check=True, env=env, stdout=subprocess.DEVNULL)
+            command = zoo_command(spec, RunLayout(run_dir, "spec"), run_dir)
+            subprocess.run(command, check=True, env=env, stdout=subprocess.DEVNULL)
             total = time.time() - start
             with open(glob.glob(os.path.join(run_dir, "**", "task_eval.csv"), recursive=True)[0]) as file:
                 rows = list(csv.DictReader(file))

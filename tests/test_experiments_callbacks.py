@@ -224,3 +224,26 @@ def test_q_states_need_a_critic_and_fail_at_start() -> None:
     with pytest.raises(ValueError, match="n_q_states"):
         model.learn(16, callback=TaskEvalCallback(eval_freq=1000, n_q_states=2, verbose=0))
     model.learn(16, callback=TaskEvalCallback(eval_freq=8, n_eval_episodes=1, n_q_states=0, verbose=0))
+
+
+def test_evaluations_npz_has_the_eval_callback_format(tmp_path: Path) -> None:
+    from sb3_qtopt.experiments.callbacks import write_evaluations_npz
+
+    rows = [
+        "timesteps,kind,episode,seed,return,discounted_return,task_progress,is_success,length,q_estimate",
+        "150,eval,1,1000001,2.0,1.0,0.5,1.0,7,",
+        "150,eval,0,1000000,1.0,1.0,0.5,,6,",  # episodes out of order; no success reported: False
+        "150,q_state,0,2000000,9.0,9.0,0.5,1.0,6,3.0",  # not an evaluation episode
+        "300,eval,0,1000000,3.0,1.0,0.5,0.0,5,",
+        "300,eval,1,1000001,4.0,1.0,0.5,1.0,4,",
+        "300,final,0,3000000,5.0,1.0,0.5,1.0,4,",
+    ]
+    (tmp_path / "episodes.csv").write_text("\n".join(rows) + "\n")
+    data = np.load(write_evaluations_npz(str(tmp_path / "episodes.csv"), str(tmp_path / "evaluations.npz")))
+    assert list(data["timesteps"]) == [150, 300]
+    np.testing.assert_array_equal(data["results"], [[1.0, 2.0], [3.0, 4.0]])
+    np.testing.assert_array_equal(data["ep_lengths"], [[6, 7], [5, 4]])
+    np.testing.assert_array_equal(data["successes"], [[False, True], [False, True]])
+    (tmp_path / "episodes.csv").write_text("\n".join(rows[:-2]) + "\n")  # 2 episodes at 150, 1 at 300
+    with pytest.raises(ValueError, match="different numbers of episodes"):
+        write_evaluations_npz(str(tmp_path / "episodes.csv"), str(tmp_path / "evaluations.npz"))

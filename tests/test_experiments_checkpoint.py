@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pandas as pd
 import pytest
 import torch as th
 import yaml
@@ -135,7 +136,7 @@ RUN = Path("Excavation-v0") / "qtopt_maxmin_cat" / "seed0"
 def _sweep_command(sweep_dir: Path, registration: Path) -> list[str]:
     return [
         sys.executable, "-m", "sb3_qtopt.experiments.sweep", "--registration", str(registration),
-        "--sweep-dir", str(sweep_dir), "--n-workers", "1",
+        "--sweep-dir", str(sweep_dir), "--n-workers", "1", "--results", str(sweep_dir.parent / f"{sweep_dir.name}_results"),
         "--heartbeat-interval", "1", "--grace-period", "3", "--poll-interval", "0.5",
     ]  # fmt: skip
 
@@ -185,3 +186,8 @@ def test_sweep_trial_killed_after_its_first_checkpoint_resumes_exactly(tmp_path:
     assert _eval_rows(killed) == _eval_rows(reference)
     assert [row["timesteps"] for row in _eval_rows(killed)] == ["150", "300"]
     assert not latest.parent.exists()  # deleted once the trial is complete
+    # the sweep exported its dataset: the resumed run's rows, once each
+    runs = pd.read_csv(tmp_path / "killed_results" / "runs.csv")
+    assert list(runs.run_id) == [str(RUN)] and list(runs.status) == ["complete"]
+    evaluations = pd.read_csv(tmp_path / "killed_results" / "evaluations.csv")
+    assert list(evaluations.timesteps) == [150, 300]

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import shutil
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -70,27 +69,6 @@ def test_a_cached_planner_result_is_reused_only_with_the_same_settings(
     cache.write_text(json.dumps(stored))
     changed = reevaluate.reference_policies(KWARGS, 1, 5, str(cache), policies=(reevaluate.PLANNER,))
     assert len(evaluated) == 2 and changed[reevaluate.PLANNER]["mean_return"] == 2.0
-
-
-def test_env_episodes_differ_tells_a_refactoring_from_a_changed_env(tmp_path: Path) -> None:
-    import excavation_env
-
-    code = tmp_path / "code"
-    assert reevaluate.env_episodes_differ(str(code), "Excavation-v0", KWARGS) is None  # only the fingerprint here
-    package = Path(excavation_env.__file__).parent
-    shutil.copytree(package, code / "excavation_env", ignore=shutil.ignore_patterns("__pycache__"))
-    assert reevaluate.env_episodes_differ(str(code), "Excavation-v0", KWARGS, seeds=(0, 1)) == []
-    # a snapshot whose reward was one higher per step: every episode differs
-    with open(code / "excavation_env" / "excavation.py", "a") as file:
-        file.write(
-            "\n_step = ExcavationEnv.step\n"
-            "def _shifted(self, action):\n"
-            "    obs, reward, terminated, truncated, info = _step(self, action)\n"
-            "    return obs, reward + 1.0, terminated, truncated, info\n"
-            "ExcavationEnv.step = _shifted\n"
-        )
-    differ = reevaluate.env_episodes_differ(str(code), "Excavation-v0", KWARGS, seeds=(0, 1))
-    assert differ == ["seed 0, min_fill=0", "seed 0, runs", "seed 1, min_fill=0", "seed 1, runs"]
 
 
 class _StubModel:

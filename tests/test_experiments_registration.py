@@ -15,7 +15,7 @@ from sb3_qtopt.experiments import registration, sweep
 from sb3_qtopt.experiments.registration import RegistrationError, load_registration
 from sb3_qtopt.experiments.trial import RunLayout, RunRecord
 
-EXAMPLE = Path(__file__).resolve().parent / "data" / "registration_example.yml"
+EXAMPLE = Path(__file__).resolve().parent / "data" / "example.yml"
 
 
 def git(repo: Path, *args: str) -> str:
@@ -105,6 +105,7 @@ def test_an_uncommitted_or_modified_registration_is_refused(tmp_path: Path) -> N
     ("changes", "message"),
     [
         ({"seed": [0]}, "unknown key 'seed' \\(did you mean 'seeds'\\?\\)"),
+        ({"name": "other"}, "must be the file's name, 'example'"),
         ({"reading_rule": None}, "missing key\\(s\\) \\['reading_rule'\\]"),
         ({"levels": ["Excavation-v9"]}, "'Excavation-v9' is not a registered Gymnasium id"),
         ({"seeds": [0, 0]}, "seeds must be distinct"),
@@ -123,7 +124,7 @@ def test_an_uncommitted_or_modified_registration_is_refused(tmp_path: Path) -> N
     ],
 )
 def test_bad_registrations_name_the_key_and_value(tmp_path: Path, changes: dict[str, Any], message: str) -> None:
-    path = tmp_path / "bad.yml"
+    path = tmp_path / "example.yml"
     path.write_text(yaml.safe_dump(example(**changes)))
     with pytest.raises(RegistrationError, match=message):
         load_registration(str(path))

@@ -92,7 +92,7 @@ def test_killed_worker_loses_and_duplicates_nothing(tmp_path: Path, kind: str, c
     registration = committed_registration(tmp_path)  # 2 methods x 2 settings x 1 tuning seed
     common = [
         "--registration", str(registration), "--phase", "tuning",
-        "--sweep-dir", str(sweep_dir), "--study-name", study_name,
+        "--sweep-dir", str(sweep_dir), "--study-name", study_name, "--results", str(tmp_path / "results"),
         "--heartbeat-interval", "1", "--grace-period", "3", "--poll-interval", "0.5",
         "--command-template", f"{{python}} {script} {{run_dir}} {{run_id}} {{seed}} {{trial_number}}",
         *_storage_args(kind),
@@ -676,3 +676,19 @@ def test_snapshot_of_uncommitted_files_cannot_be_rebuilt(fake_repo: tuple[Path, 
     with pytest.raises(RuntimeError, match="uncommitted files"):
         sweep.snapshot_code(str(sweep_dir))
     assert sorted(p.name for p in code.iterdir()) == ["SHA256SUMS"]
+
+
+def test_a_restarted_sweep_rebuilds_its_queue_from_the_complete_runs_of_its_dataset(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A fresh clone has no journal: the committed dataset's complete runs are not enqueued again."""
+    registration = committed_registration(tmp_path)
+    results = tmp_path / "results"
+    results.mkdir()
+    done = "tuning/Excavation-v0/sac/setting1/seed100"
+    partial = "tuning/Excavation-v0/sac/setting0/seed100"
+    (results / "runs.csv").write_text(f"run_id,status\n{done},complete\n{partial},partial\n")
+    argv = ["--registration", str(registration), "--phase", "tuning", "--sweep-dir", str(tmp_path / "s")]
+    assert sweep.main([*argv, "--results", str(results), "--n-workers", "0"]) == 0
+    out = capsys.readouterr().out
+    assert "enqueued 3 new trial(s)" in out and done not in out and partial in out

@@ -21,15 +21,17 @@ Schema (CSV, one header line; floats as the run wrote them, so a report reads th
     ``cpu_types`` (of every attempt that contributed, ``" | "``-separated), ``code_commit``,
     ``excavation_env_version``, ``registration``, ``registration_path``, ``registration_commit``,
     ``selection_commit`` (empty for the sweeps made before registrations), ``spec`` (the run's
-    :class:`~sb3_qtopt.experiments.trial.TrialSpec` as JSON; for the earlier sweeps a ``"format": 1`` object
-    whose ``hyperparams`` are the overrides on top of the RL Zoo YAML of ``code_commit``).
+    :class:`~sb3_qtopt.experiments.trial.TrialSpec` as JSON; for the sweeps made before it, converted once
+    from their logs, a ``"format": 1`` object whose ``hyperparams`` are the overrides on top of the RL Zoo
+    YAML of ``code_commit``).
 ``evaluations.csv``: one row per evaluation
     the columns of :data:`~sb3_qtopt.experiments.callbacks.SUMMARY_COLUMNS` (``cpu_time_s`` missing in the
-    earliest sweep), then ``method``, ``seed``, ``status``, ``trial``, and ``kind``: ``periodic`` (every
-    ``eval_freq`` steps) or ``final`` (the final evaluation on unseen landscapes).
+    earliest sweep), then ``method``, ``seed``, ``status``, ``trial``, ``run_id``, and ``kind``: ``periodic``
+    (every ``eval_freq`` steps) or ``final`` (the final evaluation on unseen landscapes).
 ``episodes.csv``: one row per evaluation episode
     :data:`~sb3_qtopt.experiments.callbacks.EPISODE_COLUMNS` with the episode's reset seed as
-    ``reset_seed`` (kinds ``eval``, ``q_state``, ``final``), then ``method``, ``seed``, ``status``, ``trial``.
+    ``reset_seed`` (kinds ``eval``, ``q_state``, ``final``), then ``method``, ``seed``, ``status``, ``trial``,
+    ``run_id``.
 
 :func:`load` gives back the runs and the frames that :func:`sb3_qtopt.experiments.runs.load_evaluations`
 gives for the sweep folder itself, value for value.
@@ -38,7 +40,6 @@ gives for the sweep folder itself, value for value.
 from __future__ import annotations
 
 import argparse
-import ast
 import json
 import os
 import sys
@@ -49,7 +50,7 @@ from typing import Any
 import pandas as pd
 
 from sb3_qtopt.experiments.runs import Run, discover_runs, load_protocol
-from sb3_qtopt.experiments.trial import cpu_type
+from sb3_qtopt.experiments.trial import TrialSpec
 
 FORMAT = 1
 TAGS = ["method", "seed", "status", "trial"]
@@ -59,19 +60,6 @@ RUN_COLUMNS = [
 ]  # fmt: skip
 
 
-def _plain_legacy_spec(spec: dict[str, Any], code_commit: str) -> dict[str, Any]:
-    """A ``complete.json`` spec of the sweeps made before :class:`~sb3_qtopt.experiments.trial.TrialSpec`, as
-    plain data: their values were stored as ``repr()`` strings, read here once."""
-    if not spec:
-        return {}
-    plain = {k: v for k, v in spec.items() if not k.endswith("_repr")}
-    plain["env_kwargs"] = {k: ast.literal_eval(v) for k, v in spec.get("env_kwargs_repr", {}).items()}
-    plain["hyperparams"] = {k: ast.literal_eval(v) for k, v in spec.get("hyperparams_repr", {}).items()}
-    plain["format"] = 1
-    plain["hyperparams_are_overrides_of_the_yaml_of"] = code_commit
-    return json.loads(json.dumps(plain))  # tuples -> lists
-
-
 def _csv_text(path: str) -> pd.DataFrame | None:
     """A CSV's cells as the text the run wrote (so that they parse the same way again), None if empty."""
     if not os.path.exists(path) or os.path.getsize(path) == 0:
@@ -79,31 +67,38 @@ def _csv_text(path: str) -> pd.DataFrame | None:
     return pd.read_csv(path, dtype=str, keep_default_na=False, na_values=[])
 
 
-def _run_row(run: Run, code_commit: str) -> dict[str, Any]:
+def _run_row(run: Run) -> dict[str, Any]:
     record = run.record
-    registration = record.spec.registration if record is not None else None
-    spec = record.spec.to_dict() if record is not None else _plain_legacy_spec(run.spec, code_commit)
+    if record is None:  # a partial run
+        spec = json.dumps(run.spec, sort_keys=True)
+        return {**dict.fromkeys(RUN_COLUMNS, ""), **_tags(run), "folder": run.folder, "spec": spec}
+    registration = record.spec.registration
     return {
         "method": run.method,
         "seed": run.seed,
         "status": run.status,
         "trial": run.trial,
-        "run_id": record.spec.run_id if record is not None else f"{run.method}/seed{run.seed}",
+        "run_id": record.spec.run_id,
         "folder": run.folder,
-        "wall_time_s": "" if run.wall_time_s is None else repr(float(run.wall_time_s)),
-        "env_id": spec.get("env_id", ""),
+        "wall_time_s": repr(float(record.wall_time_s)),
+        "env_id": record.spec.env_id,
         "cpu": run.machine.get("cpu", ""),
         "isa": run.machine.get("isa", ""),
         "torch": run.machine.get("torch", ""),
-        "cpu_types": " | ".join(record.cpu_types) if record is not None else cpu_type(run.machine),
-        "code_commit": record.code_commit if record is not None else code_commit,
-        "excavation_env_version": record.excavation_env_version if record is not None else "unversioned",
+        "cpu_types": " | ".join(record.cpu_types),
+        "code_commit": record.code_commit,
+        "excavation_env_version": record.excavation_env_version,
         "registration": registration.name if registration else "",
         "registration_path": registration.path if registration else "",
         "registration_commit": registration.commit if registration else "",
         "selection_commit": registration.selection_commit if registration else "",
-        "spec": json.dumps(spec, sort_keys=True),
+        "spec": json.dumps(record.spec.to_dict(), sort_keys=True),
     }
+
+
+def _tags(run: Run) -> dict[str, str]:
+    run_id = TrialSpec.from_dict(run.spec).run_id
+    return {"method": run.method, "seed": str(run.seed), "status": run.status, "trial": str(run.trial), "run_id": run_id}
 
 
 def export(sweep_dir: str, out: str, name: str | None = None) -> list[str]:
@@ -115,10 +110,10 @@ def export(sweep_dir: str, out: str, name: str | None = None) -> list[str]:
     runs = discover_runs(sweep_dir)
     code_source = os.path.join(sweep_dir, "code", "SOURCE")
     code_commit = Path(code_source).read_text().strip() if os.path.exists(code_source) else "unknown"
-    protocol_name, protocol = load_protocol(sweep_dir, runs)
+    protocol_name, protocol = load_protocol(runs)
     evaluations, episodes = [], []
     for run in runs:
-        tags = {"method": str(run.method), "seed": str(run.seed), "status": run.status, "trial": str(run.trial)}
+        tags = _tags(run)
         for file, kind in (("task_eval.csv", "periodic"), ("task_eval_final.csv", "final")):
             rows = _csv_text(os.path.join(run.folder, file))
             if rows is not None:
@@ -127,15 +122,15 @@ def export(sweep_dir: str, out: str, name: str | None = None) -> list[str]:
         if rows is not None:
             episodes.append(rows.rename(columns={"seed": "reset_seed"}).assign(**tags))
     tables = {
-        "runs.csv": pd.DataFrame([_run_row(run, code_commit) for run in runs], columns=RUN_COLUMNS),
+        "runs.csv": pd.DataFrame([_run_row(run) for run in runs], columns=RUN_COLUMNS),
         "evaluations.csv": pd.concat(evaluations, ignore_index=True) if evaluations else pd.DataFrame(columns=TAGS),
         "episodes.csv": pd.concat(episodes, ignore_index=True) if episodes else pd.DataFrame(columns=TAGS),
     }
     if os.path.exists(os.path.join(out, "runs.csv")):  # keep the committed runs this folder lacks
-        have = {(r.method, str(r.seed)) for r in runs}
+        have = {_tags(run)["run_id"] for run in runs}
         for table, frame in list(tables.items()):
             earlier = pd.read_csv(os.path.join(out, table), dtype=str, keep_default_na=False, na_values=[])
-            kept = earlier[[(m, s) not in have for m, s in zip(earlier.method, earlier.seed, strict=True)]]
+            kept = earlier[[run_id not in have for run_id in earlier.run_id]]
             tables[table] = pd.concat([kept, frame], ignore_index=True)
     os.makedirs(out, exist_ok=True)
     written = []
@@ -179,13 +174,13 @@ def frames_of(runs: list[tuple[Dataset, Run]]) -> tuple[pd.DataFrame, pd.DataFra
     summaries, episodes, finals = [], [], []
     for dataset, run in runs:
         evaluations = dataset.evaluations
-        mine = evaluations[(evaluations.method == run.method) & (evaluations.seed == run.seed)]
+        mine = evaluations[evaluations.run_id == run.provenance["run_id"]].drop(columns="run_id")
         periodic, final = mine[mine.kind == "periodic"], mine[mine.kind == "final"]
         summaries.append(periodic.drop(columns="kind"))
         if len(final):
             finals.append(final.drop(columns="kind"))
         eps = dataset.episodes
-        run_episodes = eps[(eps.method == run.method) & (eps.seed == run.seed)]
+        run_episodes = eps[eps.run_id == run.provenance["run_id"]].drop(columns="run_id")
         if len(run_episodes):
             episodes.append(run_episodes)
 
@@ -199,7 +194,7 @@ def frames_of(runs: list[tuple[Dataset, Run]]) -> tuple[pd.DataFrame, pd.DataFra
 
 def _run(row: pd.Series) -> Run:
     machine = {key: row[key] for key in ("cpu", "isa", "torch") if row[key]}
-    provenance = {key: row[key] for key in RUN_COLUMNS[RUN_COLUMNS.index("env_id") : -1]}
+    provenance = {key: row[key] for key in ["run_id", *RUN_COLUMNS[RUN_COLUMNS.index("env_id") : -1]]}
     return Run(
         str(row.method),
         int(row.seed),
@@ -211,6 +206,15 @@ def _run(row: pd.Series) -> Run:
         machine=machine,
         provenance=provenance,
     )
+
+
+def complete_run_ids(folder: str) -> set[str]:
+    """The run_ids of the complete runs in a dataset (empty if there is none yet)."""
+    path = os.path.join(folder, "runs.csv")
+    if not os.path.exists(path):
+        return set()
+    runs = pd.read_csv(path, dtype=str, keep_default_na=False, na_values=[])
+    return set(runs.run_id[runs.status == "complete"])
 
 
 def load(folder: str) -> Dataset:

@@ -6,18 +6,15 @@
   (the periodic evaluation's, and the final evaluation's), cached in a JSON file next to the report:
   they are cheap, but not free, and their numbers never change for the same env kwargs and seeds.
 - :func:`action_diagnostics`: the deterministic actions of each complete run's saved model.
-- :func:`env_code_changes`: which files of ``excavation_env`` differ from the sweep's code snapshot
-  (the reference policies are evaluated with today's code; the env's dynamics must not have changed),
-  and :func:`env_episodes_differ`: whether those differences change any episode.
+
+The reference policies run on the installed env: the report checks that it is the runs' version (the
+level's Gymnasium id and the ``excavation_env`` version, :func:`sb3_qtopt.experiments.report.main`).
 """
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
-import subprocess
-import sys
 from typing import Any
 
 import numpy as np
@@ -141,96 +138,3 @@ def action_diagnostics(
             }
         )
     return pd.DataFrame(rows)
-
-
-def env_code_changes(code_dir: str) -> list[str] | None:
-    """The files of ``excavation_env`` that differ from (or are missing in) the sweep's snapshot fingerprint.
-
-    :param code_dir: the sweep's ``code`` folder (:func:`sb3_qtopt.experiments.sweep.snapshot_code`).
-    :return: the differing paths, or None when the sweep has no fingerprint (``code/SHA256SUMS``).
-    """
-    import excavation_env
-
-    sums_path = os.path.join(code_dir, "SHA256SUMS")
-    if not os.path.exists(sums_path):
-        return None
-    with open(sums_path) as file:
-        snapshot: dict[str, str] = {}
-        for line in file.read().splitlines():
-            if line.strip():
-                digest, path = line.split("  ", 1)
-                snapshot[path] = digest
-    package = os.path.dirname(os.path.abspath(str(excavation_env.__file__)))
-    today = {}
-    for name in sorted(os.listdir(package)):
-        if name.endswith(".py"):
-            with open(os.path.join(package, name), "rb") as file:
-                today[f"excavation_env/{name}"] = hashlib.sha256(file.read()).hexdigest()
-    old = {path: digest for path, digest in snapshot.items() if path.startswith("excavation_env/") and path.endswith(".py")}
-    return sorted(path for path in set(old) | set(today) if old.get(path) != today.get(path))
-
-
-# Run in a fresh interpreter with the code to test first on sys.path: the two ``excavation_env`` versions
-# cannot both be imported into one process. It uses only the env API that every snapshot has (gym.make,
-# reset, step, the heights), and hashes observations, rewards, flags and the final heights of each episode.
-_EPISODE_DIGEST_SCRIPT = """
-import hashlib, json, sys
-sys.path.insert(0, sys.argv[1]) if sys.argv[1] else None
-import gymnasium as gym, numpy as np
-import excavation_env
-env_id, env_kwargs, seeds = sys.argv[2], json.loads(sys.argv[3]), json.loads(sys.argv[4])
-digests = {}
-for seed in seeds:
-    # with the kwargs of the runs (short episodes: random scoops end them) and without the fill
-    # threshold (40-step episodes that reach every part of the dynamics)
-    for name, extra in (("runs", {}), ("min_fill=0", {"min_fill": 0.0})):
-        env = gym.make(env_id, **{**env_kwargs, **extra})
-        digest = hashlib.sha256()
-        obs, _ = env.reset(seed=seed)
-        digest.update(obs.tobytes())
-        actions = np.random.default_rng(seed).uniform(-1, 1, (40, 3)).astype(np.float32)
-        for action in actions:
-            obs, reward, terminated, truncated, _ = env.step(action)
-            digest.update(obs.tobytes() + repr((float(reward), bool(terminated), bool(truncated))).encode())
-            if terminated or truncated:
-                break
-        digest.update(np.round(env.unwrapped.heights, 10).tobytes())
-        digests[f"seed {seed}, {name}"] = digest.hexdigest()
-print(json.dumps({"module": excavation_env.__file__, "digests": digests}))
-"""
-
-
-def _episode_digests(code_dir: str, env_id: str, env_kwargs: dict[str, Any], seeds: list[int]) -> dict[str, Any]:
-    # -I: neither PYTHONPATH nor the working folder may pick the package; the script puts code_dir first
-    args = [sys.executable, "-I", "-c", _EPISODE_DIGEST_SCRIPT, code_dir, env_id, json.dumps(env_kwargs), json.dumps(seeds)]
-    result = subprocess.run(args, capture_output=True, text=True)
-    if result.returncode != 0:
-        where = code_dir or "the installation"
-        raise RuntimeError(f"The episode check failed with the env code of {where}:\n{result.stderr[-2000:]}")
-    return dict(json.loads(result.stdout.splitlines()[-1]))
-
-
-def env_episodes_differ(
-    code_dir: str, env_id: str, env_kwargs: dict[str, Any], seeds: tuple[int, ...] = tuple(range(5))
-) -> list[str] | None:
-    """The episodes that the installed env plays differently from the sweep's code snapshot.
-
-    Both codes play the same seeded random actions from ``reset(seed)`` for each seed, once with the runs'
-    kwargs and once with ``min_fill=0`` (full 40-step episodes), and the observations, rewards, flags and
-    final heights are compared. A byte-level change of the env's files (:func:`env_code_changes`) that
-    leaves them all equal is a refactoring, not a new environment.
-
-    :param code_dir: the sweep's ``code`` folder.
-    :param env_id: the runs' env id.
-    :param env_kwargs: the runs' env kwargs (JSON-serializable: tuples become lists, which the env accepts).
-    :param seeds: the landscapes to check.
-    :return: the episodes that differ (empty when none does), or None when the snapshot's copy of
-        ``excavation_env`` is not on this machine (only its fingerprint is committed).
-    """
-    if not os.path.isfile(os.path.join(code_dir, "excavation_env", "__init__.py")):
-        return None
-    snapshot = _episode_digests(os.path.abspath(code_dir), env_id, env_kwargs, list(seeds))
-    installed = _episode_digests("", env_id, env_kwargs, list(seeds))
-    if os.path.dirname(snapshot["module"]) == os.path.dirname(installed["module"]):
-        raise RuntimeError(f"Both episode checks imported {snapshot['module']}: the snapshot was not used")
-    return sorted(name for name, digest in snapshot["digests"].items() if installed["digests"].get(name) != digest)

@@ -16,7 +16,7 @@ phase of a tuned registration refuses to start until that file is committed too.
 
 Schema (every key required unless marked optional)::
 
-    name: h1_equal_critics              # the sweep's name
+    name: h1_equal_critics              # the file's name (registrations/h1_equal_critics.yml) and the sweep's
     description: ...                    # optional
     hypotheses:                         # a list of {id, statement}
       - {id: H1, statement: "..."}
@@ -339,6 +339,9 @@ def load_registration(path: str) -> Registration:
     name = _text(path, "name", data["name"])
     if not all(c.isalnum() or c in "_-." for c in name):
         raise _fail(path, "name", f"use letters, digits, '_', '-' and '.' only (it names folders), got {name!r}")
+    stem = os.path.splitext(os.path.basename(path))[0]
+    if name != stem:  # registrations/<name>.yml -> logs/sweeps/<name>, results/<name>
+        raise _fail(path, "name", f"must be the file's name, {stem!r}, got {name!r}")
     hypotheses = data["hypotheses"]
     if not isinstance(hypotheses, list) or not hypotheses:
         raise _fail(path, "hypotheses", f"must be a non-empty list of {{id, statement}}, got {hypotheses!r}")

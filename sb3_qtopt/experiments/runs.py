@@ -1,13 +1,13 @@
-"""Find the runs of a sweep and load their evaluation CSVs (the loading part of the report, issue #11).
+"""Find the runs of a sweep folder and load their evaluation CSVs (what :mod:`~sb3_qtopt.experiments.dataset` exports).
 
-A sweep (:mod:`sb3_qtopt.experiments.sweep`) writes ``<sweep_dir>/runs/<method>/seed<k>/trial<N>/``, the
-RL Zoo log folder of one attempt at (method, seed). A run is *complete* when ``complete.json`` exists
-next to the attempts: it names the attempt that finished, and only that attempt's CSV files are read.
+A sweep (:mod:`sb3_qtopt.experiments.sweep`) writes one folder per run
+(:class:`~sb3_qtopt.experiments.trial.RunLayout`): ``spec.json`` when its first attempt starts, an RL Zoo
+log folder ``trial<N>/`` per attempt, and ``run.json`` (:class:`~sb3_qtopt.experiments.trial.RunRecord`)
+when the run is complete: it names the attempt that finished, and only that attempt's CSV files are read.
 Attempts that were killed and resumed from a checkpoint (:mod:`sb3_qtopt.experiments.checkpoint`) leave
-earlier ``trial<N>/`` folders with partial CSVs; they are ignored, because the resumed attempt's CSVs
-hold every row (the checkpoint carries the rows written until then). Without ``complete.json`` the run
-is *partial* (running, or killed and waiting for its retry): its newest attempt with evaluation rows is
-read.
+earlier ``trial<N>/`` folders with partial CSVs; they are ignored, because the resumed attempt's CSVs hold
+every row (the checkpoint carries the rows written until then). Without ``run.json`` the run is *partial*
+(running, or killed and waiting for its retry): its newest attempt with evaluation rows is read.
 
 Each attempt folder holds the CSVs of :class:`~sb3_qtopt.experiments.callbacks.TaskEvalCallback`:
 ``task_eval.csv`` (one row per evaluation), ``task_eval_episodes.csv`` (one row per episode: kinds
@@ -16,9 +16,7 @@ Each attempt folder holds the CSVs of :class:`~sb3_qtopt.experiments.callbacks.T
 
 from __future__ import annotations
 
-import ast
 import glob
-import json
 import os
 from dataclasses import dataclass, field
 from typing import Any
@@ -41,9 +39,10 @@ class Run:
     :param trial: the Optuna trial number of the attempt read.
     :param folder: the folder holding that attempt's ``task_eval.csv``.
     :param wall_time_s: the wall-clock time of the finishing attempt (complete runs).
-    :param spec: the trial's specification, as stored in ``complete.json``.
+    :param spec: the run's specification (:meth:`~sb3_qtopt.experiments.trial.TrialSpec.to_dict`; a
+        dataset's earlier runs: their ``"format": 1`` spec, see :mod:`~sb3_qtopt.experiments.dataset`).
     :param machine: the CPU that finished the run (:func:`sb3_qtopt.experiments.trial.machine_info`), where
-        ``complete.json`` records it.
+        recorded.
     :param record: a registered run's :class:`~sb3_qtopt.experiments.trial.RunRecord` (its spec,
         registration, code commit and the CPU of every attempt).
     :param provenance: where the run comes from, as a dataset records it (:data:`sb3_qtopt.experiments.dataset.RUN_COLUMNS`:
@@ -74,8 +73,12 @@ def _trial_number(folder: str) -> int:
     return int(os.path.basename(folder)[len("trial") :])
 
 
-def _registered_runs(sweep_dir: str) -> list[Run]:
-    """The runs of a registered sweep: ``run.json`` where complete, else the newest attempt with rows."""
+def discover_runs(sweep_dir: str) -> list[Run]:
+    """Complete and partial runs under ``<sweep_dir>/runs``.
+
+    :param sweep_dir: the sweep folder.
+    :return: one :class:`Run` per run that has evaluation rows, sorted by method and seed.
+    """
     runs = []
     for spec_path in sorted(glob.glob(os.path.join(sweep_dir, "runs", "**", "spec.json"), recursive=True)):
         with open(spec_path) as file:
@@ -99,48 +102,6 @@ def _registered_runs(sweep_dir: str) -> list[Run]:
                 )
                 break
     return sorted(runs, key=lambda run: (run.method, run.seed))
-
-
-def discover_runs(sweep_dir: str) -> list[Run]:
-    """Complete and partial runs under ``<sweep_dir>/runs``.
-
-    :param sweep_dir: the sweep folder.
-    :return: one :class:`Run` per (method, seed) that has evaluation rows, sorted by method and seed.
-    """
-    registered = _registered_runs(sweep_dir)
-    if registered:
-        return registered
-    runs = []
-    for seed_dir in sorted(glob.glob(os.path.join(sweep_dir, "runs", "*", "seed*"))):
-        method = os.path.basename(os.path.dirname(seed_dir))
-        seed = int(os.path.basename(seed_dir)[len("seed") :])
-        marker_path = os.path.join(seed_dir, "complete.json")
-        if os.path.exists(marker_path):
-            with open(marker_path) as file:
-                marker = json.load(file)
-            # only the attempt that finished: earlier (killed) attempts hold partial copies of its rows
-            csvs = glob.glob(os.path.join(seed_dir, marker["run_dir"], "**", "task_eval.csv"), recursive=True)
-            if csvs:
-                runs.append(
-                    Run(
-                        method,
-                        seed,
-                        "complete",
-                        int(marker["trial_number"]),
-                        os.path.dirname(csvs[0]),
-                        float(marker["wall_time_s"]),
-                        marker.get("spec", {}),
-                        marker.get("machine", {}),  # recorded since 2026-12-17
-                    )
-                )
-                continue
-        # No finished attempt: the newest attempt with evaluation rows, if any.
-        for attempt in sorted(glob.glob(os.path.join(seed_dir, "trial*")), key=_trial_number, reverse=True):
-            csvs = glob.glob(os.path.join(attempt, "**", "task_eval.csv"), recursive=True)
-            if csvs and os.path.getsize(csvs[0]) > 0:
-                runs.append(Run(method, seed, "partial", _trial_number(attempt), os.path.dirname(csvs[0])))
-                break
-    return runs
 
 
 def load_evaluations(runs: list[Run]) -> tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame]:
@@ -170,34 +131,26 @@ def load_evaluations(runs: list[Run]) -> tuple[pd.DataFrame, pd.DataFrame, pd.Da
     return frame(summaries, ["timesteps"]), frame(episodes, ["timesteps", "kind"]), frame(finals, ["timesteps"])
 
 
-def load_protocol(sweep_dir: str, runs: list[Run], name: str | None = None) -> tuple[str, dict[str, Any]]:
-    """The protocol of a sweep: the definition it was enqueued with (``protocol_<name>.json``), else today's.
+def load_protocol(runs: list[Run]) -> tuple[str, dict[str, Any]]:
+    """The protocol of a sweep's runs: the run settings their specs record (a registration's), else ``cpu``'s.
 
-    :param sweep_dir: the sweep folder.
-    :param runs: its runs (their specs name the protocol).
-    :param name: the protocol name; None: the one the complete runs name, else the sweep's stored one, else ``cpu``.
-    :return: ``(name, protocol)``.
+    :param runs: the runs.
+    :return: ``(name, protocol)``: what the report needs of it (description, seeds, evaluation episodes,
+        env id and kwargs); the seeds are those of the complete runs.
     """
     registered = next((r.record.spec for r in runs if r.record is not None), None)
-    if registered is not None and registered.registration is not None:
-        # a registered sweep's protocol is its registration's run settings, recorded in every spec
-        seeds = sorted({r.seed for r in runs if r.record is not None})
-        return registered.protocol, {
-            "description": f"the run settings of registration `{registered.registration.path}` "
-            f"(commit {registered.registration.commit[:12]})",
-            "env_id": registered.env_id,
-            "seeds": seeds,
-            "n_eval_episodes": registered.evaluation.n_eval_episodes,
-            "env_kwargs": registered.env_kwargs,
-        }
-    stored = sorted(glob.glob(os.path.join(sweep_dir, "protocol_*.json")))
-    default_name = os.path.basename(stored[0])[len("protocol_") : -len(".json")] if stored else "cpu"
-    name = name or next((str(r.spec["protocol"]) for r in runs if r.spec.get("protocol")), default_name)
-    path = os.path.join(sweep_dir, f"protocol_{name}.json")
-    if os.path.exists(path):  # the definition the sweep was enqueued with, not today's
-        with open(path) as file:
-            return name, json.load(file)
-    return name, PROTOCOLS.get(name, PROTOCOLS["cpu"])
+    if registered is None or registered.registration is None:
+        return "cpu", PROTOCOLS["cpu"]
+    seeds = sorted({r.seed for r in runs if r.record is not None})
+    return registered.protocol, {
+        "description": f"the run settings of registration `{registered.registration.path}` "
+        f"(commit {registered.registration.commit[:12]})",
+        "env_id": registered.env_id,
+        "seeds": seeds,
+        "n_timesteps": registered.n_timesteps,
+        "n_eval_episodes": registered.evaluation.n_eval_episodes,
+        "env_kwargs": registered.env_kwargs,
+    }
 
 
 def env_kwargs_of(runs: list[Run], protocol: dict[str, Any]) -> dict[str, Any]:
@@ -207,16 +160,8 @@ def env_kwargs_of(runs: list[Run], protocol: dict[str, Any]) -> dict[str, Any]:
     :param protocol: the sweep's protocol.
     :return: the kwargs, with JSON's lists turned back into the tuples the runs had.
     """
-    registered = next((r.record.spec for r in runs if r.record is not None), None)
-    if registered is not None:
-        return {k: tuple(v) if isinstance(v, list) else v for k, v in registered.env_kwargs.items()}
     spec = next((r.spec for r in runs if r.spec), {})
-    if "env_kwargs" in spec:  # a dataset's spec: plain data
-        kwargs = dict(spec["env_kwargs"])
-    elif "env_kwargs_repr" in spec:  # read from a sweep folder of the earlier sweeps
-        kwargs = {k: ast.literal_eval(v) for k, v in spec["env_kwargs_repr"].items()}
-    else:
-        kwargs = dict(protocol["env_kwargs"])
+    kwargs = dict(spec["env_kwargs"]) if "env_kwargs" in spec else dict(protocol["env_kwargs"])
     return {k: tuple(v) if isinstance(v, list) else v for k, v in kwargs.items()}
 
 

@@ -1,14 +1,15 @@
-"""A resumable, distributed sweep (methods x seeds x protocol) as trials of an Optuna study.
+"""A resumable, distributed sweep (a registration's trial set) as trials of an Optuna study.
 
 Usage::
 
-    python -m sb3_qtopt.experiments.sweep --protocol cpu --methods table1 --seeds 0 1 2 --n-workers 2
+    python -m sb3_qtopt.experiments.sweep --registration registrations/NAME.yml --phase tuning --n-workers 2
+    python -m sb3_qtopt.experiments.sweep --registration registrations/NAME.yml --n-workers 2 --snapshot-code
     # more workers, on this or another machine, sharing one sweep:
-    python -m sb3_qtopt.experiments.sweep --protocol cpu --methods table1 --storage postgresql://... --n-workers 4
+    python -m sb3_qtopt.experiments.sweep --registration registrations/NAME.yml --storage postgresql://... --n-workers 4
 
-Each (method, seed) is one Optuna trial, enqueued idempotently in ``WAITING`` state and carrying its full
-specification (algo, hyperparameters, env kwargs, steps) in its user attributes, so any worker with the
-package installed can run it. A worker claims the next ``WAITING`` trial with :meth:`optuna.Study.ask`,
+Each run is one Optuna trial, enqueued idempotently in ``WAITING`` state and carrying its
+:class:`~sb3_qtopt.experiments.trial.TrialSpec` (plain JSON) in its user attributes, so any worker with
+the package installed can run it. A worker claims the next ``WAITING`` trial with :meth:`optuna.Study.ask`,
 which pops it atomically (the storage's ``WAITING -> RUNNING`` transition succeeds for exactly one
 worker), runs one RL Zoo training run (``python -m rl_zoo3.train ...``) in a subprocess, and reports
 ``COMPLETE`` (value: final evaluation return) or ``FAIL`` with :meth:`optuna.Study.tell`. Only public
@@ -32,9 +33,17 @@ Storage: default is an embedded Optuna journal file ``<sweep_dir>/sweep.journal`
 safe for concurrent processes on one machine, no server). Any SQLAlchemy URL (``postgresql://...``,
 ``sqlite:///...``) uses :class:`optuna.storages.RDBStorage`.
 
-Outputs: ``<sweep_dir>/runs/<method>/seed<seed>/trial<number>/`` is the Zoo's log folder (``-f``) of
-one attempt, with ``stdout.log``; a finished trial writes ``<sweep_dir>/runs/<method>/seed<seed>/
-complete.json`` naming its attempt, which :mod:`sb3_qtopt.experiments.report` reads.
+Registration: the sweep enqueues the trial set of a committed, unmodified registration file
+(:mod:`sb3_qtopt.experiments.registration`, ``--registration registrations/<name>.yml``, ``--phase``) and
+runs no trial without one; every run records the registration's commit, the code's commit and the CPU
+of each attempt. A run that would resume a checkpoint written on another CPU type starts from scratch.
+
+Outputs: one folder per run (:class:`~sb3_qtopt.experiments.trial.RunLayout`):
+``<sweep_dir>/runs/<run_id>/trial<number>/`` is the Zoo's log folder (``-f``) of one attempt, with
+``stdout.log``, its settings in the generated ``zoo_hyperparams.yml``; a finished run writes ``run.json``
+and SB3's ``evaluations.npz``. When the local workers finish, the sweep's dataset is exported to
+``results/<name>`` (:mod:`sb3_qtopt.experiments.dataset`), the durable output that reports read; its
+complete runs are never enqueued again, also in a fresh clone without the journal.
 """
 
 from __future__ import annotations
@@ -64,6 +73,7 @@ from optuna.storages import BaseStorage, JournalStorage, RDBStorage, RetryHeartb
 from optuna.storages.journal import JournalFileBackend
 from optuna.trial import FrozenTrial, TrialState
 
+from sb3_qtopt.experiments.dataset import complete_run_ids, export
 from sb3_qtopt.experiments.registration import RegistrationError, load_registration, load_selection
 from sb3_qtopt.experiments.trial import Attempt, RunLayout, RunRecord, TrialSpec, cpu_type, machine_info
 
@@ -721,6 +731,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="folder of the trials' checkpoints (large: replay buffers; keep it out of git); "
         "default: <sweep-dir>/checkpoints (ignored by git). 'none' disables checkpoints",
     )
+    parser.add_argument(
+        "--results",
+        default=None,
+        help="the sweep's dataset (sb3_qtopt.experiments.dataset; default results/<registration name>[-tuning]): "
+        "its complete runs are not enqueued again, and it is exported when the local workers finish",
+    )
     parser.add_argument("--heartbeat-interval", type=int, default=30)
     parser.add_argument("--grace-period", type=int, default=120)
     parser.add_argument("--poll-interval", type=float, default=10.0)
@@ -792,8 +808,14 @@ def main(argv: list[str] | None = None) -> int:
         time.sleep(heartbeat.grace_period + 1)
         failed = heartbeat.fail_stale_trials(study)
         print(f"[sweep] {len(failed or [])} trial(s) left running without a heartbeat failed and retried", flush=True)
+    results = os.path.abspath(args.results or os.path.join("results", f"{name}{suffix}"))
     if enqueueing:
-        added = enqueue(study, specs)
+        # the queue is rebuilt from the complete runs: those of the committed dataset (a fresh clone has no
+        # journal) and those of this sweep folder
+        done = complete_run_ids(results) | {
+            s.run_id for s in specs if os.path.exists(RunLayout(sweep_dir, s.run_id).record_path)
+        }
+        added = enqueue(study, [spec for spec in specs if spec.run_id not in done])
         print(f"[sweep] {study_name}: enqueued {len(added)} new trial(s) {added}", flush=True)
     if args.n_workers == 0:
         return 0
@@ -806,6 +828,9 @@ def main(argv: list[str] | None = None) -> int:
     workers = [subprocess.Popen(worker_argv, preexec_fn=_set_parent_death_signal) for _ in range(args.n_workers)]
     codes = [worker.wait() for worker in workers]
     print(status(study))
+    if name is not None:
+        for path in export(sweep_dir, results, name=f"{name}{suffix}"):
+            print(f"[sweep] wrote {path}", flush=True)
     return max(codes)
 
 

@@ -150,7 +150,8 @@ class TrialSpec:
     :param checkpoint_freq: checkpoint every this many steps (0: never).
     :param phase: ``"evaluation"`` or ``"tuning"``.
     :param setting: the index of a tuning trial's setting (None otherwise).
-    :param registration: the registration, None for trials of the earlier, unregistered sweeps.
+    :param registration: the registration (the sweep runs no trial without one; None for a spec made by hand,
+        e.g. by a benchmark).
     """
 
     method: str
@@ -192,8 +193,6 @@ class TrialSpec:
     @property
     def run_id(self) -> str:
         """The run's folder below ``<sweep_dir>/runs/`` and its key in the sweep (one trial per run_id completes)."""
-        if self.registration is None:
-            return f"{self.method}/seed{self.seed}"  # the earlier sweeps' layout (one env per sweep)
         setting = f"/setting{self.setting}" if self.setting is not None else ""
         prefix = "tuning/" if self.phase == "tuning" else ""
         return f"{prefix}{self.env_id}/{self.method}{setting}/seed{self.seed}"
@@ -407,10 +406,6 @@ class RunLayout:
     def spec_path(self) -> str:
         """The spec, written when the first attempt starts (so that a partial run names its method and seed)."""
         return os.path.join(self.folder, "spec.json")
-
-    @property
-    def legacy_marker_path(self) -> str:
-        return os.path.join(self.folder, "complete.json")
 
     @property
     def zoo_config_path(self) -> str:
