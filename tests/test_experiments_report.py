@@ -512,6 +512,11 @@ def test_report_prints_the_registration_and_refuses_mixed_code_or_cpus(
         in text
     )
     assert "Warning" not in text
+    # a registered comparison gets the seed-level statistics: one method here, so no P(X > Y) column
+    seed_level = pd.read_csv(out / "seed_level.csv")
+    progress = [0.5 + 0.45 * _final_success(1, seed).mean() for seed in (0, 1)]
+    assert seed_level.loc[0, "mean"] == pytest.approx(np.mean(progress)) and seed_level.loc[0, "n_seeds"] == 2
+    assert "## Seed-level statistics (rliable)" in text
     # a run of the same comparison on other code: refused, or reported with a loud warning
     _write_run(sweep, "qtopt", 1, 2, trial=2, complete=True, steps=STEPS, final=True, code_commit="beef")
     with pytest.raises(ValueError, match="mixes 2 code versions \\(beef, c0de\\)"):

@@ -1,4 +1,4 @@
-"""stats: time to a task progress and the bootstrap intervals (reproducible, rliable and its fallback)."""
+"""stats: time to a task progress, the bootstrap intervals (rliable, reproducible), seed-level IQM and P(X > Y)."""
 
 from __future__ import annotations
 
@@ -34,9 +34,7 @@ def test_time_to_progress_takes_the_first_evaluation_at_the_level_and_says_never
         stats.time_to_progress(run_df, evaluations, ["qtopt"], thresholds=(80.0,))
 
 
-def test_interval_estimates_are_reproducible_leave_the_global_rng_alone_and_match_the_fallback(
-    monkeypatch: pytest.MonkeyPatch,
-) -> None:
+def test_interval_estimates_are_reproducible_and_leave_the_global_rng_alone() -> None:
     scores = np.random.default_rng(0).normal(10.0, 2.0, size=(3, 40))
     np.random.seed(123)  # noqa: NPY002
     # numpy's stubs type get_state() as a dict; the default (legacy=True) call returns the legacy tuple
@@ -50,19 +48,31 @@ def test_interval_estimates_are_reproducible_leave_the_global_rng_alone_and_matc
     # resampling the landscapes too widens the interval of the mean over runs only
     _, run_low, run_high, _ = stats.interval_estimate(scores, "mean", task_bootstrap=False)
     assert high - low > run_high - run_low
-    # without a working rliable bootstrap, the numpy one gives nearly the same interval
-    import rliable.library
-
-    def broken(*args: object, **kwargs: object) -> None:
-        raise TypeError("arch too new")
-
-    monkeypatch.setattr(rliable.library, "get_interval_estimates", broken)
-    fallback = stats.interval_estimate(scores, "mean", task_bootstrap=True)
-    assert fallback[0] == point and fallback[3].endswith("numpy bootstrap")
-    assert fallback[1] == pytest.approx(low, abs=0.15) and fallback[2] == pytest.approx(high, abs=0.15)
     iqm = stats.interval_estimate(scores, "iqm")
     assert iqm[0] == pytest.approx(np.sort(scores.ravel())[30:90].mean())
     with pytest.raises(ValueError, match="aggregate"):
         stats.interval_estimate(scores, "median")
     with pytest.raises(ValueError, match="scores"):
         stats.interval_estimate(np.zeros(5))
+
+
+def test_seed_level_iqm_and_probability_of_improvement_come_from_rliable() -> None:
+    rng = np.random.default_rng(1)
+    outlier = np.array([[0.0, 10.0], [1.0, 11.0], [2.0, 12.0], [100.0, 13.0]])  # 4 seeds x 2 levels
+    table = stats.seed_level_table({"a": outlier, "b": outlier + 50.0}, reps=300).set_index("method")
+    # the IQM of the 8 scores leaves out the 2 lowest and the 2 highest: (2 + 10 + 11 + 12) / 4
+    assert table.loc["a", "iqm"] == pytest.approx(8.75) and table.loc["a", "mean"] == pytest.approx(outlier.mean())
+    assert table.loc["b", "iqm"] == pytest.approx(58.75) and table.loc["a", "n_seeds"] == 4
+    assert table.loc["a", "iqm_low"] <= 8.75 <= table.loc["a", "iqm_high"] < table.loc["b", "iqm_low"]
+    assert stats.seed_level_table({"a": outlier}, reps=300).equals(stats.seed_level_table({"a": outlier}, reps=300))
+    better, worse = rng.normal(10.0, 1.0, (5, 3)), rng.normal(0.0, 1.0, (5, 3))
+    point, low, high = stats.probability_of_improvement(better, worse, reps=300)
+    assert (point, low, high) == (1.0, 1.0, 1.0)  # every run of X above every run of Y, on every level
+    assert stats.probability_of_improvement(worse, better, reps=300)[0] == 0.0
+    assert stats.probability_of_improvement(worse, worse, reps=300)[0] == pytest.approx(0.5)  # ties count half
+    mixed = stats.probability_of_improvement(better[:, :1], np.array([[9.0], [11.0], [30.0]]), reps=300)
+    assert mixed[1] <= mixed[0] <= mixed[2] and 0.0 < mixed[0] < 1.0
+    with pytest.raises(ValueError, match="same levels"):
+        stats.probability_of_improvement(better, worse[:, :2])
+    with pytest.raises(ValueError, match="seeds x levels"):
+        stats.seed_level_table({"a": np.zeros(3)})

@@ -42,6 +42,7 @@ class ReportContent:
     q_gaps: pd.DataFrame | None = None
     env_id: str = "Excavation-v0"
     provenance: list[str] = field(default_factory=list)  # registration and code commits, CPU type
+    seed_level: pd.DataFrame | None = None  # a registered comparison's seed-level statistics (rliable)
 
 
 def _table(frame: pd.DataFrame) -> str:
@@ -200,6 +201,36 @@ def _final(c: ReportContent) -> list[str]:
     ]
 
 
+def _seed_level(c: ReportContent) -> list[str]:
+    if c.seed_level is None or c.seed_level.empty:
+        return []
+    methods = list(c.seed_level.method)
+    rows = []
+    for _, row in c.seed_level.iterrows():
+        entry = {
+            "method": row.method,
+            "seeds": str(row.n_seeds),
+            "IQM [95% CI]": f"{100 * row.iqm:.1f} [{100 * row.iqm_low:.1f}, {100 * row.iqm_high:.1f}]",
+            "mean [95% CI]": f"{100 * row['mean']:.1f} [{100 * row.mean_low:.1f}, {100 * row.mean_high:.1f}]",
+        }
+        for other in methods:
+            if other != row.method:
+                p, low, high = (row[f"p_over_{other}{s}"] for s in ("", "_low", "_high"))
+                entry[f"P(> {other})"] = f"{p:.2f} [{low:.2f}, {high:.2f}]"
+        rows.append(entry)
+    metric = c.seed_level.metric.iloc[0]
+    return [
+        "",
+        "## Seed-level statistics (rliable)",
+        "",
+        f"`{metric}` [%] of every complete run (its mean over the final evaluation's episodes): IQM and mean over "
+        "seeds with 95% stratified-bootstrap intervals over seeds, and the probability of improvement "
+        "P(a run of the row's method scores above a run of the column's), all computed with rliable.",
+        "",
+        _table(pd.DataFrame(rows)),
+    ]
+
+
 def _progress_times(c: ReportContent) -> list[str]:
     if c.progress_times is None or c.progress_times.empty or not (c.progress_times.n_seeds > 0).any():
         return []
@@ -339,6 +370,7 @@ def write_markdown(path: str, content: ReportContent) -> None:
         *_header(content),
         *_table1(content),
         *_final(content),
+        *_seed_level(content),
         *_progress_times(content),
         *_references(content),
         *_q_gaps(content),

@@ -5,21 +5,15 @@ PNG; nothing opens a window, so they work the same on a machine without a displa
 prints the path of every file it wrote.
 
 ``python -m rl_zoo3.plots.plot_train ...`` ends with ``plt.show()``, which on a machine without a display
-returns at once and shows nothing (and it only draws once a run has ``--episode-window`` episodes, 100 by
-default). This module's command draws the same training curves, from the same ``Monitor`` CSV files with
-SB3's ``load_results``/``ts2xy``/``window_func``, into a file, plus the evaluation curves of
+returns at once and shows nothing. This module's command runs the Zoo's script with a ``show`` that saves
+(:func:`zoo_plot_train`), and adds the evaluation curves of
 :class:`~sb3_qtopt.experiments.callbacks.TaskEvalCallback` where a run has them::
 
     python -m sb3_qtopt.experiments.plots -a qtopt -e Excavation-v0 -f logs/ --out plots/
     # Wrote plots/train_reward_qtopt_Excavation-v0.png
     # Wrote plots/task_eval_qtopt_Excavation-v0.png
 
-To keep using the Zoo's own script instead, give it a ``show`` that saves::
-
-    python -c "import matplotlib; matplotlib.use('Agg'); import matplotlib.pyplot as plt, runpy, sys; \\
-    plt.show = lambda *a, **k: plt.savefig('train.png'); \\
-    sys.argv = ['plot_train', '-a', 'qtopt', '-e', 'Excavation-v0', '-f', 'logs/']; \\
-    runpy.run_module('rl_zoo3.plots.plot_train', run_name='__main__')"
+The runs of a sweep also write SB3's ``evaluations.npz``, which the Zoo's ``rl_zoo3.plots.all_plots`` reads.
 """
 
 from __future__ import annotations
@@ -184,57 +178,68 @@ def zoo_run_folders(exp_folder: str, algo: str, env_id: str) -> list[str]:
     return [f for _, f in sorted(zip([int(s) if s.isdigit() else -1 for s in suffix], folders, strict=True))]
 
 
+def zoo_plot_train(
+    exp_folder: str, algo: str, env_id: str, path: str, y_axis: str = "reward", episode_window: int = 100
+) -> bool:
+    """The RL Zoo's own training curves (``python -m rl_zoo3.plots.plot_train``), written to ``path``.
+
+    A thin wrapper: the Zoo's script ends with ``plt.show()``, which shows nothing on a machine without a
+    display, so here it saves the figure instead (matplotlib's ``Agg`` backend, ``show`` replaced for the
+    call only). The Zoo draws a run only once it has ``episode_window`` training episodes.
+
+    :return: False (and no file) if the Zoo drew no curve.
+    """
+    import importlib
+    import sys
+    from unittest import mock
+
+    plt = _plt()
+    plot_train = importlib.import_module("rl_zoo3.plots.plot_train")  # the module (rl_zoo3.plots exports the function)
+
+    argv = ["plot_train", "-a", algo, "-e", env_id, "-f", exp_folder, "-y", y_axis, "-w", str(episode_window)]
+    drawn: list[bool] = []
+
+    def save(*args: Any, **kwargs: Any) -> None:
+        figure = plt.gcf()
+        drawn.append(any(ax.lines for ax in figure.axes))
+        if drawn[-1]:
+            _save(figure, path)
+        else:
+            plt.close(figure)
+
+    with mock.patch.object(sys, "argv", argv), mock.patch.object(plt, "show", save):
+        plot_train.plot_train()
+    return bool(drawn and drawn[-1])
+
+
 def plot_zoo_runs(
     exp_folder: str, algo: str, env_id: str, out_dir: str, y_axis: str = "reward", episode_window: int = 100
 ) -> list[str]:
-    """Training curves (Monitor files, as ``rl_zoo3.plots.plot_train``) and TaskEvalCallback curves of Zoo runs.
+    """Training curves (the Zoo's ``plot_train``, :func:`zoo_plot_train`) and TaskEvalCallback curves of Zoo runs.
 
     :param exp_folder: the Zoo's ``-f`` folder (``logs/``).
     :param algo: the algorithm (``qtopt``, ``td3``, ...).
     :param env_id: the env id.
     :param out_dir: folder of the PNG files.
     :param y_axis: training curve: ``"reward"``, ``"length"`` or ``"success"`` (``Monitor`` column ``is_success``).
-    :param episode_window: rolling-mean window in episodes (shorter runs are drawn unsmoothed, not left out).
+    :param episode_window: rolling-mean window in episodes (the Zoo leaves out runs with fewer episodes).
     :return: the files written.
     """
-    from stable_baselines3.common.monitor import LoadMonitorResultsError, load_results
-    from stable_baselines3.common.results_plotter import X_TIMESTEPS, ts2xy, window_func
-
-    column = {"reward": "r", "length": "l", "success": "is_success"}.get(y_axis)
-    if column is None:
+    if y_axis not in ("reward", "length", "success"):
         raise ValueError(f"y_axis must be 'reward', 'length' or 'success', got {y_axis!r}")
     if isinstance(episode_window, bool) or not isinstance(episode_window, int) or episode_window < 1:
         raise ValueError(f"episode_window must be a positive integer, got {episode_window!r}")
     folders = zoo_run_folders(exp_folder, algo, env_id)
     if not folders:
         raise ValueError(f"No run folders {os.path.join(exp_folder, algo, env_id)}_<n>/ found")
-    plt = _plt()
     written = []
-    fig, ax = plt.subplots(figsize=(6.4, 4.8))
-    drawn = False
-    for folder in folders:
-        try:
-            frame = load_results(folder)
-        except LoadMonitorResultsError:
-            continue
-        if column not in frame or frame.empty:
-            continue
-        x, _ = ts2xy(frame, X_TIMESTEPS)
-        y = frame[column].to_numpy(dtype=float)
-        if len(x) >= episode_window:
-            x, y = window_func(x, y, episode_window, np.mean)
-        ax.plot(x, y, linewidth=2, label=os.path.basename(folder))
-        drawn = True
-    if drawn:
-        ax.set(xlabel="environment steps", ylabel=f"training episode {y_axis} (rolling mean of {episode_window})")
-        ax.legend(fontsize=8)
-        fig.tight_layout()
-        path = os.path.join(out_dir, f"train_{y_axis}_{algo}_{env_id}.png")
-        _save(fig, path)
+    path = os.path.join(out_dir, f"train_{y_axis}_{algo}_{env_id}.png")
+    if zoo_plot_train(exp_folder, algo, env_id, path, y_axis, episode_window):
         written.append(path)
     else:
-        plt.close(fig)
+        print(f"No training curve: no run in {exp_folder}/{algo}/{env_id}_<n>/ has {episode_window} episodes (-w)")
 
+    plt = _plt()
     evaluations = [
         pd.read_csv(os.path.join(f, "task_eval.csv")).assign(run=os.path.basename(f))
         for f in folders
@@ -251,6 +256,8 @@ def plot_zoo_runs(
             for run, rows in frame.groupby("run", sort=False):
                 ax.plot(rows.timesteps, rows[key] * scale, marker=".", label=run)
             ax.set(xlabel="environment steps", ylabel=label)
+            if scale == 100.0:  # a percentage: its whole range, also when every value is 0 (issue #26)
+                ax.set_ylim(-2.0, 102.0)
         axes[0].legend(fontsize=8)
         fig.suptitle(f"{algo} on {env_id}: deterministic evaluation (TaskEvalCallback)")
         fig.tight_layout()

@@ -344,6 +344,10 @@ def main(argv: list[str] | None = None) -> int:
         )
         final = stats.final_table(run_df, episodes, table_methods, final_references, args.bootstrap_reps)
         final.to_csv(out("final.csv"), index=False)
+    seed_level = pd.DataFrame()
+    if provenance and "final_task_progress" in run_df:  # a registered comparison (issue #24 item 5)
+        seed_level = stats.seed_level_final(run_df, table_methods, "final_task_progress", args.bootstrap_reps)
+        seed_level.to_csv(out("seed_level.csv"), index=False)
     if references or not final.empty:
         out("reference_policies.json")
         notes += _env_version_notes(runs, env_id)
@@ -368,6 +372,7 @@ def main(argv: list[str] | None = None) -> int:
     content = ReportContent(
         sweep_dir=args.dataset,
         provenance=provenance,
+        seed_level=seed_level,
         command=command,
         protocol_name=protocol_name,
         env_id=env_id,

@@ -33,59 +33,48 @@ def run_table(runs: list[Run], evaluations: pd.DataFrame, finals: pd.DataFrame |
     :param finals: their final evaluations; the ``final_*`` columns are NaN for runs without one.
     :return: the table.
     """
+    if not runs:
+        return pd.DataFrame()
+    # each run's last evaluation, and its final evaluation's summary
+    last = evaluations.sort_values("timesteps", kind="stable").groupby(["method", "seed"]).tail(1)
+    last = last.set_index(["method", "seed"])
+    final_rows = None
+    if finals is not None and not finals.empty:
+        final_rows = finals.groupby(["method", "seed"]).tail(1).set_index(["method", "seed"])
     rows = []
     for run in runs:
-        points = evaluations[(evaluations.method == run.method) & (evaluations.seed == run.seed)]
-        last = points.sort_values("timesteps").iloc[-1]
-        row = {
-            "method": run.method,
-            "seed": run.seed,
-            "status": run.status,
-            "trial": run.trial,
-            "timesteps": int(last.timesteps),
-            "return": float(last.mean_return),
-            "task_progress": float(last.mean_task_progress),
-            "success_rate": float(last.success_rate),
-            "q_estimate": float(last.q_estimate),
-            "train_time_s": float(last.wall_time_s - last.eval_time_total_s),
-            "steps_per_s": float(last.timesteps / max(last.wall_time_s - last.eval_time_total_s, 1e-9)),
-            "run_wall_time_s": run.wall_time_s if run.wall_time_s is not None else float("nan"),
-            # the CPU that finished the run ("" where not recorded): runs are exact only on one kind of CPU
-            "cpu": " / ".join(v for v in (run.machine.get("cpu", ""), run.machine.get("isa", "")) if v),
-        }
-        if finals is not None and not finals.empty:
-            final = finals[(finals.method == run.method) & (finals.seed == run.seed)]
+        row = _run_row(run, last.loc[(run.method, run.seed)])
+        if final_rows is not None:
+            final = final_rows.loc[(run.method, run.seed)] if (run.method, run.seed) in final_rows.index else None
             for key, column in (
                 ("final_n_episodes", "n_episodes"),
                 ("final_return", "mean_return"),
                 ("final_task_progress", "mean_task_progress"),
                 ("final_success_rate", "success_rate"),
             ):
-                row[key] = float(final[column].iloc[-1]) if len(final) else float("nan")
+                row[key] = float(final[column]) if final is not None else float("nan")
         rows.append(row)
     return pd.DataFrame(rows)
 
 
-def _numpy_bootstrap(scores: np.ndarray, aggregate: str, task_bootstrap: bool, reps: int, seed: int) -> tuple[float, float]:
-    """95% percentile interval of the stratified bootstrap, for when rliable cannot run.
-
-    rliable 1.2 passes ``random_state`` to ``arch``'s bootstrap, which arch 8 no longer accepts, and
-    arch 7 does not import with pandas 3. Same estimator as rliable's ``StratifiedBootstrap``: runs are
-    resampled independently within each task (and, with ``task_bootstrap``, the tasks too).
-    """
-    from scipy.stats import trim_mean
-
-    rng = np.random.default_rng(seed)
-    n_runs, n_tasks = scores.shape
-    samples = np.broadcast_to(scores, (reps, n_runs, n_tasks))
-    if task_bootstrap:
-        tasks = rng.integers(0, n_tasks, size=(reps, 1, n_tasks))
-        samples = np.take_along_axis(samples, np.broadcast_to(tasks, (reps, n_runs, n_tasks)), axis=2)
-    idx = rng.integers(0, n_runs, size=(reps, n_runs, n_tasks))
-    samples = np.take_along_axis(samples, idx, axis=1).reshape(reps, -1)
-    estimates = trim_mean(samples, proportiontocut=0.25, axis=1) if aggregate == "iqm" else samples.mean(axis=1)
-    low, high = np.percentile(estimates, [2.5, 97.5])
-    return float(low), float(high)
+def _run_row(run: Run, last: pd.Series) -> dict[str, Any]:
+    train_time = float(last.wall_time_s - last.eval_time_total_s)
+    return {
+        "method": run.method,
+        "seed": run.seed,
+        "status": run.status,
+        "trial": run.trial,
+        "timesteps": int(last.timesteps),
+        "return": float(last.mean_return),
+        "task_progress": float(last.mean_task_progress),
+        "success_rate": float(last.success_rate),
+        "q_estimate": float(last.q_estimate),
+        "train_time_s": train_time,
+        "steps_per_s": float(last.timesteps / max(train_time, 1e-9)),
+        "run_wall_time_s": run.wall_time_s if run.wall_time_s is not None else float("nan"),
+        # the CPU that finished the run ("" where not recorded): runs are exact only on one kind of CPU
+        "cpu": " / ".join(v for v in (run.machine.get("cpu", ""), run.machine.get("isa", "")) if v),
+    }
 
 
 def interval_estimate(
@@ -105,33 +94,85 @@ def interval_estimate(
     scores = np.asarray(scores, dtype=float)
     if scores.ndim != 2 or scores.size == 0:
         raise ValueError(f"scores must be a non-empty (runs x tasks) matrix, got shape {scores.shape}")
+    from rliable import library as rly
     from rliable import metrics
 
     func = metrics.aggregate_iqm if aggregate == "iqm" else metrics.aggregate_mean
     point = float(func(scores))
-    try:
-        from rliable import library as rly
+    interval = _rliable_intervals({"m": scores}, lambda x: np.array([func(x)]), reps, task_bootstrap, seed, rly)
+    return point, float(interval["m"][0, 0]), float(interval["m"][1, 0]), "rliable"
 
-        # rliable draws its bootstrap indices from numpy's global RNG (not from random_state): seed it for
-        # reproducible intervals, and give the caller its state back
-        global_state = np.random.get_state()  # noqa: NPY002
-        np.random.seed(seed)  # noqa: NPY002
-        try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", FutureWarning)  # arch deprecates the RandomState rliable passes
-                _, interval = rly.get_interval_estimates(
-                    {"m": scores},
-                    lambda x: np.array([func(x)]),
-                    reps=reps,
-                    task_bootstrap=task_bootstrap,
-                    random_state=np.random.RandomState(seed),
-                )
-        finally:
-            np.random.set_state(global_state)  # noqa: NPY002
-        return point, float(interval["m"][0, 0]), float(interval["m"][1, 0]), "rliable"
-    except (ImportError, TypeError):
-        low, high = _numpy_bootstrap(scores, aggregate, task_bootstrap, reps, seed)
-        return point, low, high, f"rliable.metrics.aggregate_{aggregate} + numpy bootstrap"
+
+def _rliable_intervals(
+    scores: dict[str, Any], function: Any, reps: int, task_bootstrap: bool, seed: int, rly: Any
+) -> dict[str, np.ndarray]:
+    """``rliable.library.get_interval_estimates``, reproducible: rliable draws its bootstrap indices from
+    numpy's global RNG (not from ``random_state``), so it is seeded here and the caller's state given back."""
+    global_state = np.random.get_state()  # noqa: NPY002
+    np.random.seed(seed)  # noqa: NPY002
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", FutureWarning)  # arch deprecates the RandomState rliable passes
+            _, intervals = rly.get_interval_estimates(
+                scores, function, reps=reps, task_bootstrap=task_bootstrap, random_state=np.random.RandomState(seed)
+            )
+    finally:
+        np.random.set_state(global_state)  # noqa: NPY002
+    return dict(intervals)
+
+
+def seed_level_table(scores: dict[str, np.ndarray], reps: int = 2000, seed: int = 0) -> pd.DataFrame:
+    """IQM and mean over seeds with 95% stratified-bootstrap intervals (rliable), one score per seed and level.
+
+    The seed-level analysis of a registered comparison (issue #24): a run's score is its mean over the final
+    evaluation's episodes; the bootstrap resamples seeds within each level (rliable's stratified bootstrap).
+
+    :param scores: method -> ``(n_seeds, n_levels)`` score matrix.
+    :param reps: bootstrap replicates.
+    :param seed: seed of the bootstrap.
+    :return: one row per method: ``iqm``, ``iqm_low``, ``iqm_high``, ``mean``, ``mean_low``, ``mean_high``, ``n_seeds``.
+    """
+    from rliable import library as rly
+    from rliable import metrics
+
+    for method, matrix in scores.items():
+        if np.ndim(matrix) != 2 or np.size(matrix) == 0:
+            raise ValueError(f"scores[{method!r}] must be a non-empty (seeds x levels) matrix, got shape {np.shape(matrix)}")
+
+    def aggregates(x: np.ndarray) -> np.ndarray:
+        return np.array([metrics.aggregate_iqm(x), metrics.aggregate_mean(x)])
+
+    intervals = _rliable_intervals(scores, aggregates, reps, False, seed, rly)
+    rows = []
+    for method, matrix in scores.items():
+        point = aggregates(np.asarray(matrix, dtype=float))
+        low, high = intervals[method]
+        rows.append(
+            {"method": method, "n_seeds": int(np.shape(matrix)[0]), "iqm": float(point[0]), "iqm_low": float(low[0]),
+             "iqm_high": float(high[0]), "mean": float(point[1]), "mean_low": float(low[1]), "mean_high": float(high[1])}
+        )  # fmt: skip
+    return pd.DataFrame(rows)
+
+
+def probability_of_improvement(x: np.ndarray, y: np.ndarray, reps: int = 2000, seed: int = 0) -> tuple[float, float, float]:
+    """P(X > Y): the probability that a run of X scores above a run of Y, averaged over levels (rliable's
+    ``probability_of_improvement``, Agarwal et al. 2021), with its 95% stratified-bootstrap interval.
+
+    :param x: ``(n_seeds_x, n_levels)`` scores of method X.
+    :param y: ``(n_seeds_y, n_levels)`` scores of method Y, the same levels.
+    :return: ``(point, low, high)``.
+    """
+    from rliable import library as rly
+    from rliable import metrics
+
+    x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+    if x.ndim != 2 or y.ndim != 2 or x.shape[1] != y.shape[1] or not x.size or not y.size:
+        raise ValueError(f"x and y must be (seeds x levels) matrices with the same levels, got {x.shape} and {y.shape}")
+    point = float(metrics.probability_of_improvement(x, y))
+    interval = _rliable_intervals(
+        {"pair": (x, y)}, lambda a, b: np.array([metrics.probability_of_improvement(a, b)]), reps, False, seed, rly
+    )
+    return point, float(interval["pair"][0, 0]), float(interval["pair"][1, 0])
 
 
 def iqm_with_ci(scores: np.ndarray, reps: int = 2000, seed: int = 0) -> tuple[float, float, float, str]:
@@ -203,30 +244,37 @@ def time_to_progress(
     for threshold in thresholds:
         if not 0.0 < threshold <= 1.0:
             raise ValueError(f"thresholds must be in (0, 1], got {threshold!r}")
+    complete = run_df[run_df.status == "complete"] if len(run_df) else pd.DataFrame(columns=["method", "seed"])
+    n_seeds = complete.groupby("method").size()
+    # each complete run's evaluations, in the order of run_df, by step
+    order = complete[["method", "seed"]].reset_index(drop=True).rename_axis("run_order").reset_index()
+    points = evaluations.merge(order, on=["method", "seed"]) if len(order) else evaluations.iloc[:0]
+    points = points.sort_values(["run_order", "timesteps"], kind="stable")
+    if "cpu_time_s" not in points:
+        points = points.assign(cpu_time_s=np.nan)
     rows = []
-    complete = run_df[run_df.status == "complete"] if len(run_df) else run_df
-    for method in methods:
-        seeds = list(complete[complete.method == method].seed) if len(complete) else []
-        for threshold in thresholds:
-            reached = []
-            for seed in seeds:
-                points = evaluations[(evaluations.method == method) & (evaluations.seed == seed)].sort_values("timesteps")
-                hits = points[points.mean_task_progress >= threshold]
-                if len(hits):
-                    reached.append(hits.iloc[0])
-            first = pd.DataFrame(reached)
+    for threshold in thresholds:
+        # the first evaluation of each run at the level, then the means over the runs that reached it
+        first = points[points.mean_task_progress >= threshold].groupby("run_order", sort=True).head(1)
+        reached = first.groupby("method").agg(
+            n_reached=("seed", "size"),
+            steps=("timesteps", lambda v: float(v.mean())),
+            wall_h=("wall_time_s", lambda v: float(v.mean() / 3600)),
+            cpu_h=("cpu_time_s", lambda v: float(v.mean() / 3600)),
+        )
+        for method in methods:
+            row = reached.loc[method] if method in reached.index else None
             rows.append(
                 {
                     "method": method,
                     "threshold": threshold,
-                    "n_seeds": len(seeds),
-                    "n_reached": len(reached),
-                    "steps": float(first.timesteps.mean()) if reached else float("nan"),
-                    "wall_h": float(first.wall_time_s.mean() / 3600) if reached else float("nan"),
-                    "cpu_h": float(first.cpu_time_s.mean() / 3600) if reached and "cpu_time_s" in first else float("nan"),
+                    "n_seeds": int(n_seeds.get(method, 0)),
+                    "n_reached": 0 if row is None else int(row.n_reached),
+                    **{key: float("nan") if row is None else float(row[key]) for key in ("steps", "wall_h", "cpu_h")},
                 }
             )
-    return pd.DataFrame(rows)
+    order_of = {method: i for i, method in enumerate(methods)}
+    return pd.DataFrame(rows).sort_values("method", key=lambda m: m.map(order_of), kind="stable").reset_index(drop=True)
 
 
 def _final_row(
@@ -332,3 +380,37 @@ def q_gaps(evaluations: pd.DataFrame, methods: list[str]) -> pd.DataFrame:
             }
         )
     return pd.DataFrame(rows)
+
+
+def seed_level_final(
+    run_df: pd.DataFrame, methods: list[str], metric: str = "final_task_progress", reps: int = 2000
+) -> pd.DataFrame:
+    """The seed-level statistics of a comparison's final evaluation: per method the IQM and mean over seeds
+    of ``metric`` (one score per run, :func:`seed_level_table`) and the probability that a run of the
+    method scores above a run of each other method (:func:`probability_of_improvement`).
+
+    :param run_df: :func:`run_table` (its complete runs with a final evaluation are used).
+    :param methods: the methods, in order.
+    :param metric: a ``final_*`` column of ``run_df``.
+    :param reps: bootstrap replicates.
+    :return: one row per method, with ``p_over_<other>``, ``p_over_<other>_low`` and ``_high`` columns.
+    """
+    if run_df.empty or metric not in run_df:
+        return pd.DataFrame()
+    complete = run_df[(run_df.status == "complete") & run_df[metric].notna()]
+    scores = {
+        method: rows[metric].to_numpy(dtype=float)[:, None]
+        for method, rows in complete.groupby("method", sort=False)
+        if method in methods
+    }
+    scores = {method: scores[method] for method in methods if method in scores}
+    if not scores:
+        return pd.DataFrame()
+    table = seed_level_table(scores, reps=reps)
+    for other in scores:
+        pairs = [
+            probability_of_improvement(scores[m], scores[other], reps=reps) if m != other else (np.nan,) * 3 for m in scores
+        ]
+        for suffix, values in zip(("", "_low", "_high"), zip(*pairs, strict=True), strict=True):
+            table[f"p_over_{other}{suffix}"] = list(values)
+    return table.assign(metric=metric)
