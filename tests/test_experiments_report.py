@@ -16,7 +16,7 @@ import pytest
 from sb3_qtopt.experiments import dataset, report
 from sb3_qtopt.experiments.callbacks import EPISODE_COLUMNS, SUMMARY_COLUMNS
 from sb3_qtopt.experiments.runs import discover_runs, load_evaluations
-from sb3_qtopt.experiments.trial import RegistrationRef, RunLayout, RunRecord, spec_from_protocol
+from sb3_qtopt.experiments.trial import RegistrationRef, RunLayout, RunRecord, TrialSpec, spec_from_protocol
 
 REF = RegistrationRef("test", "registrations/test.yml", "1" * 40)
 
@@ -59,9 +59,13 @@ def _write_run(
     env_id: str = "Excavation-v0",
     code_commit: str = "c0de",
     env_version: str = "unversioned",
+    spec: TrialSpec | None = None,
 ) -> None:
     """A run's CSVs as TaskEvalCallback writes them; ``offset`` shifts every return (a stale attempt's rows)."""
-    spec = spec_from_protocol(method, seed, "cpu_long" if final else "cpu", read_yaml=False, registration=REF, env_id=env_id)
+    if spec is None:
+        spec = spec_from_protocol(
+            method, seed, "cpu_long" if final else "cpu", read_yaml=False, registration=REF, env_id=env_id
+        )
     layout = RunLayout(str(sweep), spec.run_id)
     folder = Path(layout.attempt_dir(trial)) / "algo" / "Excavation-v0_1"
     folder.mkdir(parents=True)
@@ -523,6 +527,56 @@ def test_report_prints_the_registration_and_refuses_mixed_code_or_cpus(
         report.main([_dataset(sweep), *argv])
     assert report.main([_dataset(sweep), *argv, "--allow-mixed"]) == 0
     assert "**Warning: this comparison mixes 2 code versions (beef, c0de).**" in _read_page(out / "README.md")
+
+
+def test_report_of_a_registration_takes_its_methods_labels_and_seeds_as_committed(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import yaml
+    from test_experiments_registration import EXAMPLE, committed_registration
+
+    from sb3_qtopt.experiments import protocols
+    from sb3_qtopt.experiments.registration import load_registration
+
+    for name in ("qtopt_maxmin_cat", "sac"):  # the report's registry gets the registration's methods
+        monkeypatch.setitem(protocols.METHODS, name, protocols.METHODS[name])
+    monkeypatch.setitem(protocols.FIGURES, "registered", {})
+    content = yaml.safe_load(EXAMPLE.read_text())
+    del content["tuning"]
+    content["methods"]["sac"]["label"] = "SAC, registered"
+    content["seeds"] = [0, 1, 2]
+    path = committed_registration(tmp_path, content)
+    specs = load_registration(str(path)).trials()
+    sweep = tmp_path / "sweep"
+    for spec in specs[:-1]:  # sac seed 2 is missing
+        _write_run(sweep, spec.method, 1, spec.seed, spec.seed, True, STEPS, final=True, spec=spec)
+    results = path.parent.parent / "results" / "example"  # the dataset lives in the registration's repository
+    dataset.export(str(sweep), str(results))
+    _fake_reference_policies(monkeypatch)
+    out = tmp_path / "out"
+    assert report.main([str(results), "--out", str(out), *FAST, "--reference-episodes", "3", "--no-qmap"]) == 0
+    text = _read_page(out / "README.md")
+    assert "Runs: 5 of 6 expected complete; missing: sac/seed2." in text  # the registration's seeds and methods
+    assert "| SAC, registered " in text and (out / "curves_registered.png").read_bytes()[:4] == b"\x89PNG"
+    assert "Registration: `registrations/example.yml` at commit" in text
+    assert "P(> sac)" in text and "P(> qtopt_maxmin_cat)" in text
+
+
+def test_a_report_is_one_level_of_a_dataset_of_several(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    sweep = tmp_path / "sweep"
+    for env_id, offset in (("Excavation-v0", 0.0), ("ExcavationOrder-v0", 100.0)):
+        for seed in (0, 1):
+            _write_run(sweep, "qtopt", 1, seed, trial=seed, complete=True, steps=STEPS, env_id=env_id, offset=offset)
+    out = tmp_path / "results"
+    argv = [_dataset(sweep), "--out", str(out), *FAST, "--reference-episodes", "0", "--no-qmap", "--action-states", "0"]
+    with pytest.raises(ValueError, match="2 levels \\['Excavation-v0', 'ExcavationOrder-v0'\\]: choose one with --level"):
+        report.main(argv)
+    assert report.main([*argv, "--level", "ExcavationOrder-v0"]) == 0
+    evaluations = pd.read_csv(out / "evaluations.csv")
+    assert len(evaluations) == 2 * len(STEPS) and evaluations.mean_return.min() > 100.0  # that level's runs only
+    assert _read_page(out / "README.md").startswith("# Results: the paper's comparison on ExcavationOrder-v0")
+    with pytest.raises(ValueError, match="--level 'Excavation-v1'"):
+        report.main([*argv, "--level", "Excavation-v1"])
 
 
 def test_report_warns_when_the_installed_env_is_another_version_than_the_runs(

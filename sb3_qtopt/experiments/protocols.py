@@ -24,7 +24,7 @@ CALLBACK = "sb3_qtopt.experiments.callbacks.TaskEvalCallback"
 
 _CAT = {"adversary": "max_q", "virtual_target": "conservative"}
 # One CNN per critic, as the paper's "two separate models" (SB3's ContinuousCritic shares one).
-_SEPARATE = "dict(net_arch=[256, 256], separate_critic_networks=True)"
+_SEPARATE = {"net_arch": [256, 256], "separate_critic_networks": True}  # plain data: it reaches the Zoo in a file
 
 #: method name -> label (as in the paper's legends), RL Zoo algo, hyperparameter overrides.
 METHODS: dict[str, dict[str, Any]] = {
@@ -134,7 +134,7 @@ METHODS: dict[str, dict[str, Any]] = {
             "critic_regularizer": "cat",
             "critic_regularizer_kwargs": dict(_CAT),
             "cem_output": "best",
-            "policy_kwargs": _SEPARATE,
+            "policy_kwargs": dict(_SEPARATE),
         },
     },
 }
@@ -143,7 +143,7 @@ METHODS: dict[str, dict[str, Any]] = {
 METHODS["qtopt_maxmin_separate"] = {
     "label": "Qt-Opt + maxmin action, separate critic networks",
     "algo": "qtopt",
-    "hyperparams": {**METHODS["qtopt_maxmin"]["hyperparams"], "policy_kwargs": _SEPARATE},
+    "hyperparams": {**METHODS["qtopt_maxmin"]["hyperparams"], "policy_kwargs": dict(_SEPARATE)},
 }
 
 #: The paper's figures (and Table 1) -> the methods they compare. Also usable as ``--methods`` groups.
@@ -275,6 +275,21 @@ PROTOCOLS["cpu_long_order"] = {
     "description": "Long CPU protocol on ExcavationOrder-v0 (otherwise as cpu_long).",
     "env_id": "ExcavationOrder-v0",
 }
+
+
+def register_methods(name: str, methods: dict[str, dict[str, Any]]) -> None:
+    """Make a registration's methods known to the report (labels, algorithms) and its method set a figure.
+
+    A registered comparison (:mod:`sb3_qtopt.experiments.registration`) names its own methods; its report
+    adds them to :data:`METHODS` (a method of the same name takes the registration's label and settings)
+    and adds the figure ``"registered"`` comparing them all.
+
+    :param name: the registration's name.
+    :param methods: method name -> ``{"label", "algo", "hyperparams"}``.
+    """
+    for method, entry in methods.items():
+        METHODS[method] = {"label": entry["label"], "algo": entry["algo"], "hyperparams": dict(entry["hyperparams"])}
+    FIGURES["registered"] = {"title": f"Registration {name}: return and task progress", "methods": list(methods)}
 
 
 def expand_methods(names: list[str]) -> list[str]:

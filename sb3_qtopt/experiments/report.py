@@ -51,13 +51,14 @@ import pandas as pd
 
 from sb3_qtopt.experiments import dataset, plots, stats
 from sb3_qtopt.experiments.markdown import ReportContent, write_markdown
-from sb3_qtopt.experiments.protocols import FIGURES, METHODS, expand_methods
+from sb3_qtopt.experiments.protocols import FIGURES, METHODS, expand_methods, register_methods
 from sb3_qtopt.experiments.reevaluate import (
     PLANNER,
     REFERENCE_POLICIES,
     action_diagnostics,
     reference_policies,
 )
+from sb3_qtopt.experiments.registration import Registration, load_registration
 from sb3_qtopt.experiments.runs import Run, env_id_of, env_kwargs_of
 
 CURVE_FIGURES = ("table1", "fig8", "fig9", "fig10", "ablations")
@@ -224,12 +225,13 @@ def _curves(
     notes: list[str],
     written: list[str],
     expected_methods: list[str],
+    curve_figures: tuple[str, ...] = CURVE_FIGURES,
 ) -> None:
     """The learning curves of the Fig. 6-10 analogs and the ablations, for figures with runs of at least two
     of their methods and with a method that no earlier figure shows; a figure that cannot be drawn is noted
     when a method it lacks is expected (``--methods``)."""
     shown: list[set[str]] = []  # the methods of each figure drawn so far
-    for figure in CURVE_FIGURES:
+    for figure in curve_figures:
         name = f"curves_{figure}.png"
         wanted = FIGURES[figure]["methods"]
         present = [m for m in wanted if not evaluations.empty and (evaluations.method == m).any()]
@@ -249,11 +251,65 @@ def _curves(
             figures.append((FIGURES[figure]["title"] + suffix, name))
 
 
+def registration_of(runs: list[Run], folder: str) -> Registration | None:
+    """The registration of a registered comparison, as committed (``git show <commit>:<path>``), or None.
+
+    :param runs: the runs (their provenance names the registration's path and commit).
+    :param folder: a folder inside the repository that holds the registration (the dataset's).
+    """
+    import subprocess
+    import tempfile
+
+    refs = {
+        (r.provenance["registration_path"], r.provenance["registration_commit"])
+        for r in runs
+        if r.provenance.get("registration")
+    }
+    if len(refs) != 1:
+        return None
+    (path, commit), *_ = refs
+    top = subprocess.run(["git", "-C", folder, "rev-parse", "--show-toplevel"], capture_output=True, text=True)
+    shown = subprocess.run(
+        ["git", "-C", top.stdout.strip() or folder, "show", f"{commit}:{path}"], capture_output=True, text=True
+    )
+    if top.returncode != 0 or shown.returncode != 0:
+        print(f"[report] the registration {path} at {commit} is not in this repository", file=sys.stderr)
+        return None
+    with tempfile.TemporaryDirectory() as tmp:
+        copy = os.path.join(tmp, os.path.basename(path))
+        with open(copy, "w") as file:
+            file.write(shown.stdout)
+        return load_registration(copy)
+
+
+def _comparison(main_dataset: dataset.Dataset, others: list[str], level: str | None) -> list[tuple[dataset.Dataset, Run]]:
+    """The runs of one level's comparison: those of ``main_dataset``, then those of the other datasets that it
+    lacks (a run the first dataset has wins); a dataset of several levels needs ``level``."""
+    taken = [(main_dataset, run) for run in main_dataset.runs]
+    for extra in others:
+        seen = {(run.method, run.seed, run.provenance.get("env_id")) for _, run in taken}
+        other = dataset.load(extra)
+        taken += [(other, run) for run in other.runs if (run.method, run.seed, run.provenance.get("env_id")) not in seen]
+    levels = sorted({run.provenance.get("env_id", "") for _, run in taken} - {""})
+    if level is not None:
+        if level not in levels:
+            raise ValueError(f"--level {level!r}: the datasets' runs are on {levels}")
+        return [(d, run) for d, run in taken if run.provenance.get("env_id") == level]
+    if len(levels) > 1:
+        raise ValueError(f"The datasets hold runs on {len(levels)} levels {levels}: choose one with --level")
+    return taken
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m sb3_qtopt.experiments.report", description=__doc__.split("\n\n")[0])
     parser.add_argument("dataset", help="a sweep's dataset (results/<name>, sb3_qtopt.experiments.dataset)")
     parser.add_argument("--out", default="docs/results")
-    parser.add_argument("--methods", nargs="+", default=["table1"], help="expected methods (names, figure groups, 'all')")
+    parser.add_argument(
+        "--methods",
+        nargs="+",
+        default=None,
+        help="expected methods (names, figure groups, 'all'); default: a registered comparison's, else table1",
+    )
     parser.add_argument("--seeds", nargs="+", type=int, default=None, help="expected seeds (default: the protocol's)")
     parser.add_argument("--protocol", default=None, help="default: read from the complete runs, else 'cpu'")
     parser.add_argument("--reference-episodes", type=int, default=20, help="episodes per reference policy (0: none)")
@@ -278,6 +334,11 @@ def main(argv: list[str] | None = None) -> int:
         "--action-states", type=int, default=10, help="evaluation landscapes for the action diagnostics (0: none)"
     )
     parser.add_argument(
+        "--level",
+        default=None,
+        help="the level (Gymnasium id) to report, for a dataset of several levels (a report is one level's comparison)",
+    )
+    parser.add_argument(
         "--allow-mixed",
         action="store_true",
         help="report a registered comparison whose runs mix code versions or CPU types (with a warning)",
@@ -296,17 +357,20 @@ def main(argv: list[str] | None = None) -> int:
         return written[-1]
 
     main_dataset = dataset.load(args.dataset)
-    taken = [(main_dataset, run) for run in main_dataset.runs]
-    for extra in args.with_datasets:
-        seen = {(run.method, run.seed) for _, run in taken}
-        other = dataset.load(extra)
-        taken += [(other, run) for run in other.runs if (run.method, run.seed) not in seen]
+    taken = _comparison(main_dataset, args.with_datasets, args.level)
     runs = [run for _, run in taken]
     evaluations, episodes, finals = dataset.frames_of(taken)
     protocol_name, protocol = args.protocol or main_dataset.meta["protocol_name"], main_dataset.meta["protocol"]
     provenance, mixed_notes = comparison_provenance(runs, args.allow_mixed)
+    registration = registration_of(runs, args.dataset) if provenance else None
+    curve_figures: tuple[str, ...] = CURVE_FIGURES
+    if registration is not None:  # its methods, labels and seeds, as committed
+        register_methods(registration.name, {n: vars(m) for n, m in registration.methods.items()})
+        protocol = {**protocol, "seeds": list(registration.seeds)}
+        args.methods = args.methods or list(registration.methods)
+        curve_figures = ("registered", *CURVE_FIGURES)
     seeds = args.seeds if args.seeds is not None else protocol["seeds"]
-    methods = expand_methods(args.methods)
+    methods = expand_methods(args.methods or ["table1"])
     expected = [(m, s) for m in methods for s in seeds]
     table_methods = [m for m in dict.fromkeys(methods + sorted({r.method for r in runs})) if m in METHODS]
 
@@ -361,7 +425,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.action_states > 0 and runs:
         actions = _actions(runs, env_id, env_kwargs, args.action_states, EVAL_SEED, args.out, notes)
         written.append(os.path.join(args.out, "actions.csv"))
-    _curves(evaluations, references, args.out, figures, notes, written, methods)
+    _curves(evaluations, references, args.out, figures, notes, written, methods, curve_figures)
     if plots.plot_q_estimates(evaluations, os.path.join(args.out, "q_estimates.png")):
         written.append(os.path.join(args.out, "q_estimates.png"))
         figures.append((FIGURES["fig11"]["title"] + " (every method)", "q_estimates.png"))
