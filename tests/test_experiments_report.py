@@ -298,7 +298,11 @@ def test_a_complete_run_is_read_from_its_finishing_attempt_only(tmp_path: Path) 
     assert list(qtopt.timesteps) == list(STEPS)
     np.testing.assert_allclose(qtopt.mean_return, [_episode_returns(1, 0, s).mean() for s in STEPS])
     assert len(episodes[episodes.method == "qtopt"]) == len(STEPS) * N_EPISODES and finals.empty
-    # the dataset gives the report the same frames, value for value (the CSV cells are kept as written)
+    # the dataset gives the report the same frames, value for value (the CSV cells are kept as written: a
+    # float that pandas' default parser reads 1 ulp off must be read off by the same ulp again)
+    csv_path = next((sweep / "runs").rglob("trial6/**/task_eval.csv"))
+    csv_path.write_text(csv_path.read_text().replace(",8.0,", ",0.36666666666666664,"))
+    evaluations, episodes, finals = load_evaluations(runs)
     loaded = dataset.load(_dataset(sweep))
     assert [(r.method, r.status, r.trial) for r in loaded.runs] == [("qtopt", "complete", 6), ("sac", "partial", 8)]
     for from_dataset, from_sweep in zip(loaded.frames(loaded.runs), (evaluations, episodes, finals), strict=True):
@@ -521,6 +525,12 @@ def test_report_prints_the_registration_and_refuses_mixed_code_or_cpus(
     progress = [0.5 + 0.45 * _final_success(1, seed).mean() for seed in (0, 1)]
     assert seed_level.loc[0, "mean"] == pytest.approx(np.mean(progress)) and seed_level.loc[0, "n_seeds"] == 2
     assert "## Seed-level statistics (rliable)" in text
+    # code that no commit holds is said loudly
+    dirty = tmp_path / "dirty"
+    for seed in (0, 1):
+        _write_run(dirty, "qtopt", 1, seed, trial=seed, complete=True, steps=STEPS, final=True, code_commit="c0de-dirty")
+    assert report.main([_dataset(dirty), *argv]) == 0
+    assert "**Warning: the runs' code (c0de-dirty) is not a commit.**" in _read_page(out / "README.md")
     # a run of the same comparison on other code: refused, or reported with a loud warning
     _write_run(sweep, "qtopt", 1, 2, trial=2, complete=True, steps=STEPS, final=True, code_commit="beef")
     with pytest.raises(ValueError, match="mixes 2 code versions \\(beef, c0de\\)"):

@@ -150,7 +150,10 @@ def comparison_provenance(runs: list[Run], allow_mixed: bool = False) -> tuple[l
         mixed.append(f"{len(complete) - len(registered)} unregistered run(s)")
     if len(registrations) > 1:
         mixed.append(f"{len(registrations)} registrations")
+    unrecorded = [c for c in codes if c in ("unknown", "uncommitted") or c.endswith("-dirty")]
     if not mixed:
+        if unrecorded:  # one code version, but not one that a commit holds: it cannot be rebuilt
+            return header, [f"**Warning: the runs' code ({', '.join(unrecorded)}) is not a commit.** It cannot be rebuilt."]
         return header, []
     message = f"this comparison mixes {' and '.join(mixed)}"
     if not allow_mixed:
