@@ -570,6 +570,10 @@ def test_report_of_a_registration_takes_its_methods_labels_and_seeds_as_committe
     assert "| SAC, registered " in text and (out / "curves_registered.png").read_bytes()[:4] == b"\x89PNG"
     assert "Registration: `registrations/example.yml` at commit" in text
     assert "P(> sac)" in text and "P(> qtopt_maxmin_cat)" in text
+    # one table per registered metric (the example registers last_task_progress and last_success_rate)
+    assert "`last_task_progress` [%]:" in text and "`last_success_rate` [%]:" in text
+    seed_level = pd.read_csv(out / "seed_level.csv")
+    assert list(dict.fromkeys(seed_level.metric)) == ["last_task_progress", "last_success_rate"]
 
 
 def test_a_report_is_one_level_of_a_dataset_of_several(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:

@@ -204,31 +204,33 @@ def _final(c: ReportContent) -> list[str]:
 def _seed_level(c: ReportContent) -> list[str]:
     if c.seed_level is None or c.seed_level.empty:
         return []
-    methods = list(c.seed_level.method)
-    rows = []
-    for _, row in c.seed_level.iterrows():
-        entry = {
-            "method": row.method,
-            "seeds": str(row.n_seeds),
-            "IQM [95% CI]": f"{100 * row.iqm:.1f} [{100 * row.iqm_low:.1f}, {100 * row.iqm_high:.1f}]",
-            "mean [95% CI]": f"{100 * row['mean']:.1f} [{100 * row.mean_low:.1f}, {100 * row.mean_high:.1f}]",
-        }
-        for other in methods:
-            if other != row.method:
-                p, low, high = (row[f"p_over_{other}{s}"] for s in ("", "_low", "_high"))
-                entry[f"P(> {other})"] = f"{p:.2f} [{low:.2f}, {high:.2f}]"
-        rows.append(entry)
-    metric = c.seed_level.metric.iloc[0]
-    return [
+    lines = [
         "",
         "## Seed-level statistics (rliable)",
         "",
-        f"`{metric}` [%] of every complete run (its mean over the final evaluation's episodes): IQM and mean over "
-        "seeds with 95% stratified-bootstrap intervals over seeds, and the probability of improvement "
-        "P(a run of the row's method scores above a run of the column's), all computed with rliable.",
-        "",
-        _table(pd.DataFrame(rows)),
+        "Each registered metric of every complete run (`last_*`: its last periodic evaluation; `final_*`: its "
+        "final evaluation on unseen landscapes; one score per run): IQM and mean over seeds with 95% "
+        "stratified-bootstrap intervals over seeds, and the probability of improvement P(a run of the row's "
+        "method scores above a run of the column's), all computed with rliable.",
     ]
+    for metric, table in c.seed_level.groupby("metric", sort=False):
+        scale, unit = (1.0, "") if str(metric).endswith("return") else (100.0, " [%]")
+        methods = list(table.method)
+        rows = []
+        for _, row in table.iterrows():
+            entry = {
+                "method": row.method,
+                "seeds": str(row.n_seeds),
+                "IQM [95% CI]": f"{scale * row.iqm:.1f} [{scale * row.iqm_low:.1f}, {scale * row.iqm_high:.1f}]",
+                "mean [95% CI]": f"{scale * row['mean']:.1f} [{scale * row.mean_low:.1f}, {scale * row.mean_high:.1f}]",
+            }
+            for other in methods:
+                if other != row.method:
+                    p, low, high = (row[f"p_over_{other}{s}"] for s in ("", "_low", "_high"))
+                    entry[f"P(> {other})"] = f"{p:.2f} [{low:.2f}, {high:.2f}]"
+            rows.append(entry)
+        lines += ["", f"`{metric}`{unit}:", "", _table(pd.DataFrame(rows))]
+    return lines
 
 
 def _progress_times(c: ReportContent) -> list[str]:

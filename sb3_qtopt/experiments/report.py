@@ -62,6 +62,15 @@ from sb3_qtopt.experiments.registration import Registration, load_registration
 from sb3_qtopt.experiments.runs import Run, env_id_of, env_kwargs_of
 
 CURVE_FIGURES = ("table1", "fig8", "fig9", "fig10", "ablations")
+#: a registration's metric (sb3_qtopt.experiments.registration.METRICS) -> its column of stats.run_table
+RUN_COLUMN_OF = {
+    "last_return": "return",
+    "last_task_progress": "task_progress",
+    "last_success_rate": "success_rate",
+    "final_return": "final_return",
+    "final_task_progress": "final_task_progress",
+    "final_success_rate": "final_success_rate",
+}
 QMAP_NAME = "qmap_qtopt_maxmin_cat.png"
 QMAP_COMMAND = "qmap_qtopt_maxmin_cat.json"  # the command that drew QMAP_NAME, kept beside it
 
@@ -412,9 +421,13 @@ def main(argv: list[str] | None = None) -> int:
         final = stats.final_table(run_df, episodes, table_methods, final_references, args.bootstrap_reps)
         final.to_csv(out("final.csv"), index=False)
     seed_level = pd.DataFrame()
-    if provenance and "final_task_progress" in run_df:  # a registered comparison (issue #24 item 5)
-        seed_level = stats.seed_level_final(run_df, table_methods, "final_task_progress", args.bootstrap_reps)
-        seed_level.to_csv(out("seed_level.csv"), index=False)
+    if provenance and not run_df.empty:  # a registered comparison: its metrics, seed by seed (issue #24 item 5)
+        metrics = registration.metrics if registration is not None else ("final_task_progress",)
+        tables = [stats.seed_level_final(run_df, table_methods, RUN_COLUMN_OF[m], args.bootstrap_reps) for m in metrics]
+        tables = [t.assign(metric=m) for t, m in zip(tables, metrics, strict=True) if not t.empty]
+        if tables:
+            seed_level = pd.concat(tables, ignore_index=True)
+            seed_level.to_csv(out("seed_level.csv"), index=False)
     if references or not final.empty:
         out("reference_policies.json")
         notes += _env_version_notes(runs, env_id)

@@ -391,7 +391,7 @@ def seed_level_final(
 
     :param run_df: :func:`run_table` (its complete runs with a final evaluation are used).
     :param methods: the methods, in order.
-    :param metric: a ``final_*`` column of ``run_df``.
+    :param metric: a column of ``run_df`` (``final_task_progress``, ``success_rate``, ...).
     :param reps: bootstrap replicates.
     :return: one row per method, with ``p_over_<other>``, ``p_over_<other>_low`` and ``_high`` columns.
     """
@@ -413,4 +413,4 @@ def seed_level_final(
         ]
         for suffix, values in zip(("", "_low", "_high"), zip(*pairs, strict=True), strict=True):
             table[f"p_over_{other}{suffix}"] = list(values)
-    return table.assign(metric=metric)
+    return table
