@@ -37,7 +37,12 @@ def test_plots_command_writes_files_on_a_headless_machine(
     summary.assign(success_rate=0.0).to_csv(run / "task_eval.csv", index=False)
     figures: list = []
     original = plots._save
-    monkeypatch.setattr(plots, "_save", lambda fig, path: (figures.append(fig.axes), original(fig, path)))
+
+    def save(fig: object, path: str) -> None:
+        figures.append(fig.axes)  # type: ignore[attr-defined]
+        original(fig, path)
+
+    monkeypatch.setattr(plots, "_save", save)
     assert plots.main(argv) == 0
     train_axes, eval_axes = figures
     assert len(train_axes[0].lines[0].get_xdata()) == 12 - 5 + 1

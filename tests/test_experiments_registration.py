@@ -146,7 +146,12 @@ def test_selection_applies_the_registered_rule_to_the_tuning_runs(tmp_path: Path
     reg = load_registration(str(path))
     sweep_dir = tmp_path / "tuning"
     # the *last* evaluation decides (not the best one: every run had 0.9 at step 150); sac ties -> first setting
-    scores = {("qtopt_maxmin_cat", 0): 0.2, ("qtopt_maxmin_cat", 1): 0.5, ("sac", 0): 0.3, ("sac", 1): 0.3}
+    scores: dict[tuple[str, int | None], float] = {
+        ("qtopt_maxmin_cat", 0): 0.2,
+        ("qtopt_maxmin_cat", 1): 0.5,
+        ("sac", 0): 0.3,
+        ("sac", 1): 0.3,
+    }
     specs = reg.trials("tuning")
     for spec in specs[:-1]:
         _complete_tuning_run(sweep_dir, spec, scores[(spec.method, spec.setting)])
