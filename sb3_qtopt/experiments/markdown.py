@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+import re
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from typing import Any
@@ -39,6 +41,8 @@ class ReportContent:
     progress_times: pd.DataFrame | None = None
     q_gaps: pd.DataFrame | None = None
     env_id: str = "Excavation-v0"
+    provenance: list[str] = field(default_factory=list)  # registration and code commits, CPU type
+    seed_level: pd.DataFrame | None = None  # a registered comparison's seed-level statistics (rliable)
 
 
 def _table(frame: pd.DataFrame) -> str:
@@ -86,6 +90,7 @@ def _header(c: ReportContent) -> list[str]:
         "",
         f"Protocol `{c.protocol_name}`: {c.protocol.get('description', '(unknown)')}",
         "",
+        *c.provenance,
         f"Runs: {len(complete)} of {len(c.expected)} expected complete"
         + (f"; {len(partial)} partial (in the curves only)" if partial else "")
         + (f"; missing: {', '.join(f'{m}/seed{s}' for m, s in missing)}" if missing else "; none missing")
@@ -194,6 +199,38 @@ def _final(c: ReportContent) -> list[str]:
         "",
         _table(pd.DataFrame(rows)),
     ]
+
+
+def _seed_level(c: ReportContent) -> list[str]:
+    if c.seed_level is None or c.seed_level.empty:
+        return []
+    lines = [
+        "",
+        "## Seed-level statistics (rliable)",
+        "",
+        "Each registered metric of every complete run (`last_*`: its last periodic evaluation; `final_*`: its "
+        "final evaluation on unseen landscapes; one score per run): IQM and mean over seeds with 95% "
+        "stratified-bootstrap intervals over seeds, and the probability of improvement P(a run of the row's "
+        "method scores above a run of the column's), all computed with rliable.",
+    ]
+    for metric, table in c.seed_level.groupby("metric", sort=False):
+        scale, unit = (1.0, "") if str(metric).endswith("return") else (100.0, " [%]")
+        methods = list(table.method)
+        rows = []
+        for _, row in table.iterrows():
+            entry = {
+                "method": row.method,
+                "seeds": str(row.n_seeds),
+                "IQM [95% CI]": f"{scale * row.iqm:.1f} [{scale * row.iqm_low:.1f}, {scale * row.iqm_high:.1f}]",
+                "mean [95% CI]": f"{scale * row['mean']:.1f} [{scale * row.mean_low:.1f}, {scale * row.mean_high:.1f}]",
+            }
+            for other in methods:
+                if other != row.method:
+                    p, low, high = (row[f"p_over_{other}{s}"] for s in ("", "_low", "_high"))
+                    entry[f"P(> {other})"] = f"{p:.2f} [{low:.2f}, {high:.2f}]"
+            rows.append(entry)
+        lines += ["", f"`{metric}`{unit}:", "", _table(pd.DataFrame(rows))]
+    return lines
 
 
 def _progress_times(c: ReportContent) -> list[str]:
@@ -335,6 +372,7 @@ def write_markdown(path: str, content: ReportContent) -> None:
         *_header(content),
         *_table1(content),
         *_final(content),
+        *_seed_level(content),
         *_progress_times(content),
         *_references(content),
         *_q_gaps(content),
@@ -348,5 +386,16 @@ def write_markdown(path: str, content: ReportContent) -> None:
         for title, file in content.figures:
             title, _, made_by = title.partition(" | ")
             lines += [f"### {title}", "", f"![{title}]({file})", "", f"Made by `{made_by or content.command}`.", ""]
+    text = "\n".join(lines) + "\n"
+    if os.path.exists(path):
+        # the same page but for its "Generated" time is not rewritten: a report regenerates bit-identically
+        with open(path) as page:
+            earlier = page.read()
+        if _without_time(earlier) == _without_time(text):
+            return
     with open(path, "w") as out:
-        out.write("\n".join(lines) + "\n")
+        out.write(text)
+
+
+def _without_time(page: str) -> str:
+    return re.sub(r"^Generated \d{4}-\d\d-\d\d \d\d:\d\d UTC ", "Generated ", page, count=1, flags=re.MULTILINE)
