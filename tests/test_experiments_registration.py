@@ -81,6 +81,29 @@ def test_trials_of_both_phases_carry_the_commit_and_the_tuned_setting_wins(tmp_p
     assert evaluation[0].env_kwargs == {"image_size": [36, 44]}
 
 
+def test_methods_on_some_levels_and_tuning_on_its_own_landscapes(tmp_path: Path) -> None:
+    content = example(
+        levels=["Excavation-v0", "ExcavationOrder-v0"],
+        methods__sac__levels=["Excavation-v0"],
+        run__final_n_eval_episodes=5,
+        tuning__final_eval_seed=5_000_000,
+    )
+    reg = load_registration(str(committed_registration(tmp_path, content)))
+    evaluation = reg.trials("evaluation", {"qtopt_maxmin_cat": {}, "sac": {}})
+    # sac runs on Excavation-v0 only, qtopt on both levels
+    assert sorted({(s.method, s.env_id) for s in evaluation}) == [
+        ("qtopt_maxmin_cat", "Excavation-v0"),
+        ("qtopt_maxmin_cat", "ExcavationOrder-v0"),
+        ("sac", "Excavation-v0"),
+    ]
+    # the evaluation phase keeps the callback's default landscapes, the tuning phase evaluates on its own
+    assert {s.evaluation.callback_kwargs().get("final_eval_seed") for s in evaluation} == {None}
+    tuning = reg.trials("tuning")
+    assert {s.evaluation.callback_kwargs()["final_eval_seed"] for s in tuning} == {5_000_000}
+    zoo_callbacks = tuning[0].zoo_config()[tuning[0].env_id]["callback"]
+    assert zoo_callbacks[0]["sb3_qtopt.experiments.callbacks.TaskEvalCallback"]["final_eval_seed"] == 5_000_000
+
+
 def test_an_uncommitted_or_modified_registration_is_refused(tmp_path: Path) -> None:
     path = committed_registration(tmp_path)
     repo = path.parent.parent
@@ -117,6 +140,12 @@ def test_an_uncommitted_or_modified_registration_is_refused(tmp_path: Path) -> N
         ({"tuning__seeds": [1, 100]}, "disjoint from the evaluation seeds; both have \\[1\\]"),
         ({"tuning__settings__sac": [{"learning_rate": 0.001}]}, "same number of settings"),
         ({"tuning__settings__sac": None}, "same tuning budget; no settings for \\['sac'\\]"),
+        ({"methods__sac__levels": ["ExcavationOrder-v0"]}, "not among the registration's levels"),
+        (
+            {"run__final_n_eval_episodes": 100, "run__final_eval_seed": 5_000_050, "tuning__final_eval_seed": 5_000_000},
+            "tuning landscapes 5000000..5000099 overlap the evaluation's 5000050..5000149",
+        ),
+        ({"tuning__final_eval_seed": -1}, "tuning.final_eval_seed: must be a non-negative integer"),
         (
             {"tuning__selection_rule": {"metric": "last_task_progress", "aggregate": "max"}},
             "choose from \\['mean', 'median'\\]",

@@ -20,8 +20,9 @@ Schema (every key required unless marked optional)::
     description: ...                    # optional
     hypotheses:                         # a list of {id, statement}
       - {id: H1, statement: "..."}
-    methods:                            # name -> {algo, label (optional), hyperparams (plain data)}
+    methods:                            # name -> {algo, label (optional), hyperparams (plain data), levels (optional)}
       qtopt_maxmin_cat: {algo: qtopt, label: "Qt-Opt + maxmin + CAT", hyperparams: {action_selection: maxmin}}
+      td3: {algo: td3, hyperparams: {}, levels: [Excavation-v0]}   # a method run on some of the levels only
     levels: [Excavation-v0]             # registered Gymnasium ids
     seeds: [0, 1, 2, 3, 4]
     run:                                # the protocol settings of every trial
@@ -35,6 +36,7 @@ Schema (every key required unless marked optional)::
       algo_hyperparams: {qtopt: {exploration_fraction: 0.4}}   # optional, per algorithm
       num_threads: 1                    # optional
       checkpoint_freq: 2500             # optional
+      final_eval_seed: 3000000          # optional: first landscape seed of the final evaluation
     metrics: [final_task_progress, final_success_rate]
     reading_rule: "..."                 # how the results are read, in words
     compute_plan: "..."                 # the runs' cost and the machines, in words
@@ -44,6 +46,8 @@ Schema (every key required unless marked optional)::
       settings:                         # method -> a list of overrides; the same length for every method
         qtopt_maxmin_cat: [{exploration_fraction: 0.1}, {exploration_fraction: 0.4}]
       selection_rule: {metric: final_task_progress, aggregate: mean}
+      final_eval_seed: 5000000          # optional: the tuning runs' final evaluation landscapes (keep them
+                                        # apart from the evaluation phase's, so selection never sees its test set)
 
 The selection rule picks, per method, the setting with the highest ``aggregate`` (``mean`` or ``median``)
 of ``metric`` over its tuning runs (seeds x tuning levels); ties go to the setting listed first.
@@ -79,7 +83,7 @@ _OPTIONAL_TOP_KEYS = ("description", "tuning")
 _RUN_REQUIRED = ("n_timesteps", "eval_freq", "n_eval_episodes")
 _RUN_OPTIONAL = (
     "description", "n_q_states", "final_n_eval_episodes", "env_kwargs", "hyperparams", "algo_hyperparams",
-    "num_threads", "checkpoint_freq",
+    "num_threads", "checkpoint_freq", "final_eval_seed",
 )  # fmt: skip
 
 
@@ -143,6 +147,8 @@ class Method:
     algo: str
     label: str
     hyperparams: dict[str, Any]
+    #: the levels this method runs on in the evaluation phase (None: all of the registration's levels)
+    levels: tuple[str, ...] | None = None
 
 
 @dataclass(frozen=True)
@@ -164,6 +170,7 @@ class Tuning:
     levels: tuple[str, ...]
     settings: dict[str, list[dict[str, Any]]]
     selection_rule: SelectionRule
+    final_eval_seed: int | None = None
 
 
 @dataclass(frozen=True)
@@ -207,16 +214,8 @@ class Registration:
         """
         methods = {name: {"algo": m.algo, "hyperparams": m.hyperparams} for name, m in self.methods.items()}
         ref = self.reference()
-        specs = []
         if phase == "tuning":
-            if self.tuning is None:
-                raise RegistrationError(f"{self.path}: has no tuning section, so no tuning phase")
-            for seed in self.tuning.seeds:
-                for level in self.tuning.levels:
-                    for name, settings in self.tuning.settings.items():
-                        for index, overrides in enumerate(settings):
-                            specs.append(self._spec(name, seed, level, methods, ref, overrides, phase="tuning", setting=index))
-            return specs
+            return self._tuning_trials(methods, ref)
         if phase != "evaluation":
             raise RegistrationError(f"phase must be 'evaluation' or 'tuning', got {phase!r}")
         if self.tuning is not None:
@@ -228,10 +227,28 @@ class Registration:
             missing = sorted(set(self.methods) - set(selected))
             if missing:
                 raise RegistrationError(f"{self.selection_path} selects no setting for {missing}")
+        specs = []
         for seed in self.seeds:
             for level in self.levels:
-                for name in self.methods:
-                    specs.append(self._spec(name, seed, level, methods, ref, (selected or {}).get(name)))
+                for name, method in self.methods.items():
+                    if method.levels is None or level in method.levels:
+                        specs.append(self._spec(name, seed, level, methods, ref, (selected or {}).get(name)))
+        return specs
+
+    def _tuning_trials(self, methods: dict[str, Any], ref: RegistrationRef) -> list[TrialSpec]:
+        if self.tuning is None:
+            raise RegistrationError(f"{self.path}: has no tuning section, so no tuning phase")
+        run = self.run
+        if self.tuning.final_eval_seed is not None:
+            run = {**self.run, "final_eval_seed": self.tuning.final_eval_seed}
+        specs = []
+        for seed in self.tuning.seeds:
+            for level in self.tuning.levels:
+                for name, settings in self.tuning.settings.items():
+                    for index, overrides in enumerate(settings):
+                        specs.append(
+                            self._spec(name, seed, level, methods, ref, overrides, run, phase="tuning", setting=index)
+                        )
         return specs
 
     def _spec(
@@ -242,21 +259,32 @@ class Registration:
         methods: dict[str, Any],
         ref: RegistrationRef,
         overrides: dict[str, Any] | None = None,
+        run: dict[str, Any] | None = None,
         **fields: Any,
     ) -> TrialSpec:
         return spec_from_protocol(
-            name, seed, self.name, methods=methods, protocol=self.run, overrides=overrides, env_id=level,
-            registration=ref, **fields,
+            name, seed, self.name, methods=methods, protocol=self.run if run is None else run, overrides=overrides,
+            env_id=level, registration=ref, **fields,
         )  # fmt: skip
 
 
-def _method(path: str, name: str, data: Any) -> Method:
+def _method(path: str, name: str, data: Any, levels: tuple[str, ...]) -> Method:
     where = f"methods.{name}"
-    _check_keys(path, where, data, ("algo", "hyperparams"), ("label",))
+    _check_keys(path, where, data, ("algo", "hyperparams"), ("label", "levels"))
     if data["algo"] not in KNOWN_ALGOS:
         raise _fail(path, f"{where}.algo", f"unknown algorithm {data['algo']!r}; choose from {list(KNOWN_ALGOS)}")
+    method_levels = None
+    if "levels" in data:
+        method_levels = _levels(path, f"{where}.levels", data["levels"])
+        outside = [level for level in method_levels if level not in levels]
+        if outside:
+            raise _fail(path, f"{where}.levels", f"{outside} are not among the registration's levels {list(levels)}")
     return Method(
-        name, data["algo"], str(data.get("label", name)), _plain_data(path, f"{where}.hyperparams", data["hyperparams"])
+        name,
+        data["algo"],
+        str(data.get("label", name)),
+        _plain_data(path, f"{where}.hyperparams", data["hyperparams"]),
+        method_levels,
     )
 
 
@@ -278,7 +306,10 @@ def _levels(path: str, where: str, value: Any) -> tuple[str, ...]:
 
 def _run(path: str, data: Any) -> dict[str, Any]:
     _check_keys(path, "run", data, _RUN_REQUIRED, _RUN_OPTIONAL)
-    for key in ("n_timesteps", "eval_freq", "n_eval_episodes", "n_q_states", "final_n_eval_episodes", "checkpoint_freq"):
+    for key in (
+        "n_timesteps", "eval_freq", "n_eval_episodes", "n_q_states", "final_n_eval_episodes", "checkpoint_freq",
+        "final_eval_seed",
+    ):  # fmt: skip
         value = data.get(key, 0)
         if isinstance(value, bool) or not isinstance(value, int) or value < 0:
             raise _fail(path, f"run.{key}", f"must be a non-negative integer, got {value!r}")
@@ -295,7 +326,7 @@ def _run(path: str, data: Any) -> dict[str, Any]:
 
 
 def _tuning(path: str, data: Any, methods: dict[str, Method], seeds: tuple[int, ...], levels: tuple[str, ...]) -> Tuning:
-    _check_keys(path, "tuning", data, ("seeds", "settings", "selection_rule"), ("levels",))
+    _check_keys(path, "tuning", data, ("seeds", "settings", "selection_rule"), ("levels", "final_eval_seed"))
     tuning_seeds = _seeds(path, "tuning.seeds", data["seeds"])
     shared = sorted(set(tuning_seeds) & set(seeds))
     if shared:
@@ -324,7 +355,14 @@ def _tuning(path: str, data: Any, methods: dict[str, Method], seeds: tuple[int, 
         raise _fail(path, "tuning.selection_rule.metric", f"unknown metric {rule['metric']!r}; choose from {list(METRICS)}")
     if rule.get("aggregate", "mean") not in AGGREGATES:
         raise _fail(path, "tuning.selection_rule.aggregate", f"choose from {list(AGGREGATES)}, got {rule['aggregate']!r}")
-    return Tuning(tuning_seeds, tuning_levels, {k: list(v) for k, v in settings.items()}, SelectionRule(**rule))
+    final_eval_seed = data.get("final_eval_seed")
+    if final_eval_seed is not None and (
+        isinstance(final_eval_seed, bool) or not isinstance(final_eval_seed, int) or final_eval_seed < 0
+    ):
+        raise _fail(path, "tuning.final_eval_seed", f"must be a non-negative integer, got {final_eval_seed!r}")
+    return Tuning(
+        tuning_seeds, tuning_levels, {k: list(v) for k, v in settings.items()}, SelectionRule(**rule), final_eval_seed
+    )
 
 
 def load_registration(path: str) -> Registration:
@@ -353,8 +391,8 @@ def load_registration(path: str) -> Registration:
         )
     if not isinstance(data["methods"], dict) or not data["methods"]:
         raise _fail(path, "methods", f"must be a non-empty mapping of methods, got {data['methods']!r}")
-    methods = {str(name): _method(path, str(name), value) for name, value in data["methods"].items()}
     levels = _levels(path, "levels", data["levels"])
+    methods = {str(name): _method(path, str(name), value, levels) for name, value in data["methods"].items()}
     seeds = _seeds(path, "seeds", data["seeds"])
     metrics = data["metrics"]
     if not isinstance(metrics, list) or not metrics:
@@ -362,7 +400,7 @@ def load_registration(path: str) -> Registration:
     for metric in metrics:
         if metric not in METRICS:
             raise _fail(path, "metrics", f"unknown metric {metric!r}; choose from {list(METRICS)}")
-    return Registration(
+    registration = Registration(
         path=os.path.abspath(path),
         name=name,
         hypotheses=tuple(parsed_hypotheses),
@@ -376,6 +414,26 @@ def load_registration(path: str) -> Registration:
         description=str(data.get("description", "")),
         tuning=_tuning(path, data["tuning"], methods, seeds, levels) if "tuning" in data else None,
     )
+    _check_final_landscapes(registration)
+    return registration
+
+
+def _check_final_landscapes(registration: Registration) -> None:
+    """A tuning phase with its own final-evaluation landscapes must not share any with the evaluation phase."""
+    from sb3_qtopt.experiments.callbacks import FINAL_EVAL_SEED
+
+    tuning = registration.tuning
+    if tuning is None or tuning.final_eval_seed is None:
+        return
+    n = int(registration.run.get("final_n_eval_episodes", 0))
+    start = int(registration.run.get("final_eval_seed") or FINAL_EVAL_SEED)
+    if n and tuning.final_eval_seed < start + n and start < tuning.final_eval_seed + n:
+        raise _fail(
+            registration.path,
+            "tuning.final_eval_seed",
+            f"the tuning landscapes {tuning.final_eval_seed}..{tuning.final_eval_seed + n - 1} overlap the evaluation's "
+            f"{start}..{start + n - 1}",
+        )
 
 
 # ----------------------------------------------------------------------------------------------- git

@@ -115,11 +115,16 @@ class EvalSettings:
     n_eval_episodes: int
     n_q_states: int
     final_n_eval_episodes: int = 0
+    #: first landscape seed of the final evaluation (None: the callback's default, ``FINAL_EVAL_SEED``); a tuning
+    #: phase evaluates on other landscapes than the evaluation phase, so that selection never sees the test set
+    final_eval_seed: int | None = None
 
     def callback_kwargs(self) -> dict[str, int]:
         kwargs = {"eval_freq": self.eval_freq, "n_eval_episodes": self.n_eval_episodes, "n_q_states": self.n_q_states}
         if self.final_n_eval_episodes:
             kwargs["final_n_eval_episodes"] = self.final_n_eval_episodes
+        if self.final_eval_seed is not None:
+            kwargs["final_eval_seed"] = self.final_eval_seed
         return kwargs
 
 
@@ -281,6 +286,7 @@ def spec_from_protocol(
         int(protocol["n_eval_episodes"]),
         int(protocol["n_q_states"]),
         int(protocol.get("final_n_eval_episodes", 0)),
+        None if protocol.get("final_eval_seed") is None else int(protocol["final_eval_seed"]),
     )
     return TrialSpec(
         method=method,
