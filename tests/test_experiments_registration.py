@@ -225,3 +225,20 @@ def test_sweep_refuses_to_enqueue_without_a_committed_registration(tmp_path: Pat
     stored = [sweep.spec_from_attrs(t.user_attrs) for t in study.trials]
     assert {s.registration.commit for s in stored if s.registration} == {git(path.parent.parent, "rev-parse", "HEAD")}
     assert json.loads(stored[0].to_json())["hyperparams"]["policy_kwargs"] == {"net_arch": [64, 64]}
+
+
+def test_run_metrics_give_the_last_evaluations_q_gap(tmp_path: Path) -> None:
+    reg = load_registration(str(committed_registration(tmp_path)))
+    spec = reg.trials("tuning")[0]
+    layout = RunLayout(str(tmp_path / "sweep"), spec.run_id)
+    folder = Path(layout.attempt_dir(3)) / spec.algo / f"{spec.env_id}_1"
+    folder.mkdir(parents=True)
+    (folder / "task_eval.csv").write_text(
+        "timesteps,mean_return,mean_task_progress,success_rate,q_estimate,q_states_discounted_return\n"
+        "150,0.0,0.5,0.0,9.0,1.0\n300,1.0,0.6,0.1,7.5,5.25\n"
+    )
+    layout.write_record(RunRecord(spec=spec, trial=3, wall_time_s=1.0, final_return=1.0, machine={"cpu": "x"}))
+    metrics = registration.run_metrics(layout)
+    # the last row, estimate minus return (not the first row's 8.0, not the other sign)
+    assert metrics["last_q_gap"] == pytest.approx(2.25)
+    assert metrics["last_task_progress"] == pytest.approx(0.6)

@@ -75,6 +75,9 @@ METRICS = (
     "final_return",
     "final_task_progress",
     "final_success_rate",
+    # Fig. 11's overestimation at the last evaluation: the Q estimate of the fixed initial states minus the
+    # discounted return the policy obtained from them (needs run.n_q_states > 0)
+    "last_q_gap",
 )
 KNOWN_ALGOS = ("qtopt", "td3", "sac", "ddpg", "tqc")
 AGGREGATES = ("mean", "median")
@@ -483,6 +486,8 @@ def run_metrics(layout: RunLayout) -> dict[str, float]:
     last = pd.read_csv(csv).iloc[-1]
     columns = {"return": "mean_return", "task_progress": "mean_task_progress", "success_rate": "success_rate"}
     metrics = {f"last_{key}": float(last[column]) for key, column in columns.items()}
+    if {"q_estimate", "q_states_discounted_return"} <= set(last.index) and np.isfinite(last["q_estimate"]):
+        metrics["last_q_gap"] = float(last["q_estimate"] - last["q_states_discounted_return"])
     final_csv = os.path.join(os.path.dirname(csv), "task_eval_final.csv")
     if os.path.exists(final_csv) and os.path.getsize(final_csv) > 0:
         final = pd.read_csv(final_csv).iloc[-1]
