@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from excavation_env.checks import check_int, check_range
+from excavation_env.checks import check_int, check_pair, check_range
 
 PILE_SHAPES = ("mounds", "layer", "mixed", "trenches")
 
@@ -39,6 +39,8 @@ BOUNDS: dict[str, tuple[float, float, bool, bool]] = {
     "angle_of_repose": (5.0, 60.0, False, False),
     "retention_height": (0.0, 2.0, True, True),
     "min_fill": (0.0, 1.0, True, True),
+    "trench_width": (0.0, 3.0, True, True),
+    "pile_margin": (0.15, 2.0, True, True),
 }
 
 
@@ -68,6 +70,11 @@ class ExcavationConfig:
     :param pile_shape: ``"mounds"`` (1-3 random overlapping heaps), ``"layer"`` (an uneven layer over
         the whole target area), ``"mixed"`` (one of the two, drawn per episode) or ``"trenches"`` (the
         layer split into three blocks by two radial trenches; the pile of ``ExcavationOrder-v0``).
+    :param trench_width: width (m, arc distance, before settling) of the two radial trenches of the
+        ``"trenches"`` pile, in [0, 3] (1.8 m: the order levels; the dial levels are narrower); ignored by
+        the other piles.
+    :param pile_margin: width (m) over which every pile is tapered to zero at the border of the target
+        area, before it settles (0.6 m).
     :param hardness: soil hardness (dimensionless, 1 = nominal); the bucket can cut at most
         ``max_cut_depth / hardness`` metres below the soil surface.
     :param angle_of_repose: angle of repose of the soil in degrees, in (5, 60); steeper slopes slump.
@@ -87,6 +94,8 @@ class ExcavationConfig:
     max_steps: int | None = 40
     soil_volume: float = 13.2
     pile_shape: str = "mounds"
+    trench_width: float = 1.8
+    pile_margin: float = 0.6
     hardness: float = 1.0
     angle_of_repose: float = 35.0
     bucket_capacity: float = 0.6
@@ -125,17 +134,7 @@ class ExcavationConfig:
         for key, bounds in value.items():
             if key not in DEFAULT_RANDOMIZATION:
                 raise ValueError(f"`domain_randomization` key {key!r} is not one of {tuple(DEFAULT_RANDOMIZATION)}")
-            try:
-                low, high = bounds
-                if any(isinstance(b, (bool, np.bool_)) for b in (low, high)):
-                    raise TypeError
-                low, high = float(low), float(high)
-            except (TypeError, ValueError):
-                raise ValueError(
-                    f"`domain_randomization[{key!r}]` must be a (low, high) pair of numbers, got {bounds!r}"
-                ) from None
-            if not high >= low:
-                raise ValueError(f"`domain_randomization[{key!r}]` must satisfy low <= high, got {bounds!r}")
+            low, high = check_pair(f"domain_randomization[{key!r}]", bounds)
             # both ends within the bounds of the plain parameter
             checked[key] = (
                 check_range(f"domain_randomization[{key!r}] low", low, *BOUNDS[key]),

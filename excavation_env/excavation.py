@@ -16,12 +16,15 @@ from gymnasium import spaces
 from excavation_env import geometry as geo
 from excavation_env import soil
 from excavation_env.bucket import ScoopResult, scoop
+from excavation_env.checks import check_int, check_names, check_number
 from excavation_env.config import ExcavationConfig
 
 # Cells around the cut that the per-step settling covers: a 0.4 m wall at 35 degrees slumps ~0.6 m.
 SETTLE_MARGIN = 6
 
-RESET_OPTIONS = ("heights",)  # the keys ``reset(options=...)`` understands
+RESET_OPTIONS = ("heights",)
+# Least soil (m^3) in the target area of a height map that ``reset(options={"heights": ...})`` accepts.
+MIN_TARGET_VOLUME = 1e-6  # the keys ``reset(options=...)`` understands
 STATE_KEYS = (
     "heights",
     "soil",
@@ -34,6 +37,8 @@ STATE_KEYS = (
     "last_info",
     "rng",
 )
+STATE_NUMBERS = ("initial_total", "initial_target", "initial_retention", "total_excavated")  # floats of a state
+SOIL_KEYS = ("hardness", "angle_of_repose", "soil_volume")  # the keys of ``state["soil"]``
 
 
 def make_registered_env(render_mode: str | None = None, **kwargs: Any) -> ExcavationEnv:
@@ -59,30 +64,92 @@ def make_registered_env(render_mode: str | None = None, **kwargs: Any) -> Excava
 class ExcavationEnv(gym.Env[np.ndarray, np.ndarray]):
     """Excavation of a soil pile by an excavator that plans one bucket arc per step.
 
-    Observation: depth image ``Box(0, 255, (1, H, W), uint8)`` of the workspace seen from above; pixels
-    outside the sensor's sector are 0, soil height ``h`` (m above the hard floor) inside it maps to
-    ``1 + round(254 * clip(h / 2 m, 0, 1))``. Action: ``Box(-1, 1, (3,), float32)`` mapped linearly onto
-    the swing angle (+-30 deg), the start reach (4-8 m) and the penetration depth of the arc (0.05-0.6 m);
-    out-of-range values are clipped, NaN/inf, a wrong shape or a non-float dtype raise. Reward: the soil
-    excavated by the scoop in units of bucket capacity, in [0, 1]. The episode terminates when a scoop
-    fills the bucket less than ``min_fill``. ``gym.make("Excavation-v0")`` truncates it after 40 steps with
-    Gymnasium's ``TimeLimit`` (``max_episode_steps``); a directly constructed env truncates it itself
-    after ``max_steps`` (40) steps, or never with ``max_steps=None`` (see :func:`make_registered_env`).
+    The sections follow the docstrings of Gymnasium's own envs (e.g. ``classic_control/pendulum.py``);
+    ``docs/environment.md`` describes the model in full.
 
-    :param render_mode: ``None``, ``"rgb_array"`` (a numpy-drawn picture) or ``"human"`` (pygame window).
-    :param kwargs: the parameters of :class:`excavation_env.config.ExcavationConfig` (``image_size``,
-        ``max_steps``, ``soil_volume``, ``pile_shape``, ``hardness``, ``angle_of_repose``,
-        ``bucket_capacity``, ``bucket_width``, ``max_cut_depth``, ``stroke_length``, ``retention_height``,
-        ``min_fill``, ``settle_sweeps``, ``domain_randomization``).
+    .. rubric:: Description
+
+    An open re-implementation of the excavation task of Osa & Aizawa (IEEE Access 2022, Section V-A). An
+    excavator stands at the bottom of a depth image of the soil in front of it. Each step, the agent
+    plans one bucket trajectory, a circular arc, which a predefined controller digs; the soil then slumps
+    to its angle of repose. The aim is to clear the target area (3.5-8 m from the swing axis, +-30 deg)
+    in as few, full, buckets as possible, without digging the retention zone next to the machine. The
+    registered levels (:data:`excavation_env.levels.LEVELS`) differ in the initial pile and in when an
+    episode ends.
+
+    .. rubric:: Action Space
+
+    ``Box(-1, 1, (3,), float32)``, each component mapped linearly onto a range; out-of-range values are
+    clipped, NaN/inf, a wrong shape or a non-float dtype raise.
+
+    ===  ===================================  ===========  ==========
+    Num  Action                               Min (-1)     Max (+1)
+    ===  ===================================  ===========  ==========
+    0    swing angle of the arc               -30 deg      +30 deg
+    1    start reach of the arc               4 m          8 m
+    2    penetration depth (arc sagitta)      0.05 m       0.6 m
+    ===  ===================================  ===========  ==========
+
+    .. rubric:: Observation Space
+
+    ``Box(0, 255, (1, H, W), uint8)``, ``(H, W) = image_size`` (65 x 84): a depth image of the workspace
+    seen from above. Pixels outside the sensor's sector are 0; soil height ``h`` (m above the hard floor)
+    inside it maps to ``1 + round(254 * clip(h / 2 m, 0, 1))``.
+
+    .. rubric:: Rewards
+
+    The soil the scoop excavates, in units of bucket capacity (the bucket fill), in ``[0, 1]``.
+
+    .. rubric:: Starting State
+
+    A random settled landscape drawn from ``env.np_random`` at every ``reset(seed=...)``: the pile of
+    ``pile_shape`` (``soil_volume`` m^3 in the target area) plus a ``retention_height`` layer in the
+    retention zone, settled to the angle of repose; with ``domain_randomization``, the soil parameters
+    are drawn per episode too. ``reset(options={"heights": array})`` starts from a given ``(50, 64)``
+    height map instead, which must hold soil in the target area.
+
+    .. rubric:: Episode End
+
+    - Termination: a scoop fills the bucket less than ``min_fill`` (0.5 on ``Excavation-v0``).
+    - Truncation: after 40 steps, by Gymnasium's ``TimeLimit`` (``max_episode_steps``) for an env from
+      ``gym.make``, or by the env itself after ``max_steps`` steps for a directly constructed one (see
+      :func:`make_registered_env`). Calling :meth:`step` after the env ended an episode raises.
+    - ``info["is_success"]``: at least 90 % of the soil in the target area at the reset is removed
+      (``info["task_progress"] >= 0.9``).
+
+    .. rubric:: Arguments
+
+    ``gym.make(level_id, render_mode=None, **kwargs)`` or ``ExcavationEnv(render_mode=None, **kwargs)``
+    with the parameters of :class:`excavation_env.config.ExcavationConfig` (``image_size``,
+    ``max_steps``, ``soil_volume``, ``pile_shape``, ``trench_width``, ``pile_margin``,
+    ``hardness``, ``angle_of_repose``, ``bucket_capacity``, ``bucket_width``, ``max_cut_depth``,
+    ``stroke_length``, ``retention_height``, ``min_fill``, ``settle_sweeps``, ``domain_randomization``).
+    A registered level's defining settings (:attr:`excavation_env.levels.Level.settings`) cannot be
+    overridden through ``gym.make``; an unknown keyword raises with a did-you-mean suggestion.
+    ``render_mode``: ``None``, ``"rgb_array"`` (a numpy-drawn picture) or ``"human"`` (pygame window).
+
+    .. rubric:: Version History
+
+    Each registered id is a version; its episodes are pinned by the fingerprint tests.
+
+    - ``Excavation-v0``: the task of the paper, 1-3 mounds (or ``pile_shape="layer"``/``"mixed"``).
+    - ``ExcavationOrder-v0``: the mounds replaced by a layer cut into three blocks by two radial trenches,
+      where the digging order decides (#12).
+    - ``ExcavationOrder-v1``: ``ExcavationOrder-v0`` in a thinner pile (9 m^3) kept 1.2 m clear of the
+      border, ending below a fifth of a bucket, so that the search-based upper bound clears 90 % with a
+      margin (#23).
+    - ``ExcavationTrench80cm-v0``, ``ExcavationTrench100cm-v0``: ``ExcavationOrder-v1`` with narrower
+      trenches, the dial between ``Excavation-v0`` and ``ExcavationOrder-v1`` (#23).
+
+    :param render_mode: ``None``, ``"rgb_array"`` or ``"human"``.
+    :param kwargs: the parameters of :class:`excavation_env.config.ExcavationConfig`.
     """
 
     metadata: dict[str, Any] = {"render_modes": ["human", "rgb_array"], "render_fps": 4}
 
     def __init__(self, render_mode: str | None = None, **kwargs: Any) -> None:
         super().__init__()
-        unknown = set(kwargs) - set(ExcavationConfig.__dataclass_fields__)
-        if unknown:
-            raise ValueError(f"Unknown argument(s) for Excavation-v0: {sorted(unknown)}")
+        check_names("argument(s) of the Excavation env", kwargs, ExcavationConfig.__dataclass_fields__)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"`render_mode` must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
         self.render_mode = render_mode
@@ -124,9 +191,7 @@ class ExcavationEnv(gym.Env[np.ndarray, np.ndarray]):
         if options is not None:
             if not isinstance(options, dict):
                 raise TypeError(f"`options` must be a dict or None, got {type(options).__name__}")
-            unknown = sorted(set(options) - set(RESET_OPTIONS), key=str)
-            if unknown:  # a typo would otherwise be ignored silently (#12)
-                raise ValueError(f"Unknown reset option(s) {unknown}; valid options: {list(RESET_OPTIONS)}")
+            check_names("reset option(s)", options, RESET_OPTIONS)  # a typo would be ignored silently (#12)
         super().reset(seed=seed)
         cfg = self.config
         soil_params = {"hardness": cfg.hardness, "angle_of_repose": cfg.angle_of_repose, "soil_volume": cfg.soil_volume}
@@ -139,7 +204,15 @@ class ExcavationEnv(gym.Env[np.ndarray, np.ndarray]):
             episode_cfg = cfg.with_soil(**soil_params)
             self._heights = soil.random_landscape(self.np_random, episode_cfg, self._x, self._y)
         else:
-            self._heights = self._check_heights(heights)
+            heights = self._check_heights(heights)
+            if float(heights[self._target].sum()) * geo.CELL**2 <= MIN_TARGET_VOLUME:
+                # task progress is relative to the soil in the target area: without any, the episode would
+                # start complete and report success before the first step (#23)
+                raise ValueError(
+                    f"`options['heights']` holds no soil in the target area (at most {MIN_TARGET_VOLUME:g} m^3), so "
+                    "the episode would start already successful; put soil in the target area"
+                )
+            self._heights = heights
         self._steps = 0
         self._initial_total = self._volume()
         self._initial_target = self._volume(self._target)
@@ -161,6 +234,13 @@ class ExcavationEnv(gym.Env[np.ndarray, np.ndarray]):
         """
         if not self._soil:
             raise RuntimeError("Call reset() before step()")
+        if self._ended():
+            # Gymnasium's own envs warn here (stepping after the end is undefined behaviour); an error is
+            # clearer, as a reward after the end would be counted into a return silently (#23)
+            raise RuntimeError(
+                "step() called after the episode ended (terminated=True, or truncated=True at the env's own "
+                "max_steps); call reset() first"
+            )
         cfg = self.config
         result = self._dig(self._heights, action)
         if result.excavated > 0 and cfg.settle_sweeps > 0:
@@ -230,6 +310,14 @@ class ExcavationEnv(gym.Env[np.ndarray, np.ndarray]):
             cut_depth=cfg.max_cut_depth / self._soil["hardness"],
         )
 
+    def _ended(self) -> bool:
+        """Whether the last step ended the episode: terminated (fill below ``min_fill``) or truncated at the
+        env's own ``max_steps`` (derived from the state, so that :meth:`set_state` restores it too)."""
+        if self._steps == 0:
+            return False
+        cfg = self.config
+        return self._last_info["bucket_fill"] < cfg.min_fill or (cfg.max_steps is not None and self._steps >= cfg.max_steps)
+
     def _fill(self, excavated: float) -> float:
         return min(max(excavated / self.config.bucket_capacity, 0.0), 1.0)
 
@@ -267,15 +355,27 @@ class ExcavationEnv(gym.Env[np.ndarray, np.ndarray]):
         missing = [key for key in STATE_KEYS if key not in state]
         if missing:  # not a bare KeyError half-way through the restore (#12)
             raise ValueError(f"`state` lacks the key(s) {missing}; pass a dict returned by get_state()")
-        self._heights = self._check_heights(state["heights"])
-        self._soil = dict(state["soil"])
-        self._steps = int(state["steps"])
-        self._initial_total = float(state["initial_total"])
-        self._initial_target = float(state["initial_target"])
-        self._initial_retention = float(state["initial_retention"])
-        self._total_excavated = float(state["total_excavated"])
+        # check everything before restoring anything: a string is never a number here either (#23)
+        heights = self._check_heights(state["heights"])
+        soil_state = state["soil"]
+        if not isinstance(soil_state, dict) or sorted(soil_state) != sorted(SOIL_KEYS):
+            raise ValueError(f"`state['soil']` must be a dict with the keys {list(SOIL_KEYS)}, got {soil_state!r}")
+        soil_params = {key: check_number(f"state['soil'][{key!r}]", soil_state[key]) for key in SOIL_KEYS}
+        steps = check_int("state['steps']", state["steps"], 0)
+        numbers = {key: check_number(f"state[{key!r}]", state[key]) for key in STATE_NUMBERS}
+        if not isinstance(state["last_info"], dict) or "bucket_fill" not in state["last_info"]:
+            raise ValueError(f"`state['last_info']` must be the info dict of get_state(), got {state['last_info']!r}")
+        last_info = dict(state["last_info"])
+        check_number("state['last_info']['bucket_fill']", last_info["bucket_fill"])
+        self._heights = heights
+        self._soil = soil_params
+        self._steps = steps
+        self._initial_total = numbers["initial_total"]
+        self._initial_target = numbers["initial_target"]
+        self._initial_retention = numbers["initial_retention"]
+        self._total_excavated = numbers["total_excavated"]
         self._last_scoop = state["last_scoop"]
-        self._last_info = dict(state["last_info"])
+        self._last_info = last_info
         self.np_random.bit_generator.state = copy.deepcopy(state["rng"])
 
     # ------------------------------------------------------------------ read-only views

@@ -115,22 +115,18 @@ def _target_taper(x: np.ndarray, y: np.ndarray, width: float = 0.6) -> np.ndarra
     return np.clip(inside / width, 0.0, 1.0)
 
 
-# Trenches of the "trenches" pile: bare strips this wide (m, before settling) along radial lines.
-TRENCH_WIDTH = 1.8
-
-
-def _trench_mask(rng: np.random.Generator, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """1 on the blocks, 0 in two radial trenches ``TRENCH_WIDTH`` wide (arc distance) along swing angles
-    drawn from U(-14, -6) and U(6, 14) deg, with a 0.3 m linear taper at the walls. They split the target
-    area into three blocks; the middle one narrows towards the machine and may vanish near the retention
-    zone."""
+def _trench_mask(rng: np.random.Generator, x: np.ndarray, y: np.ndarray, width: float) -> np.ndarray:
+    """1 on the blocks, 0 in two radial trenches ``width`` wide (arc distance, 1.8 m on the order levels)
+    along swing angles drawn from U(-14, -6) and U(6, 14) deg, with a 0.3 m linear taper at the walls.
+    They split the target area into three blocks; the middle one narrows towards the machine and may
+    vanish near the retention zone."""
     left = rng.uniform(-14.0, -6.0)
     right = rng.uniform(6.0, 14.0)
     r, phi = geo.polar(x, y)
     mask = np.ones_like(x)
     for angle in (left, right):
         lateral = np.abs(np.radians(phi - angle)) * r  # arc distance to the trench's centre line
-        mask = np.minimum(mask, np.clip((lateral - TRENCH_WIDTH / 2) / 0.3, 0.0, 1.0))
+        mask = np.minimum(mask, np.clip((lateral - width / 2) / 0.3, 0.0, 1.0))
     return mask
 
 
@@ -155,8 +151,9 @@ def random_landscape(rng: np.random.Generator, config: ExcavationConfig, x: np.n
     elif shape == "layer":
         field = 1.0 + 0.3 * _smooth_noise(rng, x, y)
     else:  # "trenches" (ExcavationOrder-v0, #12): the uneven layer cut into blocks by radial trenches
-        field = (1.0 + 0.3 * _smooth_noise(rng, x, y)) * _trench_mask(rng, x, y)
-    field = np.clip(field, 0.0, None) * _target_taper(x, y)
+        layer = 1.0 + 0.3 * _smooth_noise(rng, x, y)  # drawn first: the order of ExcavationOrder-v0's draws
+        field = layer * _trench_mask(rng, x, y, config.trench_width)
+    field = np.clip(field, 0.0, None) * _target_taper(x, y, config.pile_margin)
     heights = field * (config.soil_volume / (field.sum() * geo.CELL**2))
     limit = max_step(config.angle_of_repose)
     settle_until_stable(heights, limit)

@@ -39,7 +39,7 @@ def rollout(env: gym.Env, actions: np.ndarray, seed: int) -> list:
 def test_registered_with_gymnasium_time_limit():
     """#11: the step limit is Gymnasium's TimeLimit, and the env's own limit cannot disagree with it."""
     spec = gym.spec(ENV_ID)
-    assert spec.entry_point == "excavation_env.excavation:make_registered_env"
+    assert spec.entry_point == "excavation_env.levels:EXCAVATION_V0"  # a Level, which calls make_registered_env
     assert spec.max_episode_steps == 40
     env = gym.make(ENV_ID)
     assert isinstance(env.unwrapped, ExcavationEnv)
@@ -147,10 +147,11 @@ def test_info_keys_every_step():
 def test_reward_and_termination():
     env = ExcavationEnv()
     heights = np.zeros((geo.N_ROWS, geo.N_COLS))
+    heights[geo.target_mask(*geo.cell_centres())] = 0.001  # (a map without soil in the target area raises)
     env.reset(seed=0, options={"heights": heights})
-    # Nothing to dig: fill 0 < 0.5 terminates.
+    # Next to nothing to dig: a fill below 0.5 terminates.
     _, reward, terminated, truncated, _ = env.step(np.zeros(3, np.float32))
-    assert reward == 0.0 and terminated and not truncated
+    assert reward < 0.01 and terminated and not truncated
     # A thick layer: a deep scoop fills the bucket exactly (reward capped at 1).
     heights[:, :] = 1.0
     env.reset(seed=0, options={"heights": heights})
@@ -664,3 +665,100 @@ def test_trenches_split_the_pile_into_separate_blocks(seed):
     runs = int(soil_on_arc[0]) + int(np.sum(soil_on_arc[1:] & ~soil_on_arc[:-1]))
     assert runs >= 2
     assert env.initial_volume == pytest.approx(13.2 + env._initial_retention, rel=0.02)
+
+
+# ---------------------------------------------------------------- bad input (#23)
+@pytest.mark.parametrize(
+    "randomization",
+    [
+        {"hardness": "12"},  # was read character by character as the pair (1.0, 2.0)
+        {"hardness": b"12"},  # was (49, 50)
+        {"soil_volume": "13"},  # was 1-3 m^3
+        {"hardness": ("0.9", "1.1")},  # strings as numbers
+        {"hardness": (b"1", 1.1)},
+        {"hardness": 1.0},  # a number is not a pair
+        {"hardness": (0.9, 1.0, 1.1)},
+    ],
+)
+def test_strings_are_never_ranges_or_numbers_in_domain_randomization(randomization):
+    with pytest.raises(ValueError, match=r"domain_randomization\['(hardness|soil_volume)'\]"):
+        gym.make(ENV_ID, domain_randomization=randomization)
+
+
+def test_numeric_pairs_are_still_accepted_in_domain_randomization():
+    env = ExcavationEnv(domain_randomization={"hardness": [0.9, 1.1], "soil_volume": np.array([12.0, 13.0])})
+    assert env.config.domain_randomization == {"hardness": (0.9, 1.1), "soil_volume": (12.0, 13.0)}
+
+
+@pytest.mark.parametrize(
+    "key, value",
+    [
+        ("steps", "3"),
+        ("steps", 2.0),
+        ("initial_total", "14.7"),
+        ("initial_target", b"12"),
+        ("total_excavated", None),
+        ("soil", {"hardness": "1", "angle_of_repose": 35.0, "soil_volume": 13.2}),
+        ("soil", {"hardness": 1.0}),
+        ("last_info", {"bucket_fill": "0.4"}),
+    ],
+)
+def test_set_state_refuses_strings_and_wrong_types_before_restoring(key, value):
+    env = ExcavationEnv()
+    env.reset(seed=0)
+    env.step(np.array([0.0, 0.0, 1.0], np.float32))
+    state, before = env.get_state(), env.get_state()
+    state[key] = value
+    with pytest.raises(ValueError, match=key):
+        env.set_state(state)
+    assert env.get_state()["steps"] == before["steps"] and np.array_equal(env.heights, before["heights"])
+
+
+def test_reset_refuses_heights_without_soil_in_the_target_area():
+    """#23: reset(options={"heights": zeros}) started an episode that already reported success."""
+    env = ExcavationEnv()
+    with pytest.raises(ValueError, match="no soil in the target area"):
+        env.reset(seed=0, options={"heights": np.zeros((geo.N_ROWS, geo.N_COLS))})
+    x, y = geo.cell_centres()
+    only_retention = np.where(geo.retention_mask(x, y), 0.25, 0.0)
+    with pytest.raises(ValueError, match="already successful"):
+        env.reset(seed=0, options={"heights": only_retention})
+    # soil in the target area starts at zero progress, not at success
+    _, info = env.reset(seed=0, options={"heights": only_retention + 0.3 * geo.target_mask(x, y)})
+    assert info["task_progress"] == 0.0 and not info["is_success"]
+
+
+def test_step_after_termination_raises_until_reset():
+    """#23: Gymnasium's convention is that a step after terminated=True is an error (or a warning)."""
+    env = gym.make(ENV_ID)
+    env.reset(seed=1)
+    terminated = False
+    while not terminated:
+        _, _, terminated, _, _ = env.step(np.array([-1.0, -1.0, -1.0], np.float32))
+    ended = env.unwrapped.get_state()
+    with pytest.raises(RuntimeError, match="after the episode ended"):
+        env.step(np.array([0.0, 0.0, 1.0], np.float32))
+    env.unwrapped.predict_fill(np.zeros(3, np.float32))  # the look-ahead stays available
+    env.reset(seed=1)
+    env.step(np.array([0.0, 0.0, 1.0], np.float32))  # a new episode steps again
+    env.unwrapped.set_state(ended)  # the end is part of the state
+    with pytest.raises(RuntimeError, match="after the episode ended"):
+        env.step(np.array([0.0, 0.0, 1.0], np.float32))
+
+
+def test_step_after_the_envs_own_truncation_raises():
+    env = ExcavationEnv(max_steps=2, min_fill=0.0)
+    env.reset(seed=0)
+    env.step(np.zeros(3, np.float32))
+    _, _, _, truncated, _ = env.step(np.zeros(3, np.float32))
+    assert truncated
+    with pytest.raises(RuntimeError, match="truncated=True"):
+        env.step(np.zeros(3, np.float32))
+
+
+def test_a_typo_in_an_env_keyword_gets_a_did_you_mean():
+    """#26: image_sise= named no valid keyword."""
+    with pytest.raises(ValueError, match=r"'image_sise' \(did you mean 'image_size'\?\).*valid names: \[.*'pile_shape'"):
+        gym.make(ENV_ID, image_sise=(36, 44))
+    with pytest.raises(ValueError, match=r"'hieghts' \(did you mean 'heights'\?\)"):
+        ExcavationEnv().reset(seed=0, options={"hieghts": None})
