@@ -15,7 +15,9 @@ result in the repository):
 - **One-step multimodality.** For every drawn state, the bucket fill of a ``--fill-grid`` grid of actions
   over (a1, a2, a3); the state is multimodal when the actions within ``--tolerance`` (5 %) of the best
   fill form two or more connected regions (6-neighbour, each at least ``--min-cells`` cells). The
-  first drawn state of each landscape is scored again on the finer ``--fine-grid``.
+  first drawn state of every ``--detail-every``-th landscape (every 2nd: 50 states of 100 landscapes) is
+  scored again on the finer ``--fine-grid``. (Sized to fit an hour on a shared 2-core machine: the
+  value measure of one state costs as many simulated steps as a planner episode.)
 - **Value multimodality.** For that first state, each action of the coarser ``--value-grid`` is scored by
   its fill plus the return of the scripted policy afterwards (the value the planner maximizes at depth
   1, a fixed policy's action value), with the same region count.
@@ -210,7 +212,7 @@ def measure_level(level_id: str, args: argparse.Namespace) -> dict[str, Any]:
             phase, progress, state = visited[int(index)]
             entry: dict[str, Any] = {"phase": phase, "task_progress": progress, "step": state["steps"]}
             entry["fill"] = regions(fill_scores(base, state, args.fill_grid), args.tolerance, args.min_cells)
-            if rank == 0:  # the costly measures on the first drawn state only
+            if rank == 0 and k % args.detail_every == 0:  # the costly measures: one state, some landscapes
                 fine = fill_scores(base, state, args.fine_grid)
                 entry["fill_fine"] = regions(fine, args.tolerance, args.min_cells)
                 values = value_scores(base, value_planner, state, args.value_grid)
@@ -242,6 +244,9 @@ def main() -> None:
     parser.add_argument("--landscapes", type=int, default=100)
     parser.add_argument("--seed-start", type=int, default=600_000)
     parser.add_argument("--states", type=int, default=3, help="visited states drawn per landscape")
+    parser.add_argument(
+        "--detail-every", type=int, default=2, help="fine grid and value measure on every k-th landscape's first state"
+    )
     parser.add_argument("--fill-grid", type=int, nargs=3, default=[31, 25, 5])
     parser.add_argument("--fine-grid", type=int, nargs=3, default=[41, 33, 5])
     parser.add_argument("--value-grid", type=int, nargs=3, default=[11, 9, 2])
