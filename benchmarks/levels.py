@@ -37,6 +37,7 @@ import argparse
 import json
 import os
 import platform
+import sys
 import time
 from pathlib import Path
 from typing import Any, cast
@@ -259,7 +260,7 @@ def main() -> None:
         setattr(args, name, tuple(getattr(args, name)))
 
     out: dict[str, Any] = {
-        "command": "python benchmarks/levels.py " + " ".join(os.sys.argv[1:]),
+        "command": "python benchmarks/levels.py " + " ".join(sys.argv[1:]),
         "args": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
         "seeds": [args.seed_start, args.seed_start + args.landscapes - 1],
         "host": {"cpus": os.cpu_count(), "python": platform.python_version(), "load_avg_1min_at_start": os.getloadavg()[0]},

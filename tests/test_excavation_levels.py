@@ -105,6 +105,18 @@ LEVEL_FINGERPRINTS = [
     ("ExcavationOrder-v0", {"min_fill": 0.0}, 2, "sweep", ("21518ca17db83556", 40, False, True)),
     ("ExcavationOrder-v0", {}, 3, "greedy", ("256d91b91947adc9", 20, True, False)),
     ("ExcavationOrder-v0", {"domain_randomization": True}, 4, "greedy", ("f5cba1a931164155", 21, True, False)),
+    ("ExcavationTrench80cm-v0", {}, 0, "sweep", ("2a2071ba65ecf3f4", 8, True, False)),
+    ("ExcavationTrench80cm-v0", {}, 1, "random", ("a7dccc842bb3eab4", 3, True, False)),
+    ("ExcavationTrench80cm-v0", {}, 2, "greedy", ("0c7402418009e5bc", 19, True, False)),
+    ("ExcavationTrench80cm-v0", {"domain_randomization": True}, 3, "greedy", ("122318f8f50f6cb5", 28, True, False)),
+    ("ExcavationTrench100cm-v0", {}, 0, "sweep", ("10d10c4484fd4038", 8, True, False)),
+    ("ExcavationTrench100cm-v0", {}, 1, "random", ("be79a621285bad85", 3, True, False)),
+    ("ExcavationTrench100cm-v0", {}, 2, "greedy", ("6ea54398f66327a3", 19, True, False)),
+    ("ExcavationTrench100cm-v0", {"domain_randomization": True}, 3, "greedy", ("456e5d80fd0e76f7", 28, True, False)),
+    ("ExcavationOrder-v1", {}, 0, "sweep", ("e804cac1d7578fdc", 1, True, False)),
+    ("ExcavationOrder-v1", {}, 1, "random", ("5429ba78745e2a6c", 2, True, False)),
+    ("ExcavationOrder-v1", {}, 2, "greedy", ("a4ffccbe0e2cc60b", 19, True, False)),
+    ("ExcavationOrder-v1", {"domain_randomization": True}, 3, "greedy", ("ff8001c2f5cedc61", 26, True, False)),
 ]
 
 
@@ -113,7 +125,12 @@ def test_level_fingerprint(level_id, kwargs, seed, kind, expected):
     assert _episode_digest(gym.make(level_id, **kwargs), seed, kind) == expected
 
 
-LANDSCAPE_FINGERPRINTS = {"ExcavationOrder-v0": "eb5843604e35c1ba"}
+LANDSCAPE_FINGERPRINTS = {
+    "ExcavationOrder-v0": "eb5843604e35c1ba",
+    "ExcavationTrench80cm-v0": "088d46d9aa40ea74",
+    "ExcavationTrench100cm-v0": "a305e96a7036329f",
+    "ExcavationOrder-v1": "4cfe6c6e66c12e38",
+}
 
 
 @pytest.mark.parametrize("level_id", list(LANDSCAPE_FINGERPRINTS))
@@ -144,3 +161,14 @@ def test_table_of_levels_in_the_docs_is_generated_from_the_result():
     text = module.DOC.read_text()
     assert module.replace_block(text, module.render(result)) == text, "run python benchmarks/levels_table.py"
     assert list(result["levels"]) == list(LEVELS)  # every level measured, in the registry's order
+
+
+def test_gymnasium_check_env_on_the_order_level():
+    import warnings
+
+    from gymnasium.utils.env_checker import check_env
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        check_env(gym.make("ExcavationOrder-v1").unwrapped)
+    assert [str(w.message) for w in caught] == []
