@@ -57,13 +57,15 @@ def run(env: ExcavationEnv, heights: np.ndarray, sequence: list[np.ndarray]) -> 
     out = []
     for action in sequence:
         out.append(env.step(action))
+        if out[-1][2] or out[-1][3]:  # a step after the end raises (#23)
+            break
     return out
 
 
 @settings(max_examples=25, deadline=None, derandomize=True)
 @given(heights=landscapes(), sequence=actions, kwargs=soil_kwargs)
 def test_volume_floor_finiteness_reward(heights, sequence, kwargs):
-    env = ExcavationEnv(**kwargs)
+    env = ExcavationEnv(min_fill=0.0, **kwargs)  # physics over the whole sequence: no termination
     env.reset(seed=0, options={"heights": heights})
     initial = env.initial_volume
     assert initial == pytest.approx(heights.sum() * geo.CELL**2)
@@ -112,7 +114,7 @@ def test_mirror_symmetry(heights, sequence):
 @given(heights=landscapes(), sequence=actions)
 def test_retention_zone_is_never_dug(heights, sequence):
     """Without settling (which may let retained soil slump outwards) the zone is left exactly as it was."""
-    env = ExcavationEnv(settle_sweeps=0)
+    env = ExcavationEnv(settle_sweeps=0, min_fill=0.0)  # no termination: every action of the sequence digs
     env.reset(seed=0, options={"heights": heights})
     retention = geo.retention_mask(*geo.cell_centres())
     before = env.heights[retention].copy()
