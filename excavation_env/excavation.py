@@ -22,9 +22,9 @@ from excavation_env.config import ExcavationConfig
 # Cells around the cut that the per-step settling covers: a 0.4 m wall at 35 degrees slumps ~0.6 m.
 SETTLE_MARGIN = 6
 
-RESET_OPTIONS = ("heights",)
+RESET_OPTIONS = ("heights",)  # the keys ``reset(options=...)`` understands
 # Least soil (m^3) in the target area of a height map that ``reset(options={"heights": ...})`` accepts.
-MIN_TARGET_VOLUME = 1e-6  # the keys ``reset(options=...)`` understands
+MIN_TARGET_VOLUME = 1e-6
 STATE_KEYS = (
     "heights",
     "soil",
