@@ -25,6 +25,7 @@ from typing import Any
 
 import gymnasium as gym
 
+from excavation_env.config import DEFAULT_RANDOMIZATION
 from excavation_env.excavation import ExcavationEnv, make_registered_env
 
 MAX_EPISODE_STEPS = 40  # the TimeLimit of every level (one training configuration fits them all)
@@ -62,9 +63,14 @@ class Level:
         keyword arguments, so a defining setting arrives here with its registered value unless the caller
         replaced it).
 
-        :raises ValueError: if a keyword argument changes a defining setting.
+        :raises ValueError: if a keyword argument changes a defining setting, or ``domain_randomization``
+            would draw one.
         """
         changed = {key: kwargs[key] for key, value in self.settings.items() if key in kwargs and kwargs[key] != value}
+        # domain randomization would replace a defining soil setting at every reset
+        randomization = kwargs.get("domain_randomization")
+        drawn = DEFAULT_RANDOMIZATION if randomization is True else randomization if isinstance(randomization, dict) else {}
+        changed.update({f"domain_randomization[{key!r}]": drawn[key] for key in drawn if key in self.settings})
         if changed:
             raise ValueError(
                 f"{self.id} is defined by {dict(self.settings)}, so {changed} would play another level under its "

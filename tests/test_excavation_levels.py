@@ -51,17 +51,19 @@ def test_version_is_the_spec_id():
         ("ExcavationOrder-v1", {"min_fill": 0.5}),
         ("ExcavationOrder-v1", {"soil_volume": 13.2}),
         ("ExcavationTrench80cm-v0", {"trench_width": 1.8}),
+        ("ExcavationOrder-v1", {"domain_randomization": True}),  # would draw soil_volume from U(12, 14.4)
+        ("ExcavationOrder-v1", {"domain_randomization": {"soil_volume": (8.0, 10.0)}}),
     ],
 )
 def test_defining_settings_cannot_be_overridden(level_id, override):
     """#23: gym.make("ExcavationOrder-v0", pile_shape="mounds") ran the mounds under the order level's name."""
-    key = next(iter(override))
+    key = "soil_volume" if "domain_randomization" in override else next(iter(override))
     with pytest.raises(ValueError, match=f"{level_id} is defined by.*{key}"):
         gym.make(level_id, **override)
 
 
 def test_other_settings_stay_free_and_the_registered_value_is_accepted():
-    env = gym.make("ExcavationOrder-v1", image_size=(36, 44), hardness=1.2, min_fill=0.2)
+    env = gym.make("ExcavationOrder-v1", image_size=(36, 44), hardness=1.2, min_fill=0.2, domain_randomization=SOIL_ONLY)
     assert env.unwrapped.config.image_size == (36, 44) and env.unwrapped.config.hardness == 1.2
     assert gym.make("ExcavationOrder-v0", pile_shape="trenches").unwrapped.config.pile_shape == "trenches"
     # Excavation-v0 is the configurable base env: its piles are keywords, as before
@@ -97,6 +99,8 @@ def test_trench_width_narrows_the_trenches():
 
 
 # ---------------------------------------------------------------- fingerprints of every registered version
+# the soil parameters that the v1 levels let domain randomization draw (their soil_volume is defining)
+SOIL_ONLY = {"hardness": (0.8, 1.25), "angle_of_repose": (30.0, 40.0)}
 # ExcavationOrder-v0's digests were recorded with the code before #23 (commit 299f6b7), so they pin that
 # its episodes did not change when the levels were added; the others were recorded when each was registered.
 LEVEL_FINGERPRINTS = [
@@ -108,15 +112,15 @@ LEVEL_FINGERPRINTS = [
     ("ExcavationTrench80cm-v0", {}, 0, "sweep", ("2a2071ba65ecf3f4", 8, True, False)),
     ("ExcavationTrench80cm-v0", {}, 1, "random", ("a7dccc842bb3eab4", 3, True, False)),
     ("ExcavationTrench80cm-v0", {}, 2, "greedy", ("0c7402418009e5bc", 19, True, False)),
-    ("ExcavationTrench80cm-v0", {"domain_randomization": True}, 3, "greedy", ("122318f8f50f6cb5", 28, True, False)),
+    ("ExcavationTrench80cm-v0", {"domain_randomization": SOIL_ONLY}, 3, "greedy", ("a5604dc1dd597091", 20, True, False)),
     ("ExcavationTrench100cm-v0", {}, 0, "sweep", ("10d10c4484fd4038", 8, True, False)),
     ("ExcavationTrench100cm-v0", {}, 1, "random", ("be79a621285bad85", 3, True, False)),
     ("ExcavationTrench100cm-v0", {}, 2, "greedy", ("6ea54398f66327a3", 19, True, False)),
-    ("ExcavationTrench100cm-v0", {"domain_randomization": True}, 3, "greedy", ("456e5d80fd0e76f7", 28, True, False)),
+    ("ExcavationTrench100cm-v0", {"domain_randomization": SOIL_ONLY}, 3, "greedy", ("60347f9bcedd6cd9", 19, True, False)),
     ("ExcavationOrder-v1", {}, 0, "sweep", ("e804cac1d7578fdc", 1, True, False)),
     ("ExcavationOrder-v1", {}, 1, "random", ("5429ba78745e2a6c", 2, True, False)),
     ("ExcavationOrder-v1", {}, 2, "greedy", ("a4ffccbe0e2cc60b", 19, True, False)),
-    ("ExcavationOrder-v1", {"domain_randomization": True}, 3, "greedy", ("ff8001c2f5cedc61", 26, True, False)),
+    ("ExcavationOrder-v1", {"domain_randomization": SOIL_ONLY}, 3, "greedy", ("600f96ef78762ee4", 18, True, False)),
 ]
 
 
