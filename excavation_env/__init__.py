@@ -13,6 +13,10 @@ from excavation_env.config import ExcavationConfig
 from excavation_env.excavation import ExcavationEnv
 from excavation_env.levels import LEVELS, MAX_EPISODE_STEPS, Level, level_of, register_levels
 
+#: The package's version. A level's own version is its Gymnasium id (``ExcavationOrder-v1``): a level whose
+#: piles, dynamics or reward change gets a new id, so runs compare level ids, not this number.
+__version__ = "0.2.0"
+
 ENV_ID = "Excavation-v0"
 
 # The level where digging order decides (#12); ExcavationOrder-v1 (#23) succeeds it.
@@ -24,6 +28,7 @@ ORDER_KWARGS: dict = dict(LEVELS[ORDER_ENV_ID].settings)
 register_levels()
 
 __all__ = [
+    "__version__",
     "ENV_ID",
     "LEVELS",
     "MAX_EPISODE_STEPS",

@@ -28,5 +28,9 @@ Excavation-v0: &excavation
   noise_std: 0.1
   policy_kwargs: "dict(net_arch=dict(pi=[256, 256], qf=[256, 256]))"
 
-# ExcavationOrder-v0 (the level where digging order decides, docs/environment.md): the same settings.
+# The other registered levels (docs/environment.md, "Levels"): the same settings, so that one training
+# configuration fits every level of the ladder from Excavation-v0 to ExcavationOrder-v1.
 ExcavationOrder-v0: *excavation
+ExcavationTrench80cm-v0: *excavation
+ExcavationTrench100cm-v0: *excavation
+ExcavationOrder-v1: *excavation
