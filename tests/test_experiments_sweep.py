@@ -692,3 +692,30 @@ def test_a_restarted_sweep_rebuilds_its_queue_from_the_complete_runs_of_its_data
     assert sweep.main([*argv, "--results", str(results), "--n-workers", "0"]) == 0
     out = capsys.readouterr().out
     assert "enqueued 3 new trial(s)" in out and done not in out and partial in out
+
+
+def test_a_sweep_refuses_to_add_runs_on_another_cpu_type(tmp_path: Path) -> None:
+    """One CPU type per comparison: complete runs (in the sweep folder or the dataset) fix it."""
+    registration = committed_registration(tmp_path)
+    from sb3_qtopt.experiments.registration import load_registration
+
+    specs = load_registration(str(registration)).trials("tuning")
+    sweep_dir, results = tmp_path / "s", tmp_path / "results"
+    here = cpu_type(machine_info())
+    sweep.check_cpu_type(specs, str(sweep_dir), str(results), allow_change=False)  # nothing complete yet
+    other = {"cpu": "Some Other CPU", "isa": "avx512f"}
+    layout = RunLayout(str(sweep_dir), specs[0].run_id)
+    os.makedirs(layout.folder)
+    layout.write_record(RunRecord(spec=specs[0], trial=1, wall_time_s=1.0, final_return=0.0, machine=other))
+    with pytest.raises(RuntimeError, match=r"CPU type .* is not that of the comparison's complete runs"):
+        sweep.check_cpu_type(specs, str(sweep_dir), str(results), allow_change=False)
+    sweep.check_cpu_type(specs, str(sweep_dir), str(results), allow_change=True)
+    # the dataset's complete runs count too (a fresh clone has no sweep folder), its partial ones do not
+    results.mkdir()
+    (results / "runs.csv").write_text(
+        f"run_id,status,cpu_types\n{specs[1].run_id},partial,{here}\n{specs[2].run_id},complete,Another CPU / avx2\n"
+    )
+    assert sweep.comparison_cpu_types(specs, str(tmp_path / "fresh"), str(results)) == {"Another CPU / avx2"}
+    # runs of this machine's type: accepted
+    (results / "runs.csv").write_text(f"run_id,status,cpu_types\n{specs[2].run_id},complete,{here}\n")
+    sweep.check_cpu_type(specs, str(tmp_path / "fresh"), str(results), allow_change=False)

@@ -737,6 +737,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="the sweep's dataset (sb3_qtopt.experiments.dataset; default results/<registration name>[-tuning]): "
         "its complete runs are not enqueued again, and it is exported when the local workers finish",
     )
+    parser.add_argument(
+        "--allow-cpu-change",
+        action="store_true",
+        help="run on a CPU type other than that of the comparison's complete runs (they must then all be rerun)",
+    )
     parser.add_argument("--heartbeat-interval", type=int, default=30)
     parser.add_argument("--grace-period", type=int, default=120)
     parser.add_argument("--poll-interval", type=float, default=10.0)
@@ -763,6 +768,45 @@ def registered_trials(path: str, phase: str) -> tuple[str, list[TrialSpec]]:
             if spec.registration is not None
         ]
     return registration.name, registration.trials(phase, selected)
+
+
+def _fail_left_running(study: optuna.Study, heartbeat: Heartbeat) -> None:
+    if study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
+        heartbeat.fail_stale_trials(study)
+        time.sleep(heartbeat.grace_period + 1)
+        failed = heartbeat.fail_stale_trials(study)
+        print(f"[sweep] {len(failed or [])} trial(s) left running without a heartbeat failed and retried", flush=True)
+
+
+def comparison_cpu_types(specs: list[TrialSpec], sweep_dir: str, results: str) -> set[str]:
+    """The CPU types of the complete runs of ``specs``, in the sweep folder and in the committed dataset."""
+    import pandas as pd
+
+    run_ids = {spec.run_id for spec in specs}
+    types: set[str] = set()
+    for run_id in run_ids:
+        record = RunLayout(sweep_dir, run_id).read_record()
+        if record is not None:
+            types.update(record.cpu_types)
+    runs_csv = os.path.join(results, "runs.csv")
+    if os.path.exists(runs_csv):
+        runs = pd.read_csv(runs_csv, dtype=str, keep_default_na=False, na_values=[])
+        for value in runs.cpu_types[(runs.status == "complete") & runs.run_id.isin(run_ids)]:
+            types.update(t for t in value.split(" | ") if t)
+    return types
+
+
+def check_cpu_type(specs: list[TrialSpec], sweep_dir: str, results: str, allow_change: bool) -> None:
+    """Refuse to add runs on another CPU type than the comparison's complete runs (one CPU type per comparison:
+    another instruction set rounds differently, so the runs would not be one comparison)."""
+    here = cpu_type(machine_info())
+    types = comparison_cpu_types(specs, sweep_dir, results)
+    if types and here not in types and not allow_change:
+        raise RuntimeError(
+            f"This machine's CPU type {here!r} is not that of the comparison's complete runs {sorted(types)}: one "
+            "CPU type per comparison. Run the sweep on such a machine, or pass --allow-cpu-change and rerun every "
+            "run on this one (the report refuses mixed CPU types)"
+        )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -803,12 +847,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"[sweep] trials run on the code snapshot {snapshot_code(sweep_dir)}", flush=True)
     # Trials left running by a previous invocation (a stopped session): fail them now and enqueue their
     # retries, instead of when a worker next looks, hours later (#10)
-    if args.n_workers > 0 and study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
-        heartbeat.fail_stale_trials(study)
-        time.sleep(heartbeat.grace_period + 1)
-        failed = heartbeat.fail_stale_trials(study)
-        print(f"[sweep] {len(failed or [])} trial(s) left running without a heartbeat failed and retried", flush=True)
     results = os.path.abspath(args.results or os.path.join("results", f"{name}{suffix}"))
+    if args.n_workers > 0:
+        check_cpu_type(specs, sweep_dir, results, args.allow_cpu_change)
+        _fail_left_running(study, heartbeat)
     if enqueueing:
         # the queue is rebuilt from the complete runs: those of the committed dataset (a fresh clone has no
         # journal) and those of this sweep folder
