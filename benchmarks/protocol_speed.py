@@ -4,12 +4,12 @@ The configuration of ``sb3_qtopt.experiments.protocols`` ``"cpu"`` / ``"cpu_long
 ``image_size=(36, 44)``, ``CnnPolicy`` with ``policy_kwargs=dict(net_arch=[256, 256])``, batch 64,
 ``train_freq = gradient_steps = 1``, one torch thread. Every compared configuration is one entry of
 :data:`CONFIGS` (algorithm class, policy, policy_kwargs, hyperparameters): QtOpt + maxmin + CAT
-(``epsilon=1.0``, as in ``hyperparams/qtopt.yml``), plain QtOpt (``action_selection="single"``, no
-regularizer) and stock SB3 TD3 and SAC; QtOpt also with separate critic networks (``*_separate``: one CNN
-per twin critic, the comparison's configuration), and opt-in variants that change numerics. TD3 and SAC
-with separate critics are one entry each once their policies exist, e.g.
-``"td3_separate": Config(TD3, policy=..., policy_kwargs=..., shared="td3")``: the ratios against them and
-against their shared entries are then printed too.
+(``epsilon=1.0``, as in ``hyperparams/qtopt.yml``), QtOpt + maxmin without a regularizer, plain QtOpt
+(``action_selection="single"``, no regularizer) and stock SB3 TD3 and SAC; each also with separate critic
+networks (``*_separate``: one CNN per twin critic, the registered comparison's configuration; for TD3 and SAC
+the policies ``sb3_qtopt.baselines.TD3CnnPolicy`` / ``SACCnnPolicy`` with
+``net_arch=dict(pi=[256, 256], qf=[256, 256]), separate_critic_networks=True``), and opt-in variants that
+change numerics.
 
 **Timing** (the default mode). Every model is built and trained past ``learning_starts`` first. Then every
 repeat runs ``learn(steps)`` (acting, env step, replay buffer, gradient step, SB3 bookkeeping) of each
@@ -51,7 +51,15 @@ accumulator (exclusive times) and prints where the time of one step goes, and th
 
     OMP_NUM_THREADS=1 python benchmarks/protocol_speed.py --head-chunks --repeats 25
 
-All modes write their section (``timings``, ``breakdown``, ``head_chunks``, ``gemm_rate``, or the name given by
+``--whole-run`` measures what a run of the registered comparison (issue #24) costs, for its configurations
+(:data:`WHOLE_RUN_ALGOS`): the CPU seconds per environment step of the whole ``learn()`` loop after
+``learning_starts`` (acting with exploration, env step, replay buffer of the run's size, gradient step), the
+CPU seconds of one deterministic evaluation episode of 40 steps (SB3's ``evaluate_policy``) and of one env
+reset, all interleaved (:func:`whole_run`); the result file is rewritten after every repeat::
+
+    OMP_NUM_THREADS=1 python benchmarks/protocol_speed.py --whole-run --repeats 15 --steps 40 --learning-starts 500
+
+All modes write their section (``timings``, ``whole_run``, ``breakdown``, ``head_chunks``, ``gemm_rate``, or the name given by
 ``--section``) into one result file, ``benchmarks/results/protocol_speed.json`` by default, keeping the
 other sections. The opt-in variants that change numerics::
 
@@ -76,6 +84,7 @@ from typing import Any
 
 import gymnasium as gym
 import torch as th
+from rl_zoo3.utils import get_class_by_name
 from stable_baselines3 import SAC, TD3
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from torch.utils.flop_counter import FlopCounterMode
@@ -86,7 +95,10 @@ from sb3_qtopt.qtopt.policies import SplitQHead, critic_features, preprocess_cri
 CAT_KWARGS: dict[str, Any] = dict(epsilon=1.0, xi=1e-6, adversary="max_q", virtual_target="conservative")
 CAT_MAXMIN: dict[str, Any] = dict(action_selection="maxmin", critic_regularizer="cat", critic_regularizer_kwargs=CAT_KWARGS)
 PLAIN: dict[str, Any] = dict(action_selection="single", critic_regularizer=None)
+MAXMIN: dict[str, Any] = dict(action_selection="maxmin", critic_regularizer=None)
 SEPARATE: dict[str, Any] = dict(separate_critic_networks=True)
+#: TD3 and SAC with separate critic networks (``sb3_qtopt.baselines``): SB3's actor and its head, one CNN per critic
+ACTOR_CRITIC_SEPARATE: dict[str, Any] = dict(net_arch=dict(pi=[256, 256], qf=[256, 256]), **SEPARATE)
 FUSED_ADAM: dict[str, Any] = dict(optimizer_kwargs=dict(fused=True))
 
 
@@ -96,7 +108,8 @@ class Config:
     One compared configuration.
 
     :param algo: The algorithm class (``QtOpt``, ``TD3``, ``SAC``, ...)
-    :param policy: Its policy (an alias such as ``"CnnPolicy"`` or a class)
+    :param policy: Its policy: an alias such as ``"CnnPolicy"``, a class, or a dotted class name as the Zoo's YAML
+        names it (``"sb3_qtopt.baselines.TD3CnnPolicy"``)
     :param policy_kwargs: Merged into :attr:`Setup.policy_kwargs` (``net_arch``)
     :param hyperparams: Algorithm arguments on top of :attr:`Setup.common`
     :param shared: For a separate-critic configuration, the name of the same configuration with shared critics
@@ -116,11 +129,15 @@ class Config:
 CONFIGS: dict[str, Config] = {
     "qtopt_maxmin_cat": Config(QtOpt, hyperparams=CAT_MAXMIN),
     "qtopt_plain": Config(QtOpt, hyperparams=PLAIN),
+    "qtopt_maxmin": Config(QtOpt, hyperparams=MAXMIN),
     "td3": Config(TD3),
     "sac": Config(SAC),
     # the comparison's configuration: one CNN per twin critic
     "qtopt_maxmin_cat_separate": Config(QtOpt, policy_kwargs=SEPARATE, hyperparams=CAT_MAXMIN, shared="qtopt_maxmin_cat"),
     "qtopt_plain_separate": Config(QtOpt, policy_kwargs=SEPARATE, hyperparams=PLAIN, shared="qtopt_plain"),
+    "qtopt_maxmin_separate": Config(QtOpt, policy_kwargs=SEPARATE, hyperparams=MAXMIN, shared="qtopt_maxmin"),
+    "td3_separate": Config(TD3, policy="sb3_qtopt.baselines.TD3CnnPolicy", policy_kwargs=ACTOR_CRITIC_SEPARATE, shared="td3"),
+    "sac_separate": Config(SAC, policy="sb3_qtopt.baselines.SACCnnPolicy", policy_kwargs=ACTOR_CRITIC_SEPARATE, shared="sac"),
     # opt-in, changes numerics: bfloat16 CEM scoring; torch's fused Adam (rounding-level differences)
     "qtopt_maxmin_cat_bf16": Config(QtOpt, hyperparams={**CAT_MAXMIN, "cem_dtype": "bfloat16"}, variant_of="qtopt_maxmin_cat"),
     "qtopt_plain_bf16": Config(QtOpt, hyperparams={**PLAIN, "cem_dtype": "bfloat16"}, variant_of="qtopt_plain"),
@@ -141,7 +158,20 @@ BASELINES = ("td3", "sac")
 GOALS: dict[tuple[str, str], float] = {("qtopt_plain", "td3"): 1.1, ("qtopt_maxmin_cat", "td3"): 0.40}
 #: Separate critics: their step may cost at most the FLOP ratio plus this fraction of the shared step
 SEPARATE_OVERHEAD = 0.10
-DEFAULT_ALGOS = ["qtopt_maxmin_cat", "qtopt_plain", "td3", "sac", "qtopt_maxmin_cat_separate", "qtopt_plain_separate"]
+#: The configurations whose whole run the registered comparison (issue #24) plans for (``--whole-run``)
+WHOLE_RUN_ALGOS = ["qtopt_maxmin_cat_separate", "qtopt_maxmin_separate", "sac_separate", "td3_separate", "sac"]
+DEFAULT_ALGOS = [
+    "qtopt_maxmin_cat",
+    "qtopt_maxmin",
+    "qtopt_plain",
+    "td3",
+    "sac",
+    "qtopt_maxmin_cat_separate",
+    "qtopt_maxmin_separate",
+    "qtopt_plain_separate",
+    "td3_separate",
+    "sac_separate",
+]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -176,7 +206,9 @@ def build(name: str, learning_starts: int, seed: int = 0, setup: Setup = PROTOCO
     kwargs.update(extra)
     # a new dict per model: SB3 adds "use_sde" to the policy_kwargs it is given
     policy_kwargs = {**setup.policy_kwargs, **config.policy_kwargs}
-    return config.algo(config.policy, make_env(setup), policy_kwargs=policy_kwargs, **kwargs)
+    # a dotted name is resolved as the Zoo resolves a YAML's policy
+    policy = get_class_by_name(config.policy) if isinstance(config.policy, str) and "." in config.policy else config.policy
+    return config.algo(policy, make_env(setup), policy_kwargs=policy_kwargs, **kwargs)
 
 
 def summary(values: list[float]) -> dict[str, Any]:
@@ -224,9 +256,9 @@ def flops_per_step(model: Any, steps: int = 4) -> float:
     return counter.get_total_flops() / steps
 
 
-def trained(name: str, learning_starts: int, setup: Setup = PROTOCOL) -> Any:
-    """A model of ``name`` filled past ``learning_starts`` and warmed up by 10 gradient steps."""
-    model = build(name, learning_starts, setup=setup)
+def trained(name: str, learning_starts: int, setup: Setup = PROTOCOL, **extra: Any) -> Any:
+    """A model of ``name`` filled past ``learning_starts`` and warmed up by 10 gradient steps (``extra``: to :func:`build`)."""
+    model = build(name, learning_starts, setup=setup, **extra)
     model.learn(learning_starts + 2)
     model.learn(10, reset_num_timesteps=False)
     return model
@@ -288,11 +320,131 @@ def timing(names: list[str], repeats: int, steps: int, learning_starts: int) -> 
         met = None if goal is None else ratio["median"] >= goal
         ratios[f"{x}/{y}"] = {"cpu": ratio, "flop_bound": bound, "goal": goal, "met": met}
         status = "" if goal is None else f"  goal >= {goal:.2f}: {'met' if met else 'NOT met'}"
+        if CONFIGS[x].shared == y:
+            # the issue's form: cost (CPU time) ratio separate / shared against the FLOP ratio plus 10 %
+            cost = paired_ratio(times["cpu_s"][x], times["cpu_s"][y])
+            ratios[f"{x}/{y}"]["cost"] = cost
+            status += (
+                f"; cost ratio {cost['median']:.2f} [{cost['min']:.2f}, {cost['max']:.2f}], FLOP ratio {1 / bound:.2f}, "
+                f"limit {1 / bound + SEPARATE_OVERHEAD:.2f}"
+            )
         print(
             f"  {x + ' / ' + y:52s} {ratio['median']:.2f} [{ratio['min']:.2f}, {ratio['max']:.2f}]  "
             f"FLOP bound {bound:.2f}{status}"
         )
     return {"per_step": per_step, "ratios": ratios, "repeats": repeats, "steps": steps}
+
+
+def whole_run(
+    names: list[str],
+    repeats: int,
+    steps: int,
+    learning_starts: int,
+    buffer_size: int,
+    eval_episodes: int,
+    write: Callable[[dict[str, Any]], None],
+) -> dict[str, Any]:
+    """
+    CPU seconds per environment step of the whole ``learn()`` loop and per deterministic evaluation episode.
+
+    Every model is trained past ``learning_starts`` with a buffer of ``buffer_size`` (the run's); exploration is
+    then at its final rate (QtOpt: ``exploration_final_eps``, so nearly every action is a CEM search; TD3 and SAC
+    explore at the same cost throughout). Each repeat times ``learn(steps)`` of every model,
+    ``eval_episodes`` episodes of SB3's ``evaluate_policy`` (``model.predict(deterministic=True)``, the env's
+    reset included) on a separate env, and one env reset, all interleaved by :func:`time_interleaved`.
+    ``write`` gets the result so far after every repeat.
+
+    The evaluation env has ``min_fill=0``, so that every episode runs the full 40 steps as a trained policy's
+    does (an untrained policy's episodes end after 1-2 steps); the cost of a step does not depend on it. The
+    training env is the protocol's: its episodes are as short as the young model makes them, so the training
+    figure includes a reset every few steps (``train_episodes``), more than later in a run; with the reset's
+    cost (``cpu_s_per_reset``) the figure for longer episodes follows.
+    """
+    from stable_baselines3.common.evaluation import evaluate_policy
+    from stable_baselines3.common.monitor import Monitor
+
+    from excavation_env import MAX_EPISODE_STEPS
+
+    models = {name: trained(name, learning_starts, buffer_size=buffer_size) for name in names}
+    full_episodes = dataclasses.replace(PROTOCOL, env_kwargs={**PROTOCOL.env_kwargs, "min_fill": 0.0})
+    eval_envs = {name: Monitor(make_env(full_episodes)) for name in names}
+    for env in eval_envs.values():
+        env.reset(seed=10_000)  # later resets continue this env's own RNG
+    reset_env = make_env()
+    reset_env.reset(seed=20_000)
+    lengths: dict[str, list[int]] = {name: [] for name in names}
+    episodes: dict[str, list[int]] = {name: [] for name in names}
+
+    def train(name: str) -> None:
+        before = models[name]._episode_num
+        models[name].learn(steps, reset_num_timesteps=False)
+        episodes[name].append(models[name]._episode_num - before)
+
+    def evaluate(name: str) -> None:
+        _, episode_lengths = evaluate_policy(
+            models[name], eval_envs[name], n_eval_episodes=eval_episodes, deterministic=True, return_episode_rewards=True
+        )
+        lengths[name].extend(episode_lengths)  # type: ignore[arg-type]
+
+    # both kinds of task in one interleaved loop, so that they see the same moments of the machine
+    tasks: dict[str, Callable[[], Any]] = {
+        **{f"train {name}": functools.partial(train, name) for name in names},
+        **{f"eval {name}": functools.partial(evaluate, name) for name in names},
+        "reset": reset_env.reset,
+    }
+    result: dict[str, Any] = {}
+
+    def after_repeat(rep: int, cpu: dict[str, list[float]]) -> None:
+        result.update(
+            {
+                name: {
+                    "cpu_s_per_env_step": summary([t / steps for t in cpu[f"train {name}"]]),
+                    "cpu_s_per_eval_episode": summary([t / eval_episodes for t in cpu[f"eval {name}"]]),
+                    # the same with one reset per 40-step episode instead of the measured resets (paired per repeat)
+                    "cpu_s_per_env_step_at_full_episodes": summary(
+                        [
+                            t / steps - reset * (n / steps - 1 / MAX_EPISODE_STEPS)
+                            for t, n, reset in zip(cpu[f"train {name}"], episodes[name], cpu["reset"], strict=True)
+                        ]
+                    ),
+                    "eval_episode_lengths": lengths[name],
+                    "train_episodes": episodes[name],
+                }
+                for name in names
+            }
+        )
+        result["cpu_s_per_reset"] = summary(cpu["reset"])
+        print(
+            f"repeat {rep}: "
+            + ", ".join(
+                f"{n} {r['cpu_s_per_env_step']['all'][-1]:.3f} s/step {r['cpu_s_per_eval_episode']['all'][-1]:.2f} s/episode"
+                for n, r in result.items()
+                if n in names
+            ),
+            flush=True,
+        )
+        write({"per_config": result, "repeats_done": rep + 1, "steps": steps, "eval_episodes": eval_episodes})
+
+    time_interleaved(tasks, repeats, after_repeat=after_repeat)
+    print(
+        f"\nmedian [min, max] over {repeats} repeats: {steps} training steps each (after learning_starts, exploration at its "
+        f"final rate), {eval_episodes} deterministic evaluation episode(s) each, {th.get_num_threads()} torch thread(s)"
+    )
+    print(
+        f"  {'config':28s} {'CPU s per env step':>24s} {'(at 40-step episodes)':>24s} {'CPU s per eval episode':>24s}"
+        "  training episodes per step"
+    )
+    for name in names:
+        r = result[name]
+        t, f, e = r["cpu_s_per_env_step"], r["cpu_s_per_env_step_at_full_episodes"], r["cpu_s_per_eval_episode"]
+        per_step = sum(r["train_episodes"]) / (steps * repeats)
+        print(
+            f"  {name:28s} {t['median']:.4f} [{t['min']:.4f}, {t['max']:.4f}] {f['median']:.4f} [{f['min']:.4f}, "
+            f"{f['max']:.4f}] {e['median']:.3f} [{e['min']:.3f}, {e['max']:.3f}]  {per_step:.2f}"
+        )
+    reset = result["cpu_s_per_reset"]
+    print(f"  one env reset: {reset['median']:.4f} [{reset['min']:.4f}, {reset['max']:.4f}] CPU s")
+    return {"per_config": result, "repeats_done": repeats, "steps": steps, "eval_episodes": eval_episodes}
 
 
 class StageTimer:
@@ -456,19 +608,38 @@ def gemm_rate(repeats: int) -> dict[str, Any]:
     return result
 
 
+def write_section(output: str, section: str, payload: dict[str, Any]) -> None:
+    """Write ``payload`` as ``section`` of the JSON file ``output``, keeping its other sections."""
+    results: dict[str, Any] = {}
+    if os.path.exists(output):
+        with open(output) as f:
+            results = json.load(f)
+    results[section] = payload
+    os.makedirs(os.path.dirname(output) or ".", exist_ok=True)
+    with open(output, "w") as f:
+        json.dump(results, f, indent=2, default=str)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--repeats", type=int, default=15)
     parser.add_argument("--steps", type=int, default=20, help="timed steps per repeat and configuration")
     parser.add_argument("--learning-starts", type=int, default=200)
-    parser.add_argument("--algos", nargs="+", default=DEFAULT_ALGOS, choices=list(CONFIGS), metavar="NAME")
+    parser.add_argument(
+        "--algos", nargs="+", choices=list(CONFIGS), metavar="NAME", help="default: DEFAULT_ALGOS (WHOLE_RUN_ALGOS)"
+    )
     parser.add_argument("--threads", type=int, default=1, help="torch threads (the protocol uses 1)")
     parser.add_argument("--breakdown", action="store_true", help="CPU time per stage of the loop instead")
     parser.add_argument("--head-chunks", action="store_true", help="time the CEM head by chunk size instead")
     parser.add_argument("--gemm-rate", action="store_true", help="time the CEM head's GEMM alone instead")
+    parser.add_argument("--whole-run", action="store_true", help="CPU s per env step and per evaluation episode instead")
+    parser.add_argument("--buffer-size", type=int, default=37_500, help="--whole-run: the replay buffer (the run's)")
+    parser.add_argument("--eval-episodes", type=int, default=2, help="--whole-run: evaluation episodes per repeat")
     parser.add_argument("--output", default="benchmarks/results/protocol_speed.json")
     parser.add_argument("--section", help="name of the result's section in --output (default: the mode's)")
     args = parser.parse_args()
+    if args.algos is None:
+        args.algos = WHOLE_RUN_ALGOS if args.whole_run else DEFAULT_ALGOS
     th.set_num_threads(args.threads)
     machine = {
         "python": platform.python_version(),
@@ -477,26 +648,35 @@ def main() -> None:
         "cpu": platform.processor() or platform.machine(),
         "load_average_start": os.getloadavg(),
     }
+    setup = dataclasses.asdict(PROTOCOL)
+    configs = {name: {**dataclasses.asdict(CONFIGS[name]), "algo": CONFIGS[name].algo.__name__} for name in args.algos}
+
+    def write(section: str, result: dict[str, Any]) -> None:
+        machine["load_average_end"] = os.getloadavg()
+        payload = {"setup": setup, "configs": configs, "machine": machine, "args": vars(args), **result}
+        write_section(args.output, args.section or section, payload)
+
     if args.gemm_rate:
         section, result = "gemm_rate", gemm_rate(args.repeats)
     elif args.head_chunks:
         section, result = "head_chunks", head_chunks(args.repeats, args.learning_starts)
     elif args.breakdown:
         section, result = "breakdown", breakdown(args.algos, args.steps, args.learning_starts)
+    elif args.whole_run:
+        section = "whole_run"
+        result = whole_run(
+            args.algos,
+            args.repeats,
+            args.steps,
+            args.learning_starts,
+            args.buffer_size,
+            args.eval_episodes,
+            write=functools.partial(write, section),
+        )
     else:
         section, result = "timings", timing(args.algos, args.repeats, args.steps, args.learning_starts)
-    machine["load_average_end"] = os.getloadavg()
+    write(section, result)
     print(f"load average {machine['load_average_start']} -> {machine['load_average_end']}")
-    results: dict[str, Any] = {}
-    if os.path.exists(args.output):
-        with open(args.output) as f:
-            results = json.load(f)
-    setup = dataclasses.asdict(PROTOCOL)
-    configs = {name: {**dataclasses.asdict(CONFIGS[name]), "algo": CONFIGS[name].algo.__name__} for name in args.algos}
-    results[args.section or section] = {"setup": setup, "configs": configs, "machine": machine, "args": vars(args), **result}
-    os.makedirs(os.path.dirname(args.output) or ".", exist_ok=True)
-    with open(args.output, "w") as f:
-        json.dump(results, f, indent=2, default=str)
 
 
 if __name__ == "__main__":
