@@ -13,6 +13,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+import excavation_env
 from sb3_qtopt.experiments import dataset, report
 from sb3_qtopt.experiments.callbacks import EPISODE_COLUMNS, SUMMARY_COLUMNS
 from sb3_qtopt.experiments.runs import discover_runs, load_evaluations
@@ -58,7 +59,7 @@ def _write_run(
     offset: float = 0.0,
     env_id: str = "Excavation-v0",
     code_commit: str = "c0de",
-    env_version: str = "unversioned",
+    env_version: str = excavation_env.__version__,
     spec: TrialSpec | None = None,
 ) -> None:
     """A run's CSVs as TaskEvalCallback writes them; ``offset`` shifts every return (a stale attempt's rows)."""
@@ -603,7 +604,10 @@ def test_report_warns_when_the_installed_env_is_another_version_than_the_runs(
     out = tmp_path / "results"
     assert report.main([_dataset(sweep), "--out", str(out), *FAST, "--reference-episodes", "3", "--no-qmap"]) == 0
     text = _read_page(out / "README.md")
-    assert "**Warning:** the runs recorded excavation_env 0.9; the reference policies ran on the installed unversioned" in text
+    installed = excavation_env.__version__
+    assert (
+        f"**Warning:** the runs recorded excavation_env 0.9; the reference policies ran on the installed {installed}" in text
+    )
     with pytest.raises(ValueError, match="'ExcavationNope-v3' is not registered"):
         report._env_version_notes([], "ExcavationNope-v3")
 
