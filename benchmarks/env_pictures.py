@@ -40,14 +40,15 @@ def episode_frames(policy_name: str, seed: int, n_frames: int = 6) -> tuple[list
     env = gym.make(excavation_env.ENV_ID, render_mode="rgb_array")
     policy = make_policy(policy_name, env, seed=seed)
     obs, info = env.reset(seed=seed)
-    frames, titles = [env.render()], ["start"]
+    frames: list[np.ndarray] = [np.asarray(env.render())]
+    titles = ["start"]
     total, t, done = 0.0, 0, False
     while not done:
         obs, reward, terminated, truncated, info = env.step(policy.predict(obs)[0])
         total += float(reward)
         t += 1
         done = terminated or truncated
-        frames.append(env.render())
+        frames.append(np.asarray(env.render()))
         titles.append(f"step {t}: fill {reward:.2f}, progress {info['task_progress']:.2f}")
     keep = np.unique(np.linspace(0, len(frames) - 1, n_frames).round().astype(int))
     summary = {"steps": t, "return": total, "progress": info["task_progress"], "terminated": terminated}

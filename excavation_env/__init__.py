@@ -28,7 +28,6 @@ ORDER_KWARGS: dict = dict(LEVELS[ORDER_ENV_ID].settings)
 register_levels()
 
 __all__ = [
-    "__version__",
     "ENV_ID",
     "LEVELS",
     "MAX_EPISODE_STEPS",
@@ -37,6 +36,7 @@ __all__ = [
     "ExcavationConfig",
     "ExcavationEnv",
     "Level",
+    "__version__",
     "level_of",
     "register_levels",
 ]

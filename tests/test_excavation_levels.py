@@ -9,11 +9,11 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import pytest
+from test_excavation_env import _episode_digest
 
 import excavation_env
 from excavation_env import ExcavationEnv
 from excavation_env.levels import LEVELS, MAX_EPISODE_STEPS, level_of
-from tests.test_excavation_env import _episode_digest
 
 ROOT = Path(__file__).resolve().parent.parent
 DIAL = ("ExcavationTrench80cm-v0", "ExcavationTrench100cm-v0")
