@@ -7,7 +7,7 @@ of 1x65x84 images (Excavation-v0):
 
 - ``conv1_input_grad_*``: the input gradient of NatureCNN's first layer alone (8x8, stride 4, 1 -> 32
   channels) by ``aten.convolution_backward`` (oneDNN, the default), with oneDNN switched off (im2col
-  path), and as matmul + ``F.fold`` (:class:`sb3_qtopt.input_gradients.FoldInputGradConv2d`);
+  path), and as matmul + ``F.fold`` (:class:`sb3_qtopt.common.input_gradients.FoldInputGradConv2d`);
 - ``cnn_forward_input_grad_*``: forward of the whole NatureCNN plus the input gradient, as CAT computes
   it, by plain autograd and inside ``FoldInputGradConv2d``.
 
@@ -29,7 +29,7 @@ from gymnasium import spaces
 from stable_baselines3.common.torch_layers import NatureCNN
 from torch.nn import functional as F
 
-from sb3_qtopt.input_gradients import FoldInputGradConv2d
+from sb3_qtopt.common.input_gradients import FoldInputGradConv2d
 
 sys.path.insert(0, str(Path(__file__).parent))
 from protocol_speed import time_interleaved

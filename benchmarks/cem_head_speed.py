@@ -28,7 +28,7 @@ import numpy as np
 import torch as th
 from gymnasium import spaces
 
-from sb3_qtopt.cem import cem_maximize
+from sb3_qtopt.common.cem import cem_maximize
 from sb3_qtopt.qtopt.policies import CnnPolicy, SplitQHead, critic_features
 
 sys.path.insert(0, str(Path(__file__).parent))

@@ -4,10 +4,10 @@ The paper compares every method with the same critic, two separate models (each 
 SB3's TD3 and SAC build ``ContinuousCritic``, whose twin q-networks share one features extractor. The
 policies here are SB3's own (``TD3Policy``, ``SACPolicy``: same actor, same training code in
 ``stable_baselines3.TD3`` / ``SAC``) whose critic is built by
-:meth:`~sb3_qtopt.critics.SeparateCriticsMixin.make_critic`, the method ``QtOptPolicy`` uses, so that
+:meth:`~sb3_qtopt.common.critics.SeparateCriticsMixin.make_critic`, the method ``QtOptPolicy`` uses, so that
 
 - ``policy_kwargs=dict(separate_critic_networks=True)`` gives TD3, SAC and QtOpt the same
-  :class:`~sb3_qtopt.critics.SeparateFeaturesCritic` (one CNN per critic, trained by its own loss; the
+  :class:`~sb3_qtopt.common.critics.SeparateFeaturesCritic` (one CNN per critic, trained by its own loss; the
   actor keeps its own CNN, SB3's default ``share_features_extractor=False``);
 - ``separate_critic_networks=False`` (default) builds exactly SB3's critic (``ContinuousCritic``).
 
@@ -26,7 +26,7 @@ imports a ``policy`` containing a dot (``rl_zoo3.exp_manager``)::
 
 Every class takes the arguments of the SB3 policy it extends, plus ``separate_critic_networks``. They
 also raise a ``ValueError`` stating ``NatureCNN``'s smallest image size for too small images
-(:func:`~sb3_qtopt.critics.check_image_size`) instead of torch's ``RuntimeError``.
+(:func:`~sb3_qtopt.common.critics.check_image_size`) instead of torch's ``RuntimeError``.
 """
 
 from __future__ import annotations
@@ -39,7 +39,7 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, Combine
 from stable_baselines3.sac import policies as sac_policies
 from stable_baselines3.td3 import policies as td3_policies
 
-from sb3_qtopt.critics import SeparateCriticsMixin, check_image_size, check_separate_critic_networks
+from sb3_qtopt.common.critics import SeparateCriticsMixin, check_image_size, check_separate_critic_networks
 
 
 class _SB3PolicyWithCritic(SeparateCriticsMixin):
@@ -49,7 +49,7 @@ class _SB3PolicyWithCritic(SeparateCriticsMixin):
     :param args: Positional arguments of :attr:`sb3_policy_class` (``observation_space``, ``action_space``,
         ``lr_schedule``, ...)
     :param separate_critic_networks: ``True``: one features extractor per critic
-        (:class:`~sb3_qtopt.critics.SeparateFeaturesCritic`; needs ``share_features_extractor=False``);
+        (:class:`~sb3_qtopt.common.critics.SeparateFeaturesCritic`; needs ``share_features_extractor=False``);
         ``False`` (default): SB3's ``ContinuousCritic``
     :param kwargs: Keyword arguments of :attr:`sb3_policy_class` (``net_arch``, ``features_extractor_class``, ...)
     """

@@ -20,7 +20,7 @@ from test_critic_options import (  # tests/ is on sys.path (rootdir-less test mo
 
 from sb3_qtopt import QtOpt
 from sb3_qtopt.baselines import SACCnnPolicy, SACPolicy, TD3CnnPolicy, TD3MultiInputPolicy, TD3Policy
-from sb3_qtopt.critics import SeparateFeaturesCritic
+from sb3_qtopt.common.critics import SeparateFeaturesCritic
 from sb3_qtopt.qtopt.policies import CnnPolicy as QtOptCnnPolicy
 
 SEPARATE: dict[str, Any] = dict(separate_critic_networks=True, **CNN_KWARGS)

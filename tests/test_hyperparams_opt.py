@@ -11,7 +11,7 @@ import pytest
 
 from sb3_qtopt import QtOpt
 from sb3_qtopt.hyperparams_opt import NO_REGULARIZER, sample_qtopt_params
-from sb3_qtopt.regularizers import CAT
+from sb3_qtopt.qtopt.regularizers import CAT
 
 # The parameters that the sampler draws; FixedTrial fixes them instead of drawing.
 FIXED = {

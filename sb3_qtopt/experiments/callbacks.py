@@ -32,7 +32,7 @@ from stable_baselines3.common.vec_env import (
 )
 
 from excavation_env.evaluation import SUMMARY_KEYS, Episode, episode_record, run_episodes, summarize
-from sb3_qtopt.checks import check_int
+from sb3_qtopt.common.checks import check_int
 from sb3_qtopt.experiments.values import critic_values
 
 #: First reset seed of the periodic evaluation's episodes (``eval_seed``), of the Q states and of the final evaluation

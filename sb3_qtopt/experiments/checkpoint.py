@@ -48,7 +48,7 @@ from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.save_util import load_from_zip_file, recursive_getattr
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecEnvWrapper, VecNormalize
 
-from sb3_qtopt.checks import check_int
+from sb3_qtopt.common.checks import check_int
 
 LATEST = "latest"
 STATE_FORMAT = 1

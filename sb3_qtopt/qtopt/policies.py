@@ -23,9 +23,9 @@ from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 from torch.nn import functional as F
 
-from sb3_qtopt.cem import cem_maximize, validate_cem_arguments
-from sb3_qtopt.checks import check_int
-from sb3_qtopt.critics import (
+from sb3_qtopt.common.cem import cem_maximize, validate_cem_arguments
+from sb3_qtopt.common.checks import check_int
+from sb3_qtopt.common.critics import (
     SeparateCriticsMixin,
     SeparateFeaturesCritic,
     check_image_size,
@@ -76,7 +76,7 @@ def critic_features(critic: ContinuousCritic, preprocessed_obs: PyTorchObs) -> t
     :param preprocessed_obs: Output of :func:`preprocess_critic_obs` (possibly perturbed)
     :return: Features, shape ``(batch, features_dim)`` for SB3's ``ContinuousCritic`` (one features extractor
         shared by the q-networks), ``(n_critics, batch, features_dim)`` for a
-        :class:`~sb3_qtopt.critics.SeparateFeaturesCritic` (entry ``i`` for q-network ``i``); :class:`SplitQHead`
+        :class:`~sb3_qtopt.common.critics.SeparateFeaturesCritic` (entry ``i`` for q-network ``i``); :class:`SplitQHead`
         and :meth:`QtOptPolicy.cem_select` take either
     """
     if isinstance(critic, SeparateFeaturesCritic):
@@ -163,7 +163,8 @@ class SplitQHead:
 
     :param critic: The critic
     :param features: Observation features from :func:`critic_features`: shape ``(batch, features_dim)``, or
-        ``(n_critics, batch, features_dim)`` with one entry per q-network (:class:`~sb3_qtopt.critics.SeparateFeaturesCritic`)
+        ``(n_critics, batch, features_dim)`` with one entry per q-network (a
+        :class:`~sb3_qtopt.common.critics.SeparateFeaturesCritic`)
     :param critic_indices: Which q-networks to evaluate (default: all)
     :param dtype: Compute precision of the candidate part (float32 unless opted in); the result is float32
     """
@@ -317,7 +318,7 @@ class QtOptPolicy(SeparateCriticsMixin):
         when scores are close; the returned score of the chosen action is recomputed in float32)
     :param separate_critic_networks: ``False`` (default, as SB3's TD3 and SAC): the q-networks share one
         features extractor (``ContinuousCritic``); ``True``: one features extractor per q-network
-        (:class:`~sb3_qtopt.critics.SeparateFeaturesCritic`, the paper's "two separate models"; issues #10 and #24)
+        (:class:`~sb3_qtopt.common.critics.SeparateFeaturesCritic`, the paper's "two separate models"; issues #10 and #24)
     """
 
     #: Seed of the CEM samples of ``predict(..., deterministic=True)`` (see :meth:`cem_select`)

@@ -19,7 +19,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from torch.nn import functional as F
 from torch.profiler import record_function
 
-from sb3_qtopt.checks import check_fraction, check_int, check_learning_rate, check_name
+from sb3_qtopt.common.checks import check_fraction, check_int, check_learning_rate, check_name
 from sb3_qtopt.qtopt.policies import (
     CnnPolicy,
     MlpPolicy,
@@ -31,7 +31,7 @@ from sb3_qtopt.qtopt.policies import (
     split_head_q_values,
     validate_action_search_arguments,
 )
-from sb3_qtopt.regularizers import REGULARIZERS, CriticRegularizer
+from sb3_qtopt.qtopt.regularizers import REGULARIZERS, CriticRegularizer
 
 SelfQtOpt = TypeVar("SelfQtOpt", bound="QtOpt")
 
@@ -162,14 +162,14 @@ class QtOpt(OffPolicyAlgorithm):
         everything in the target uses the target critics) or ``"online"`` (double-Q style: the online critics
         pick ``a'``, the target critics evaluate it; costs one more features pass of the next observations)
     :param critic_regularizer: ``"cat"`` (default), ``None`` (plain QT-Opt TD learning), a
-        :class:`sb3_qtopt.regularizers.CriticRegularizer` subclass (instantiated with
+        :class:`sb3_qtopt.qtopt.regularizers.CriticRegularizer` subclass (instantiated with
         ``critic_regularizer_kwargs``), or an instance
     :param critic_regularizer_kwargs: Keyword arguments of the regularizer; for ``"cat"``: ``epsilon``, ``xi``,
         ``adversary`` (``"max_q"`` | ``"smooth"``), ``virtual_target`` (``"conservative"`` | ``"smooth"``),
         ``virtual_target_critic`` (``"target"`` | ``"online"``), ``log_q_change``, ``epsilon_reference_shape``
         (``None``: ``epsilon`` is the perturbation norm as given; a shape such as ``(1, 65, 84)`` or a number of
         elements: ``epsilon`` is the norm for an observation of that size, scaled by ``sqrt(n / n_ref)`` to this
-        policy's observation; see :class:`sb3_qtopt.regularizers.CAT`)
+        policy's observation; see :class:`sb3_qtopt.qtopt.regularizers.CAT`)
     :param target_update_interval: Soft-update the target critics every ``target_update_interval`` gradient steps
         (1: every step, as in the paper)
     :param exploration_fraction: Fraction of the entire training period over which epsilon is reduced

@@ -1,4 +1,4 @@
-"""The critic shared by QtOpt, TD3 and SAC (``sb3_qtopt.critics``): SB3's math, separate CNNs, image sizes."""
+"""The critic shared by QtOpt, TD3 and SAC (``sb3_qtopt.common.critics``): SB3's math, separate CNNs, image sizes."""
 
 import numpy as np
 import pytest
@@ -11,7 +11,7 @@ from stable_baselines3.td3.policies import TD3Policy as SB3TD3Policy
 from test_critic_options import ACT_SPACE, IMG_SPACE, lr  # tests/ is on sys.path (rootdir-less test modules)
 
 from sb3_qtopt.baselines import SACCnnPolicy, SACMultiInputPolicy, TD3CnnPolicy
-from sb3_qtopt.critics import (
+from sb3_qtopt.common.critics import (
     SeparateFeaturesCritic,
     check_image_size,
     check_separate_critic_networks,

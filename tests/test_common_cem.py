@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 import torch as th
 
-from sb3_qtopt.cem import CrossEntropyMethod, cem_maximize
+from sb3_qtopt.common.cem import CrossEntropyMethod, cem_maximize
 
 
 def bimodal(x: th.Tensor) -> th.Tensor:

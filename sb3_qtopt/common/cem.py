@@ -10,7 +10,7 @@ from typing import NamedTuple
 
 import torch as th
 
-from sb3_qtopt.checks import check_int
+from sb3_qtopt.common.checks import check_int
 
 CEM_OUTPUTS = ("best", "mean")
 

@@ -13,7 +13,7 @@ from sb3_qtopt.qtopt.policies import (
     critic_q_values,
     preprocess_critic_obs,
 )
-from sb3_qtopt.regularizers import CAT, CriticRegularizer
+from sb3_qtopt.qtopt.regularizers import CAT, CriticRegularizer
 
 VEC_SPACE = spaces.Box(-1.0, 1.0, (6,), np.float32)
 IMG_SPACE = spaces.Box(0, 255, (1, 36, 36), np.uint8)

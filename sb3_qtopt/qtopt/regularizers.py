@@ -14,7 +14,7 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.type_aliases import PyTorchObs, ReplayBufferSamples
 
-from sb3_qtopt.input_gradients import FoldInputGradConv2d
+from sb3_qtopt.common.input_gradients import FoldInputGradConv2d
 from sb3_qtopt.qtopt.policies import SeparateFeaturesCritic, critic_features, critic_q_values
 
 if TYPE_CHECKING:

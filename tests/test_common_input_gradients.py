@@ -5,7 +5,7 @@ from gymnasium import spaces
 from stable_baselines3.common.torch_layers import NatureCNN
 from torch.nn import functional as F
 
-from sb3_qtopt.input_gradients import FoldInputGradConv2d
+from sb3_qtopt.common.input_gradients import FoldInputGradConv2d
 
 
 def input_grad(fn, x: th.Tensor, g: th.Tensor, fold: bool) -> th.Tensor:

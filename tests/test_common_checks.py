@@ -1,4 +1,4 @@
-"""Input checks (``sb3_qtopt.checks``) and the errors QtOpt gives with them (issue #26 item 5)."""
+"""Input checks (``sb3_qtopt.common.checks``) and the errors QtOpt gives with them (issue #26 item 5)."""
 
 import re
 
@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from sb3_qtopt import QtOpt
-from sb3_qtopt.checks import check_learning_rate, check_name
+from sb3_qtopt.common.checks import check_learning_rate, check_name
 
 TINY = dict(buffer_size=100, learning_starts=10, batch_size=8, cem_samples=8, cem_elites=2, policy_kwargs=dict(net_arch=[8]))
 
