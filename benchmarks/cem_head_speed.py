@@ -11,7 +11,7 @@ the CPU time, for the Excavation-v0 critic (NatureCNN + [256, 256], two critics,
 - ``split_head``: features once and the first layer split (``SplitQHead``, the default; exact), the
   states evaluated in cache-sized chunks (``SplitQHead.CHUNK_ELEMENTS``);
 - ``split_head_whole_batch``: the same with all states at once (the implementation before chunking);
-- ``split_head_bf16``: the same in bfloat16 (opt-in ``cem_dtype="bfloat16"``; changes numerics).
+- ``split_head_bf16``: the same in bfloat16 (opt-in ``cem=dict(dtype="bfloat16")``; changes numerics).
 
     python benchmarks/cem_head_speed.py --repeats 5 --output benchmarks/results/cem_head_speed.json
 """
@@ -48,7 +48,9 @@ def main() -> None:
         th.set_num_threads(args.threads)
     obs_space = spaces.Box(0, 255, (1, 65, 84), np.uint8)
     policies = {
-        dtype: CnnPolicy(obs_space, spaces.Box(-1, 1, (3,), np.float32), lambda _: 3e-4, net_arch=[256, 256], cem_dtype=dtype)
+        dtype: CnnPolicy(
+            obs_space, spaces.Box(-1, 1, (3,), np.float32), lambda _: 3e-4, net_arch=[256, 256], cem=dict(dtype=dtype)
+        )
         for dtype in ("float32", "bfloat16")
     }
     policies["bfloat16"].load_state_dict(policies["float32"].state_dict())

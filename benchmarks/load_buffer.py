@@ -1,10 +1,11 @@
-"""What loading a QtOpt model with its full replay buffer costs (#26, docs/zoo.md "The replay buffer on load").
+"""What loading a QtOpt model costs in replay buffer (#26, docs/zoo.md "The replay buffer on load").
 
 ``rl_zoo3.enjoy`` / ``record_video`` shrink the buffer to 1 on load only for their own list of off-policy
-algorithms, which has no ``qtopt``. This saves an untrained QtOpt model of the paper's Excavation-v0
-protocol (65x84 images, ``buffer_size=250000``) and loads it in fresh processes, alternately with the saved
-buffer size and with ``buffer_size=1``, printing for each load its CPU and wall-clock time, the peak resident
-memory of the process and the bytes of the buffer's observation arrays::
+algorithms, which has no ``qtopt``; ``QtOpt.load`` therefore allocates no buffer until the first ``learn()``.
+This saves an untrained QtOpt model of the paper's Excavation-v0 protocol (65x84 images,
+``buffer_size=250000``) and loads it in fresh processes, alternately with the saved buffer size and with
+``buffer_size=1``, printing for each load its CPU and wall-clock time, the peak resident memory of the process
+and the bytes of the buffer's observation arrays (none before ``learn()``)::
 
     python benchmarks/load_buffer.py [--repeats 2]
 """
@@ -27,10 +28,10 @@ wall, cpu = time.perf_counter(), time.process_time()
 model = QtOpt.load(sys.argv[1], device="cpu", **kwargs)
 wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
 buffer = model.replay_buffer
-size = buffer.observations.nbytes + buffer.next_observations.nbytes
+size = 0 if buffer is None else buffer.observations.nbytes + buffer.next_observations.nbytes
 peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-print(f"buffer_size={buffer.buffer_size:>6}: load {cpu:.2f} s CPU, {wall:.2f} s wall; peak RSS {peak:.0f} MB;"
-      f" buffer arrays {size / 1e9:.2f} GB")
+print(f"buffer_size={model.buffer_size:>6}: load {cpu:.2f} s CPU, {wall:.2f} s wall; peak RSS {peak:.0f} MB;"
+      f" buffer arrays {size / 1e9:.2f} GB" + (" (none allocated before learn())" if buffer is None else ""))
 """
 
 

@@ -36,11 +36,9 @@ HYPERPARAMS: dict[str, Any] = dict(
     exploration_fraction=0.1,
     exploration_initial_eps=1.0,
     exploration_final_eps=0.05,
-    action_selection="maxmin",
-    cem_output="best",
     critic_regularizer="cat",
     critic_regularizer_kwargs=dict(epsilon=0.01),
-    policy_kwargs=dict(net_arch=[64, 64]),
+    policy_kwargs=dict(net_arch=[64, 64], cem=dict(output="best"), action_selection="maxmin"),
 )
 
 

@@ -4,7 +4,7 @@ The configuration of ``sb3_qtopt.experiments.protocols`` ``"cpu"`` / ``"cpu_long
 ``image_size=(36, 44)``, ``CnnPolicy`` with ``policy_kwargs=dict(net_arch=[256, 256])``, batch 64,
 ``train_freq = gradient_steps = 1``, one torch thread. Every compared configuration is one entry of
 :data:`CONFIGS` (algorithm class, policy, policy_kwargs, hyperparameters): QtOpt + maxmin + CAT
-(``epsilon=1.0``, as in ``hyperparams/qtopt.yml``), plain QtOpt (``action_selection="single"``, no
+(``epsilon=1.0``, as in ``hyperparams/qtopt.yml``), plain QtOpt (``action_selection="single"`` in policy_kwargs, no
 regularizer) and stock SB3 TD3 and SAC; QtOpt also with separate critic networks (``*_separate``: one CNN
 per twin critic, the comparison's configuration), and opt-in variants that change numerics. TD3 and SAC
 with separate critics are one entry each once their policies exist, e.g.
@@ -84,10 +84,14 @@ from sb3_qtopt import QtOpt
 from sb3_qtopt.qtopt.policies import SplitQHead, critic_features, preprocess_critic_obs
 
 CAT_KWARGS: dict[str, Any] = dict(epsilon=1.0, xi=1e-6, adversary="max_q", virtual_target="conservative")
-CAT_MAXMIN: dict[str, Any] = dict(action_selection="maxmin", critic_regularizer="cat", critic_regularizer_kwargs=CAT_KWARGS)
-PLAIN: dict[str, Any] = dict(action_selection="single", critic_regularizer=None)
+CAT: dict[str, Any] = dict(critic_regularizer="cat", critic_regularizer_kwargs=CAT_KWARGS)
+PLAIN: dict[str, Any] = dict(critic_regularizer=None)
+#: The policy's action selection (policy_kwargs): maxmin for QtOpt + maxmin + CAT, single for plain QtOpt
+MAXMIN: dict[str, Any] = dict(action_selection="maxmin")
+SINGLE: dict[str, Any] = dict(action_selection="single")
 SEPARATE: dict[str, Any] = dict(separate_critic_networks=True)
 FUSED_ADAM: dict[str, Any] = dict(optimizer_kwargs=dict(fused=True))
+BF16: dict[str, Any] = dict(cem=dict(dtype="bfloat16"))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -114,24 +118,29 @@ class Config:
 
 #: Every compared configuration by name: adding one is one entry here
 CONFIGS: dict[str, Config] = {
-    "qtopt_maxmin_cat": Config(QtOpt, hyperparams=CAT_MAXMIN),
-    "qtopt_plain": Config(QtOpt, hyperparams=PLAIN),
+    "qtopt_maxmin_cat": Config(QtOpt, policy_kwargs=MAXMIN, hyperparams=CAT),
+    "qtopt_plain": Config(QtOpt, policy_kwargs=SINGLE, hyperparams=PLAIN),
     "td3": Config(TD3),
     "sac": Config(SAC),
     # the comparison's configuration: one CNN per twin critic
-    "qtopt_maxmin_cat_separate": Config(QtOpt, policy_kwargs=SEPARATE, hyperparams=CAT_MAXMIN, shared="qtopt_maxmin_cat"),
-    "qtopt_plain_separate": Config(QtOpt, policy_kwargs=SEPARATE, hyperparams=PLAIN, shared="qtopt_plain"),
-    # opt-in, changes numerics: bfloat16 CEM scoring; torch's fused Adam (rounding-level differences)
-    "qtopt_maxmin_cat_bf16": Config(QtOpt, hyperparams={**CAT_MAXMIN, "cem_dtype": "bfloat16"}, variant_of="qtopt_maxmin_cat"),
-    "qtopt_plain_bf16": Config(QtOpt, hyperparams={**PLAIN, "cem_dtype": "bfloat16"}, variant_of="qtopt_plain"),
-    "qtopt_maxmin_cat_fused_adam": Config(
-        QtOpt, policy_kwargs=FUSED_ADAM, hyperparams=CAT_MAXMIN, variant_of="qtopt_maxmin_cat"
+    "qtopt_maxmin_cat_separate": Config(
+        QtOpt, policy_kwargs={**MAXMIN, **SEPARATE}, hyperparams=CAT, shared="qtopt_maxmin_cat"
     ),
-    "qtopt_plain_fused_adam": Config(QtOpt, policy_kwargs=FUSED_ADAM, hyperparams=PLAIN, variant_of="qtopt_plain"),
+    "qtopt_plain_separate": Config(QtOpt, policy_kwargs={**SINGLE, **SEPARATE}, hyperparams=PLAIN, shared="qtopt_plain"),
+    # opt-in, changes numerics: bfloat16 CEM scoring; torch's fused Adam (rounding-level differences)
+    "qtopt_maxmin_cat_bf16": Config(QtOpt, policy_kwargs={**MAXMIN, **BF16}, hyperparams=CAT, variant_of="qtopt_maxmin_cat"),
+    "qtopt_plain_bf16": Config(QtOpt, policy_kwargs={**SINGLE, **BF16}, hyperparams=PLAIN, variant_of="qtopt_plain"),
+    "qtopt_maxmin_cat_fused_adam": Config(
+        QtOpt, policy_kwargs={**MAXMIN, **FUSED_ADAM}, hyperparams=CAT, variant_of="qtopt_maxmin_cat"
+    ),
+    "qtopt_plain_fused_adam": Config(
+        QtOpt, policy_kwargs={**SINGLE, **FUSED_ADAM}, hyperparams=PLAIN, variant_of="qtopt_plain"
+    ),
     # without the optional log_q_change diagnostic forward of CAT
     "qtopt_maxmin_cat_nolog": Config(
         QtOpt,
-        hyperparams={**CAT_MAXMIN, "critic_regularizer_kwargs": {**CAT_KWARGS, "log_q_change": False}},
+        policy_kwargs=MAXMIN,
+        hyperparams={**CAT, "critic_regularizer_kwargs": {**CAT_KWARGS, "log_q_change": False}},
         variant_of="qtopt_maxmin_cat",
     ),
 }

@@ -54,21 +54,22 @@ QTOPT_NET: dict[str, Any] = dict(net_arch=[256, 256])
 ACTOR_CRITIC_NET: dict[str, Any] = dict(net_arch=dict(pi=[256, 256], qf=[256, 256]))
 SEPARATE: dict[str, Any] = dict(separate_critic_networks=True)
 CAT_MAXMIN: dict[str, Any] = dict(
-    action_selection="maxmin",
     critic_regularizer="cat",
     critic_regularizer_kwargs=dict(epsilon=1.0, xi=1e-6, adversary="max_q", virtual_target="conservative"),
 )
-PLAIN: dict[str, Any] = dict(action_selection="single", critic_regularizer=None)
+PLAIN: dict[str, Any] = dict(critic_regularizer=None)
+MAXMIN: dict[str, Any] = dict(action_selection="maxmin")  # the policy's (policy_kwargs)
+SINGLE: dict[str, Any] = dict(action_selection="single")
 #: name -> (algorithm, policy, policy_kwargs, algorithm arguments on top of COMMON)
 CONFIGS: dict[str, tuple[Any, Any, dict[str, Any], dict[str, Any]]] = {
     "td3": (TD3, "CnnPolicy", ACTOR_CRITIC_NET, {}),
     "td3_separate": (TD3, TD3CnnPolicy, {**ACTOR_CRITIC_NET, **SEPARATE}, {}),
     "sac": (SAC, "CnnPolicy", ACTOR_CRITIC_NET, {}),
     "sac_separate": (SAC, SACCnnPolicy, {**ACTOR_CRITIC_NET, **SEPARATE}, {}),
-    "qtopt_plain": (QtOpt, "CnnPolicy", QTOPT_NET, PLAIN),
-    "qtopt_plain_separate": (QtOpt, "CnnPolicy", {**QTOPT_NET, **SEPARATE}, PLAIN),
-    "qtopt_maxmin_cat": (QtOpt, "CnnPolicy", QTOPT_NET, CAT_MAXMIN),
-    "qtopt_maxmin_cat_separate": (QtOpt, "CnnPolicy", {**QTOPT_NET, **SEPARATE}, CAT_MAXMIN),
+    "qtopt_plain": (QtOpt, "CnnPolicy", {**QTOPT_NET, **SINGLE}, PLAIN),
+    "qtopt_plain_separate": (QtOpt, "CnnPolicy", {**QTOPT_NET, **SINGLE, **SEPARATE}, PLAIN),
+    "qtopt_maxmin_cat": (QtOpt, "CnnPolicy", {**QTOPT_NET, **MAXMIN}, CAT_MAXMIN),
+    "qtopt_maxmin_cat_separate": (QtOpt, "CnnPolicy", {**QTOPT_NET, **MAXMIN, **SEPARATE}, CAT_MAXMIN),
 }
 
 

@@ -38,11 +38,6 @@ Excavation-v0: &excavation
   exploration_initial_eps: 1.0
   exploration_final_eps: 0.05
   exploration_fraction: 0.4
-  cem_samples: 64
-  cem_elites: 5
-  cem_iterations: 2
-  cem_output: 'best'
-  action_selection: 'maxmin'
   critic_regularizer: 'cat'
   # epsilon is the L2 norm of the perturbation of the whole normalized 1x65x84 image (pixels in [0, 1]):
   # 1.0 is about 0.014 (3.5 grey levels) per pixel on average, concentrated where Q is most sensitive.
@@ -51,7 +46,12 @@ Excavation-v0: &excavation
     xi: !!float 1e-6
     adversary: 'max_q'
     virtual_target: 'conservative'
-  policy_kwargs: "dict(net_arch=[256, 256])"
+  # The policy's settings (sb3_qtopt.qtopt.policies.QtOptPolicy): the critic layers, the CEM search
+  # (sb3_qtopt.CEMSettings: N candidates, M elites, iterations, output) and what it maximizes.
+  policy_kwargs:
+    net_arch: [256, 256]
+    cem: {samples: 64, elites: 5, iterations: 2, output: 'best'}
+    action_selection: 'maxmin'
 
 # ExcavationOrder-v0 (the level where digging order decides, docs/environment.md): the same settings.
 ExcavationOrder-v0: *excavation
@@ -71,12 +71,13 @@ Pendulum-v1:
   exploration_initial_eps: 1.0
   exploration_final_eps: 0.05
   exploration_fraction: 0.1
-  cem_output: 'best'
-  action_selection: 'maxmin'
   critic_regularizer: 'cat'
   critic_regularizer_kwargs:
     epsilon: 0.01
-  policy_kwargs: "dict(net_arch=[64, 64])"
+  policy_kwargs:
+    net_arch: [64, 64]
+    cem: {output: 'best'}
+    action_selection: 'maxmin'
 
 # Not benchmarked yet: a starting point (sparse reward, so exploration settings matter most).
 MountainCarContinuous-v0:
@@ -91,6 +92,7 @@ MountainCarContinuous-v0:
   exploration_initial_eps: 1.0
   exploration_final_eps: 0.1
   exploration_fraction: 0.5
-  action_selection: 'maxmin'
   critic_regularizer: null
-  policy_kwargs: "dict(net_arch=[64, 64])"
+  policy_kwargs:
+    net_arch: [64, 64]
+    action_selection: 'maxmin'

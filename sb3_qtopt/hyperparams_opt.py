@@ -49,11 +49,26 @@ def sample_qtopt_params(trial: optuna.Trial, n_actions: int, n_envs: int, additi
     return convert_qtopt_params(sampled)
 
 
+#: Trial parameters that set the policy's CEM settings (:class:`sb3_qtopt.CEMSettings` fields): ``cem_<field>``
+CEM_PARAMS = ("cem_samples", "cem_elites", "cem_iterations", "cem_output")
+
+
 def convert_qtopt_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
-    """Turn sampled (or stored) trial parameters into QtOpt keyword arguments."""
+    """Turn sampled (or stored) trial parameters into QtOpt keyword arguments.
+
+    The CEM settings and ``action_selection`` go into ``policy_kwargs`` (the Zoo's ``net_arch`` joins them there).
+    """
     from rl_zoo3.hyperparams_opt import convert_offpolicy_params
 
     params = dict(sampled_params)
+    policy_kwargs: dict[str, Any] = {}
+    cem = {name.removeprefix("cem_"): params.pop(name) for name in CEM_PARAMS if name in params}
+    if cem:
+        policy_kwargs["cem"] = cem
+    if "action_selection" in params:
+        policy_kwargs["action_selection"] = params.pop("action_selection")
+    if policy_kwargs:
+        params["policy_kwargs"] = policy_kwargs
     epsilon = params.pop("cat_epsilon", None)
     if params.get("critic_regularizer") == NO_REGULARIZER:
         # The Zoo updates the YAML's hyperparameters with these, so the YAML's CAT kwargs would

@@ -30,13 +30,16 @@ ALGOS: dict[str, tuple[Any, Any, dict[str, Any]]] = {
     # policy_delay=1: the soft update after every step (TD3's default 2 delays it to every second one)
     "td3": (TD3, TD3CnnPolicy, dict(policy_delay=1)),
     "sac": (SAC, SACCnnPolicy, {}),
-    "qtopt": (QtOpt, "CnnPolicy", dict(cem_samples=8, cem_elites=2)),
+    "qtopt": (QtOpt, "CnnPolicy", {}),
 }
+#: algorithm -> its own policy arguments (QtOpt's CEM settings are the policy's)
+OWN_POLICY_KWARGS: dict[str, dict[str, Any]] = {"qtopt": dict(cem=dict(samples=8, elites=2))}
 
 
 def make_model(algo: str, **policy_kwargs: Any) -> Any:
     cls, policy, kwargs = ALGOS[algo]
-    return cls(policy, ImageEnv(), policy_kwargs={**SEPARATE, **policy_kwargs}, **SMALL, **kwargs)
+    own = OWN_POLICY_KWARGS.get(algo, {})
+    return cls(policy, ImageEnv(), policy_kwargs={**SEPARATE, **own, **policy_kwargs}, **SMALL, **kwargs)
 
 
 def parameter_ids(module: th.nn.Module) -> set[int]:

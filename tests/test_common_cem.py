@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 import torch as th
 
-from sb3_qtopt.common.cem import CrossEntropyMethod, cem_maximize
+from sb3_qtopt.common.cem import CEMSettings, cem_maximize
 
 
 def bimodal(x: th.Tensor) -> th.Tensor:
@@ -160,18 +160,40 @@ def test_generator_reproducible_and_global_rng():
 @pytest.mark.parametrize(
     "kwargs, match",
     [
-        (dict(n_samples=4, n_elites=5), "n_elites"),
-        (dict(n_samples=0), "n_samples"),
-        (dict(n_elites=0), "n_elites"),
-        (dict(n_iterations=0), "n_iterations"),
-        (dict(n_iterations=1.5), "n_iterations"),
-        (dict(n_samples=True), "n_samples"),
-        (dict(output="median"), "output"),
+        (dict(samples=4, elites=5), r"cem.elites \(5\) must not exceed cem.samples \(4\)"),
+        (dict(samples=0), "cem.samples must be a positive integer, got 0"),
+        (dict(elites=0), "cem.elites must be a positive integer, got 0"),
+        (dict(iterations=0), "cem.iterations must be a positive integer, got 0"),
+        (dict(iterations=1.5), "cem.iterations must be a positive integer, got 1.5"),
+        (dict(samples=True), "cem.samples must be a positive integer, got True"),
+        (dict(output="median"), r"cem.output must be one of \('best', 'mean'\), got 'median'"),
+        (dict(dtype="float16"), r"cem.dtype must be one of \('float32', 'bfloat16'\), got 'float16'"),
     ],
 )
-def test_bad_arguments(kwargs, match):
+def test_bad_settings(kwargs, match):
     with pytest.raises(ValueError, match=match):
-        CrossEntropyMethod(**kwargs)
+        CEMSettings(**kwargs)
+    with pytest.raises(ValueError, match=match):
+        CEMSettings.from_value(kwargs)  # the plain-data form (RL Zoo YAML) gets the same checks
+
+
+def test_settings_from_plain_data():
+    assert CEMSettings.from_value(None) == CEMSettings() == CEMSettings(64, 5, 2, "best", "float32")
+    settings = CEMSettings(samples=32, output="mean")
+    assert CEMSettings.from_value(settings) is settings
+    assert CEMSettings.from_value({"samples": 32, "output": "mean"}) == settings
+    assert CEMSettings(**settings.to_dict()) == settings
+    with pytest.raises(ValueError, match=r"cem has no setting 'elite' \(did you mean 'elites'\?\); valid names: \['samples'"):
+        CEMSettings.from_value({"elite": 4})
+    with pytest.raises(ValueError, match="cem must be a CEMSettings, a dict of its fields or None, got 64"):
+        CEMSettings.from_value(64)
+
+
+def test_settings_maximize_is_cem_maximize_with_the_settings():
+    settings = CEMSettings(samples=16, elites=4, iterations=3, output="mean")
+    a = settings.maximize(bimodal, LOW, HIGH, 5, generator=th.Generator().manual_seed(3))
+    b = cem_maximize(bimodal, LOW, HIGH, 5, 16, 4, 3, "mean", generator=th.Generator().manual_seed(3))
+    assert th.equal(a.actions, b.actions) and th.equal(a.scores, b.scores)
 
 
 def test_numpy_integer_settings_are_integers():
@@ -181,7 +203,9 @@ def test_numpy_integer_settings_are_integers():
     b = cem_maximize(bimodal, LOW, HIGH, 5, generator=th.Generator().manual_seed(3), n_samples=16, n_elites=4, n_iterations=2)
     assert th.equal(a.actions, b.actions)
     with pytest.raises(ValueError, match=r"n_elites \(17\) must not exceed n_samples \(16\)"):
-        CrossEntropyMethod(n_samples=np.int64(16), n_elites=np.int64(17))
+        cem_maximize(bimodal, LOW, HIGH, 5, n_samples=np.int64(16), n_elites=np.int64(17))
+    settings = CEMSettings(samples=np.int64(16), elites=np.int32(4))
+    assert (settings.samples, settings.elites) == (16, 4) and type(settings.samples) is int and type(settings.elites) is int
 
 
 def test_integer_bounds_are_converted_to_float():

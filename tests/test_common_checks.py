@@ -8,7 +8,7 @@ import pytest
 from sb3_qtopt import QtOpt
 from sb3_qtopt.common.checks import check_learning_rate, check_name
 
-TINY = dict(buffer_size=100, learning_starts=10, batch_size=8, cem_samples=8, cem_elites=2, policy_kwargs=dict(net_arch=[8]))
+TINY = dict(buffer_size=100, learning_starts=10, batch_size=8, policy_kwargs=dict(net_arch=[8], cem=dict(samples=8, elites=2)))
 
 
 VALID_POLICIES = r"valid names: \['MlpPolicy', 'CnnPolicy', 'MultiInputPolicy'\]"

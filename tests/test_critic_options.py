@@ -6,6 +6,10 @@
 """
 
 import copy
+import json
+import warnings
+import zipfile
+from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -18,7 +22,7 @@ from stable_baselines3.common.save_util import load_from_zip_file, save_to_zip_f
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 from torch.nn import functional as F
 
-from sb3_qtopt import CAT, QtOpt
+from sb3_qtopt import CAT, CEMSettings, QtOpt
 from sb3_qtopt.experiments.values import critic_values
 from sb3_qtopt.qtopt.policies import (
     CnnPolicy,
@@ -245,7 +249,8 @@ class ImageEnv(gym.Env):
         return self._obs(), -float(np.abs(action).sum()), False, self._t >= 10, {}
 
 
-SMALL = dict(learning_starts=20, batch_size=8, buffer_size=200, cem_samples=8, cem_elites=2, seed=0)
+SMALL = dict(learning_starts=20, batch_size=8, buffer_size=200, seed=0)
+SMALL_CEM = dict(samples=8, elites=2)
 
 
 @pytest.mark.parametrize("selection, regularizer", [("maxmin", "cat"), ("single", None)])
@@ -253,9 +258,8 @@ def test_separate_critics_learn_save_load_and_values(tmp_path, selection, regula
     model = QtOpt(
         "CnnPolicy",
         ImageEnv(),
-        action_selection=selection,
         critic_regularizer=regularizer,
-        policy_kwargs=dict(separate_critic_networks=True, **CNN_KWARGS),
+        policy_kwargs=dict(separate_critic_networks=True, action_selection=selection, cem=SMALL_CEM, **CNN_KWARGS),
         **SMALL,
     )
     before = copy.deepcopy(model.critic.state_dict())
@@ -354,41 +358,55 @@ def test_epsilon_reference_shape_through_qtopt_and_save_load(tmp_path):
     assert QtOpt.load(tmp_path / "m.zip").regularizer.effective_epsilon == model.regularizer.effective_epsilon
 
 
-CEM = dict(cem_samples=8, cem_elites=2, cem_iterations=3, cem_output="mean", action_selection="single", cem_dtype="float32")
+CEM = CEMSettings(samples=12, elites=3, iterations=3, output="mean")
+#: tests/data/qtopt_legacy_cem_args.zip: saved by the code before the CEM settings moved into policy_kwargs
+#: (commit 01116e4) with QtOpt("MlpPolicy", "Pendulum-v1", buffer_size=10, learning_starts=5, batch_size=4, seed=1,
+#: cem_samples=12, cem_elites=3, cem_iterations=3, cem_output="mean", action_selection="single",
+#: target_policy="online", policy_kwargs=dict(net_arch=[8])).learn(8); its deterministic actions on LEGACY_OBS:
+LEGACY_ZIP = Path(__file__).parent / "data" / "qtopt_legacy_cem_args.zip"
+LEGACY_OBS = np.random.default_rng(0).uniform(-1, 1, (4, 3)).astype(np.float32) * [1, 1, 8]
+LEGACY_ACTIONS = np.array([[1.9954448], [-2.0], [1.9954448], [1.9954448]], np.float32)
 
 
-def test_cem_settings_are_written_into_policy_kwargs(tmp_path):
-    user_kwargs = dict(net_arch=[16])
+def test_zip_saved_with_the_cem_settings_as_qtopt_arguments_loads(tmp_path):
+    """A file of the earlier layout (CEM settings as QtOpt attributes and copied into policy_kwargs) loads
+    with its settings in their new place, acts as it did, and is saved again in the new layout."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # nothing the user could change: no FutureWarning
+        loaded = QtOpt.load(LEGACY_ZIP)
+    assert loaded.policy.cem == CEM and loaded.policy.action_selection == "single" and loaded.target_policy == "online"
+    assert loaded.policy_kwargs == {"net_arch": [8], "cem": CEM.to_dict(), "action_selection": "single"}
+    assert not any(name in vars(loaded) for name in ("cem_samples", "cem_output", "action_selection"))
+    np.testing.assert_array_equal(loaded.predict(LEGACY_OBS, deterministic=True)[0], LEGACY_ACTIONS)
+    loaded.save(tmp_path / "new.zip")
+    data, _, _ = load_from_zip_file(tmp_path / "new.zip")
+    assert "cem_samples" not in data and data["policy_kwargs"]["cem"] == CEM.to_dict()
+    again = QtOpt.load(tmp_path / "new.zip")
+    assert again.policy.cem == CEM and again.policy.action_selection == "single"
+    np.testing.assert_array_equal(again.predict(LEGACY_OBS, deterministic=True)[0], LEGACY_ACTIONS)
+    # the earliest layout (CEM settings only as attributes, none in policy_kwargs) too
+    data, params, variables = load_from_zip_file(LEGACY_ZIP)
+    data["policy_kwargs"] = dict(net_arch=[8])
+    save_to_zip_file(tmp_path / "oldest.zip", data=data, params=params, pytorch_variables=variables)
+    assert QtOpt.load(tmp_path / "oldest.zip").policy.cem == CEM
+
+
+def test_cem_settings_are_saved_as_plain_data(tmp_path):
+    """policy_kwargs={"cem": CEMSettings(...)} is saved as the zip's JSON, not as a pickled object."""
     model = QtOpt(
-        "MlpPolicy", "Pendulum-v1", learning_starts=10, batch_size=8, buffer_size=100, policy_kwargs=user_kwargs, **CEM
+        "MlpPolicy",
+        "Pendulum-v1",
+        learning_starts=10,
+        batch_size=8,
+        buffer_size=100,
+        policy_kwargs=dict(net_arch=[16], cem=CEM),
     )
-    assert user_kwargs == dict(net_arch=[16])  # the caller's dict is left alone
-    assert model.policy_kwargs == {**user_kwargs, **CEM}
-    assert all(getattr(model.policy, name) == value for name, value in CEM.items())
-    with pytest.raises(ValueError, match="policy_kwargs"):
-        QtOpt("MlpPolicy", "Pendulum-v1", policy_kwargs=dict(net_arch=[16], cem_samples=8))
+    assert model.policy.cem == CEM
     model.save(tmp_path / "new.zip")
-    loaded = QtOpt.load(tmp_path / "new.zip")
-    assert loaded.policy_kwargs == model.policy_kwargs
-    assert all(getattr(loaded.policy, name) == value for name, value in CEM.items())
-    # load(..., <CEM setting>=...) changes the setting of the policy too (the attribute is the source)
-    assert QtOpt.load(tmp_path / "new.zip", cem_samples=16).policy.cem_samples == 16
-
-
-def test_zip_saved_without_cem_settings_in_policy_kwargs_loads(tmp_path):
-    """Files saved before the CEM settings were written into policy_kwargs keep their CEM settings."""
-    model = QtOpt(
-        "MlpPolicy", "Pendulum-v1", learning_starts=10, batch_size=8, buffer_size=100, policy_kwargs=dict(net_arch=[16]), **CEM
-    )
-    model.save(tmp_path / "new.zip")
-    data, params, variables = load_from_zip_file(tmp_path / "new.zip")
-    data["policy_kwargs"] = dict(net_arch=[16])  # what older versions saved
-    save_to_zip_file(tmp_path / "old.zip", data=data, params=params, pytorch_variables=variables)
-    loaded = QtOpt.load(tmp_path / "old.zip")
-    assert all(getattr(loaded.policy, name) == value for name, value in CEM.items())
-    assert loaded.policy_kwargs == model.policy_kwargs
-    obs = np.array([0.3, -0.2, 0.5], np.float32)
-    np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
+    with zipfile.ZipFile(tmp_path / "new.zip") as archive:
+        saved = json.loads(archive.read("data"))["policy_kwargs"]
+    assert saved["cem"] == CEM.to_dict()
+    assert QtOpt.load(tmp_path / "new.zip").policy.cem == CEM
 
 
 @pytest.mark.parametrize("indices", [None, (1,), (0,)])

@@ -145,7 +145,9 @@ def test_csv_appends_across_continued_training(tmp_path: Path) -> None:
 
 def test_qtopt_uses_its_cem_action_and_min_of_critics(tmp_path: Path) -> None:
     env = make_vec_env(ENV_ID, n_envs=2)
-    model = QtOpt("MlpPolicy", env, learning_starts=10, batch_size=16, cem_samples=16, cem_elites=4, seed=0)
+    model = QtOpt(
+        "MlpPolicy", env, learning_starts=10, batch_size=16, policy_kwargs=dict(cem=dict(samples=16, elites=4)), seed=0
+    )
     callback = TaskEvalCallback(eval_freq=20, n_eval_episodes=2, n_q_states=3, log_path=str(tmp_path), verbose=0)
     model.learn(40, callback=callback)
     assert [e["timesteps"] for e in callback.evaluations] == [20, 40]

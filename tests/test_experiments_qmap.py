@@ -21,7 +21,7 @@ ENV_KWARGS: dict[str, Any] = {"image_size": (36, 44)}
 @pytest.fixture(scope="module")
 def model_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
     env = gym.make("Excavation-v0", **ENV_KWARGS)
-    model = QtOpt("CnnPolicy", env, buffer_size=100, cem_samples=8, cem_elites=2, seed=0)
+    model = QtOpt("CnnPolicy", env, buffer_size=100, policy_kwargs=dict(cem=dict(samples=8, elites=2)), seed=0)
     path = tmp_path_factory.mktemp("qmap") / "qtopt" / "Excavation-v0_1" / "Excavation-v0.zip"
     path.parent.mkdir(parents=True)  # the Zoo's run-folder layout
     model.save(path)

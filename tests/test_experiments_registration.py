@@ -76,7 +76,8 @@ def test_trials_of_both_phases_carry_the_commit_and_the_tuned_setting_wins(tmp_p
     ]
     assert evaluation[0].hyperparams["exploration_fraction"] == 0.1 and evaluation[1].hyperparams["learning_rate"] == 0.001
     # policy_kwargs stay plain data, and the YAML entry's critic settings merge with the method's
-    assert evaluation[0].hyperparams["policy_kwargs"] == {"net_arch": [64, 64]}
+    yaml_cem = {"samples": 64, "elites": 5, "iterations": 2, "output": "best"}  # hyperparams/qtopt.yml's
+    assert evaluation[0].hyperparams["policy_kwargs"] == {"net_arch": [64, 64], "cem": yaml_cem, "action_selection": "maxmin"}
     assert evaluation[0].hyperparams["critic_regularizer_kwargs"]["epsilon"] == 1.0  # from hyperparams/qtopt.yml
     assert evaluation[0].env_kwargs == {"image_size": [36, 44]}
 
@@ -195,4 +196,4 @@ def test_sweep_refuses_to_enqueue_without_a_committed_registration(tmp_path: Pat
     study = sweep.open_study(storage, "sweep-example-tuning")
     stored = [sweep.spec_from_attrs(t.user_attrs) for t in study.trials]
     assert {s.registration.commit for s in stored if s.registration} == {git(path.parent.parent, "rev-parse", "HEAD")}
-    assert json.loads(stored[0].to_json())["hyperparams"]["policy_kwargs"] == {"net_arch": [64, 64]}
+    assert json.loads(stored[0].to_json())["hyperparams"]["policy_kwargs"]["net_arch"] == [64, 64]

@@ -9,7 +9,7 @@ from typing import cast
 import optuna
 import pytest
 
-from sb3_qtopt import QtOpt
+from sb3_qtopt import CEMSettings, QtOpt
 from sb3_qtopt.hyperparams_opt import NO_REGULARIZER, sample_qtopt_params
 from sb3_qtopt.qtopt.regularizers import CAT
 
@@ -42,7 +42,7 @@ def fixed(params: dict) -> optuna.Trial:
 
 def build_as_the_zoo_does(sampled: dict) -> QtOpt:
     kwargs = {**YAML, **sampled}  # rl_zoo3's ExperimentManager.objective: kwargs.update(sampled)
-    kwargs.pop("policy_kwargs", None)  # net_arch is not what is under test; keep the model small
+    kwargs["policy_kwargs"] = {**kwargs["policy_kwargs"], "net_arch": [8]}  # net_arch is not under test: a small model
     return QtOpt("MlpPolicy", "Pendulum-v1", buffer_size=100, learning_starts=10, **kwargs)
 
 
@@ -61,3 +61,19 @@ def test_cat_epsilon_is_sampled_into_the_kwargs() -> None:
     assert isinstance(model.regularizer, CAT)
     assert model.regularizer.epsilon == pytest.approx(0.25)
     assert model.batch_size == 2**5 and model.gamma == pytest.approx(0.99)
+
+
+def test_cem_settings_and_action_selection_reach_the_policy() -> None:
+    """The trial parameters cem_<field> and action_selection (names kept, so stored studies still convert)
+    become the policy's settings in policy_kwargs, next to the Zoo's net_arch."""
+    params = {**FIXED, "critic_regularizer": NO_REGULARIZER, "cem_output": "mean", "action_selection": "single"}
+    sampled = sample_qtopt_params(fixed(params), 1, 1, {})
+    assert not any(name.startswith("cem_") or name == "action_selection" for name in sampled)
+    assert sampled["policy_kwargs"] == {
+        "cem": {"samples": 32, "elites": 4, "iterations": 2, "output": "mean"},
+        "action_selection": "single",
+        "net_arch": [64, 64],
+    }
+    model = build_as_the_zoo_does(sampled)
+    assert model.policy.cem == CEMSettings(samples=32, elites=4, iterations=2, output="mean")
+    assert model.policy.action_selection == "single"

@@ -1,4 +1,7 @@
 import copy
+import dataclasses
+import warnings
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -11,17 +14,18 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.utils import LinearSchedule
 
 from excavation_env import ENV_ID as EXCAVATION_ENV_ID  # importing the package registers Excavation-v0
-from sb3_qtopt import CAT, CriticRegularizer, QtOpt
+from sb3_qtopt import CAT, CEMSettings, CriticRegularizer, QtOpt
 from sb3_qtopt.qtopt.policies import critic_features, critic_q_values, preprocess_critic_obs
 
-SMALL = dict(
-    learning_starts=50,
-    batch_size=16,
-    buffer_size=2000,
-    policy_kwargs=dict(net_arch=[16, 16]),
-    cem_samples=16,
-    cem_elites=3,
+SMALL_CEM = dict(samples=16, elites=3)
+SMALL: dict[str, Any] = dict(
+    learning_starts=50, batch_size=16, buffer_size=2000, policy_kwargs=dict(net_arch=[16, 16], cem=SMALL_CEM)
 )
+
+
+def small(**policy_kwargs: Any) -> dict[str, Any]:
+    """SMALL with ``policy_kwargs`` updated (e.g. ``action_selection="single"``, ``cem={...}``)."""
+    return {**SMALL, "policy_kwargs": {**SMALL["policy_kwargs"], **policy_kwargs}}
 
 
 class FakeImageEnv(gym.Env):
@@ -107,7 +111,7 @@ def test_cnn_policy_fake_image_env_and_excavation():
         "CnnPolicy",
         FakeImageEnv(),
         seed=0,
-        **{**SMALL, "policy_kwargs": dict(net_arch=[16], features_extractor_kwargs=dict(features_dim=16))},
+        **{**SMALL, "policy_kwargs": dict(net_arch=[16], features_extractor_kwargs=dict(features_dim=16), cem=SMALL_CEM)},
     )
     model.learn(120)
     assert model._n_updates == 120 - SMALL["learning_starts"]
@@ -119,7 +123,7 @@ def test_cnn_policy_fake_image_env_and_excavation():
         **{
             **SMALL,
             "learning_starts": 20,
-            "policy_kwargs": dict(net_arch=[16], features_extractor_kwargs=dict(features_dim=16)),
+            "policy_kwargs": dict(net_arch=[16], features_extractor_kwargs=dict(features_dim=16), cem=SMALL_CEM),
         },
     ).learn(40)
     assert model._n_updates == 40 - 20
@@ -226,7 +230,6 @@ def test_epsilon_follows_linear_schedule():
 
 
 def _batch_targets(model: QtOpt, replay_data, selection: str, seed: int) -> th.Tensor:
-    model.action_selection = selection
     model.policy.action_selection = selection
     th.manual_seed(seed)
     with th.no_grad():
@@ -235,7 +238,7 @@ def _batch_targets(model: QtOpt, replay_data, selection: str, seed: int) -> th.T
 
 def test_maxmin_target_at_least_single_target():
     """eq. (25): max_a min_i Q'_i(s', a) >= min_i Q'_i(s', argmax_a Q'_1(s', a))."""
-    model = QtOpt("MlpPolicy", "Pendulum-v1", seed=0, cem_iterations=1, **{**SMALL, "learning_starts": 300})
+    model = QtOpt("MlpPolicy", "Pendulum-v1", seed=0, **{**small(cem={**SMALL_CEM, "iterations": 1}), "learning_starts": 300})
     model.learn(300)
     replay_data = model.replay_buffer.sample(256)
     # make the two target critics prefer opposite actions, Q'_2(s', a) = Q'_1(s', -a), so that the inequality is
@@ -251,7 +254,7 @@ def test_maxmin_target_at_least_single_target():
     assert (t_maxmin >= t_single - 1e-6).all()
     assert (t_maxmin > t_single + 1e-4).any()
     # with 2 iterations the candidate sets differ: holds in expectation
-    model.policy.cem_iterations = 2
+    model.policy.cem = dataclasses.replace(model.policy.cem, iterations=2)
     gaps = [
         (_batch_targets(model, replay_data, "maxmin", s) - _batch_targets(model, replay_data, "single", s + 100)).mean().item()
         for s in range(5)
@@ -262,7 +265,9 @@ def test_maxmin_target_at_least_single_target():
 @pytest.mark.parametrize("action_selection", ["maxmin", "single"])
 def test_target_is_bellman_equation_with_terminal_transitions(action_selection):
     """eq. (24) / eq. (3): y = r + gamma (1 - done) max_a min_i Q'_i(s', a), resp. min_i Q'_i(s', argmax_a Q'_1(s', a))."""
-    model = filled_model(action_selection=action_selection, cem_iterations=1)
+    model = filled_model(
+        policy_kwargs=small(action_selection=action_selection, cem={**SMALL_CEM, "iterations": 1})["policy_kwargs"]
+    )
     replay_data = model.replay_buffer.sample(64)
     # Pendulum never terminates: mark every other transition terminal
     dones = (th.arange(64) % 2).float().view(-1, 1)
@@ -413,7 +418,7 @@ def test_td_step_is_gradient_descent_on_eq_23_then_soft_update():
         critic_regularizer=None,
         learning_rate=lr,
         tau=tau,
-        policy_kwargs=dict(net_arch=[16, 16], optimizer_class=th.optim.SGD),
+        policy_kwargs=dict(net_arch=[16, 16], optimizer_class=th.optim.SGD, cem=SMALL_CEM),
     )
     before = copy.deepcopy(model.policy)
     np_state, th_state = np.random.get_state(), th.get_rng_state()  # noqa: NPY002
@@ -459,8 +464,7 @@ def test_save_load_predict_identical_and_resume(tmp_path):
         "Pendulum-v1",
         seed=0,
         critic_regularizer_kwargs=dict(epsilon=0.05, adversary="smooth"),
-        cem_output="mean",
-        **SMALL,
+        **small(cem={**SMALL_CEM, "output": "mean"}),
     )
     model.learn(120)
     model.observation_space.seed(0)
@@ -477,15 +481,42 @@ def test_save_load_predict_identical_and_resume(tmp_path):
     assert (
         isinstance(loaded.regularizer, CAT) and loaded.regularizer.adversary == "smooth" and loaded.regularizer.epsilon == 0.05
     )
-    assert loaded.cem_output == loaded.policy.cem_output == "mean"
+    assert loaded.policy.cem == CEMSettings(samples=16, elites=3, output="mean")
     for a, b in zip(model.critic_target.parameters(), loaded.critic_target.parameters(), strict=True):
         assert th.equal(a, b)
     assert loaded.critic.optimizer.state_dict()["state"]  # Adam moments restored
+    assert loaded.replay_buffer is None  # allocated at the first learn(), unless loaded
     loaded.load_replay_buffer(tmp_path / "buffer.pkl")
-    assert loaded.replay_buffer.size() == model.replay_buffer.size()
+    buffer = loaded.replay_buffer
+    assert buffer.size() == model.replay_buffer.size()
     n_updates = loaded._n_updates
     loaded.learn(30, reset_num_timesteps=False)
     assert loaded._n_updates == n_updates + 30 and loaded.num_timesteps == 150
+    assert loaded.replay_buffer is buffer and buffer.size() == 150  # the loaded buffer, continued
+
+
+def test_replay_buffer_is_allocated_at_the_first_learn(tmp_path):
+    """rl_zoo3.enjoy / record_video load qtopt with its saved buffer_size (their buffer_size=1 is for their own list
+    of algorithms): the paper's 250k transitions of 65x84 images must not be allocated to act, only to learn.
+    A new model has its buffer at once, as in SB3 (it may be filled before learn())."""
+    env = gym.make(EXCAVATION_ENV_ID)
+    assert env.observation_space.shape[-2:] == (65, 84)
+    small_cnn = dict(net_arch=[8], features_extractor_kwargs=dict(features_dim=8), cem=dict(samples=8, elites=2))
+    model = QtOpt("CnnPolicy", env, buffer_size=100, learning_starts=5, batch_size=4, seed=0, policy_kwargs=small_cnn)
+    assert model.replay_buffer.buffer_size == 100
+    model.buffer_size = 250_000  # saved as the paper's protocol would
+    model.save(tmp_path / "model.zip")
+    for loaded in (QtOpt.load(tmp_path / "model.zip"), QtOpt.load(tmp_path / "model.zip", env=env)):
+        assert loaded.replay_buffer is None and loaded.buffer_size == 250_000
+        obs, _ = env.reset(seed=0)
+        assert env.action_space.contains(loaded.predict(obs, deterministic=True)[0])
+    # learn() after load allocates the buffer with the current n_envs and trains
+    loaded = QtOpt.load(tmp_path / "model.zip", env=make_vec_env(EXCAVATION_ENV_ID, n_envs=2), buffer_size=50)
+    loaded.learn(20)
+    assert loaded.replay_buffer.buffer_size == 25 and loaded.replay_buffer.n_envs == 2  # SB3: buffer_size // n_envs
+    assert loaded.replay_buffer.size() == 10 and loaded._n_updates > 0
+    with pytest.raises(AssertionError, match="The replay buffer is not defined"):
+        QtOpt.load(tmp_path / "model.zip").save_replay_buffer(tmp_path / "none.pkl")  # SB3's message: nothing to save
 
 
 def test_same_seed_same_learning_curve():
@@ -503,11 +534,6 @@ def test_hyperparameters_from_yaml():
     """Every QtOpt-specific argument is a plain YAML value, as the RL Zoo passes them."""
     hp = yaml.safe_load(
         """
-        cem_samples: 8
-        cem_elites: 2
-        cem_iterations: 3
-        cem_output: mean
-        action_selection: single
         target_policy: online
         critic_regularizer: cat
         critic_regularizer_kwargs: {epsilon: 0.02, adversary: smooth, virtual_target: smooth, xi: 1.0e-6}
@@ -515,11 +541,15 @@ def test_hyperparameters_from_yaml():
         exploration_initial_eps: 0.5
         exploration_final_eps: 0.01
         target_update_interval: 2
-        policy_kwargs: {net_arch: {qf: [8, 8]}}
+        policy_kwargs:
+          net_arch: {qf: [8, 8]}
+          cem: {samples: 8, elites: 2, iterations: 3, output: mean}
+          action_selection: single
         """
     )
     model = QtOpt("MlpPolicy", "Pendulum-v1", learning_starts=10, batch_size=8, seed=0, **hp)
-    assert model.policy.cem_samples == 8 and model.policy.action_selection == "single"
+    assert model.policy.cem == CEMSettings(samples=8, elites=2, iterations=3, output="mean")
+    assert model.policy.action_selection == "single"
     assert model.regularizer.epsilon == 0.02 and model.regularizer.virtual_target == "smooth"
     model.learn(30)
 
@@ -527,11 +557,14 @@ def test_hyperparameters_from_yaml():
 @pytest.mark.parametrize(
     "kwargs, match",
     [
-        (dict(cem_elites=10, cem_samples=5), "cem_elites"),
-        (dict(cem_samples=0), "cem_samples"),
-        (dict(cem_iterations=-1), "cem_iterations"),
-        (dict(cem_output="median"), "cem_output"),
-        (dict(action_selection="minmax"), "action_selection"),
+        (dict(policy_kwargs=dict(cem=dict(elites=10, samples=5))), r"cem.elites \(10\) must not exceed cem.samples \(5\)"),
+        (dict(policy_kwargs=dict(cem=dict(samples=0))), "cem.samples must be a positive integer, got 0"),
+        (dict(policy_kwargs=dict(cem=dict(iterations=-1))), "cem.iterations must be a positive integer, got -1"),
+        (dict(policy_kwargs=dict(cem=dict(output="median"))), r"cem.output must be one of \('best', 'mean'\), got 'median'"),
+        (dict(policy_kwargs=dict(cem=dict(dtype="float16"))), "cem.dtype must be one of"),
+        (dict(policy_kwargs=dict(cem=dict(sample=8))), r"cem has no setting 'sample' \(did you mean 'samples'\?\)"),
+        (dict(policy_kwargs=dict(cem=[64, 5])), "cem must be a CEMSettings, a dict of its fields or None"),
+        (dict(policy_kwargs=dict(action_selection="minmax")), "action_selection must be one of"),
         (dict(target_policy="actor"), "target_policy"),
         (dict(critic_regularizer="vat"), "critic_regularizer"),
         (dict(critic_regularizer_kwargs=dict(epsilon=-1.0)), "epsilon"),
@@ -544,7 +577,10 @@ def test_hyperparameters_from_yaml():
         (dict(critic_regularizer=CAT, critic_regularizer_kwargs=dict(adversery="smooth")), r"did you mean 'adversary'"),
         (dict(target_update_interval=0), "target_update_interval"),
         (dict(exploration_final_eps=1.5), "exploration_final_eps"),
-        (dict(policy_kwargs=dict(cem_samples=4)), r"policy_kwargs sets cem_samples=4 \(argument: 64\)"),
+        (
+            dict(cem_samples=4, policy_kwargs=dict(cem=dict(samples=8))),
+            r"cem_samples=4 and policy_kwargs\['cem'\]\['samples'\]=8",
+        ),
     ],
 )
 def test_bad_arguments(kwargs, match):
@@ -559,8 +595,6 @@ def test_bad_arguments(kwargs, match):
         (dict(target_update_interval=0), "target_update_interval must be a positive integer, got 0"),
         (dict(gamma=2.0), r"gamma must be a number in \[0, 1\], got 2.0"),
         (dict(exploration_fraction=5.0), "exploration_fraction"),
-        (dict(cem_elites=100), r"cem_elites \(100\) must not exceed cem_samples \(16\)"),
-        (dict(action_selection="minmax"), "action_selection"),
     ],
 )
 def test_load_checks_its_kwargs_as_init_does(tmp_path, kwargs, match):
@@ -571,15 +605,44 @@ def test_load_checks_its_kwargs_as_init_does(tmp_path, kwargs, match):
     QtOpt.load(tmp_path / "model.zip", target_policy="online", gamma=0.9)  # valid values still load
 
 
-def test_policy_kwargs_of_a_model_can_be_passed_back():
-    """``_setup_model`` writes the CEM settings into policy_kwargs; the same values given back are not a clash."""
-    model = QtOpt("MlpPolicy", "Pendulum-v1", action_selection="single", **SMALL)
-    assert model.policy_kwargs["cem_samples"] == 16 and model.policy_kwargs["action_selection"] == "single"
+def test_cem_settings_reach_the_policy_through_policy_kwargs():
+    """As TQC's n_quantiles: an instance or a plain dict of its fields; the algorithm keeps no copy of them."""
+    settings = CEMSettings(samples=12, elites=3, iterations=1, output="mean")
+    for cem in (settings, settings.to_dict(), {"samples": 12, "elites": 3, "iterations": 1, "output": "mean"}):
+        model = QtOpt("MlpPolicy", "Pendulum-v1", **small(cem=cem, action_selection="single"))
+        assert model.policy.cem == settings and model.policy.action_selection == "single"
+        assert not any(hasattr(model, name) for name in ("cem_samples", "cem_output", "action_selection", "cem"))
+    assert QtOpt("MlpPolicy", "Pendulum-v1", buffer_size=10).policy.cem == CEMSettings(64, 5, 2, "best", "float32")
+
+
+def test_deprecated_cem_arguments_warn_and_set_the_policy(tmp_path):
+    """The QtOpt arguments of earlier versions still work, with a FutureWarning that gives the new spelling."""
     settings = {key: value for key, value in SMALL.items() if key != "policy_kwargs"}
-    again = QtOpt("MlpPolicy", "Pendulum-v1", action_selection="single", **{**settings, "policy_kwargs": model.policy_kwargs})
-    assert again.policy_kwargs == model.policy_kwargs
-    with pytest.raises(ValueError, match=r"action_selection='single' \(argument: 'maxmin'\)"):
-        QtOpt("MlpPolicy", "Pendulum-v1", **{**settings, "policy_kwargs": model.policy_kwargs})
+    with pytest.warns(
+        FutureWarning, match=r"give policy_kwargs=\{'action_selection': 'single', 'cem': \{'samples': 12, 'output': 'mean'\}\}"
+    ):
+        model = QtOpt(
+            "MlpPolicy", "Pendulum-v1", cem_samples=12, cem_output="mean", action_selection="single", **settings, seed=0
+        )
+    assert model.policy.cem == CEMSettings(samples=12, output="mean") and model.policy.action_selection == "single"
+    new = QtOpt(
+        "MlpPolicy",
+        "Pendulum-v1",
+        **settings,
+        seed=0,
+        policy_kwargs=dict(cem=dict(samples=12, output="mean"), action_selection="single"),
+    )
+    for a, b in zip(model.policy.parameters(), new.policy.parameters(), strict=True):
+        assert th.equal(a, b)
+    with pytest.raises(TypeError, match="unexpected keyword argument 'cem_sample'"):
+        QtOpt("MlpPolicy", "Pendulum-v1", cem_sample=12)
+    new.save(tmp_path / "new.zip")
+    with pytest.warns(FutureWarning, match="cem_samples"):
+        loaded = QtOpt.load(tmp_path / "new.zip", cem_samples=16)
+    assert loaded.policy.cem == CEMSettings(samples=16, output="mean") and "cem_samples" not in vars(loaded)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        QtOpt.load(tmp_path / "new.zip")  # no warning without deprecated arguments
 
 
 def test_public_api_has_version_and_all():
@@ -593,12 +656,11 @@ def test_public_api_has_version_and_all():
 
 def test_numpy_integer_cem_settings_are_stored_as_ints():
     """A grid over np.arange(...) gives numpy integers, accepted as for batch_size; the model keeps plain ints."""
-    numpy_ints = dict(cem_samples=np.int64(16), cem_elites=np.int64(3), cem_iterations=np.int64(2))
-    model = QtOpt("MlpPolicy", "Pendulum-v1", buffer_size=100, policy_kwargs=dict(net_arch=[8]), **numpy_ints)
-    for owner in (model, model.policy):
-        values = (owner.cem_samples, owner.cem_elites, owner.cem_iterations)
-        assert values == (16, 3, 2) and all(type(value) is int for value in values)
-    assert all(type(model.policy_kwargs[name]) is int for name in ("cem_samples", "cem_elites", "cem_iterations"))
+    numpy_ints = dict(samples=np.int64(16), elites=np.int64(3), iterations=np.int64(2))
+    model = QtOpt("MlpPolicy", "Pendulum-v1", buffer_size=100, policy_kwargs=dict(net_arch=[8], cem=numpy_ints))
+    cem = model.policy.cem
+    values = (cem.samples, cem.elites, cem.iterations)
+    assert values == (16, 3, 2) and all(type(value) is int for value in values)
 
 
 @pytest.mark.parametrize("algo", [TD3, SAC])
@@ -663,7 +725,7 @@ def test_cuda(policy):
     kwargs = (
         SMALL
         if policy == "MlpPolicy"
-        else {**SMALL, "policy_kwargs": dict(net_arch=[16], features_extractor_kwargs=dict(features_dim=16))}
+        else {**SMALL, "policy_kwargs": dict(net_arch=[16], features_extractor_kwargs=dict(features_dim=16), cem=SMALL_CEM)}
     )
     model = QtOpt(policy, env, device="cuda", seed=0, **kwargs)
     model.learn(100)

@@ -7,6 +7,7 @@ from stable_baselines3.common.policies import ContinuousCritic
 from stable_baselines3.common.torch_layers import NatureCNN
 from torch import nn
 
+from sb3_qtopt import CEMSettings
 from sb3_qtopt.qtopt.policies import (
     CnnPolicy,
     MlpPolicy,
@@ -136,7 +137,7 @@ def test_cem_select_rejects_an_unknown_action_selection():
 
 def test_predict_is_cem_maximizer_in_bounds():
     th.manual_seed(0)
-    policy = MlpPolicy(VEC_SPACE, ACT_SPACE, lr, net_arch=[16], cem_samples=128, cem_iterations=3)
+    policy = MlpPolicy(VEC_SPACE, ACT_SPACE, lr, net_arch=[16], cem=dict(samples=128, iterations=3))
     obs = sample_obs(VEC_SPACE, 1)[0].numpy()
     action, _ = policy.predict(obs, deterministic=True)
     assert action.shape == (3,)
@@ -166,8 +167,8 @@ def test_cem_select_scores_are_selection_values():
 def test_bfloat16_cem_is_opt_in_and_close():
     th.manual_seed(0)
     exact = MlpPolicy(VEC_SPACE, ACT_SPACE, lr, net_arch=[32, 32])
-    assert exact.cem_dtype == "float32"
-    fast = MlpPolicy(VEC_SPACE, ACT_SPACE, lr, net_arch=[32, 32], cem_dtype="bfloat16")
+    assert exact.cem.dtype == "float32"
+    fast = MlpPolicy(VEC_SPACE, ACT_SPACE, lr, net_arch=[32, 32], cem=CEMSettings(dtype="bfloat16"))
     fast.load_state_dict(exact.state_dict())
     obs = sample_obs(VEC_SPACE, 64)
     with th.no_grad():
@@ -184,8 +185,8 @@ def test_bfloat16_cem_is_opt_in_and_close():
         # the reported score of the chosen action is exact float32
         exact_scores = split_head_q_values(exact.critic, feats, actions.unsqueeze(1)).min(0).values[:, 0]
         th.testing.assert_close(scores, exact_scores)
-    with pytest.raises(ValueError, match="cem_dtype"):
-        MlpPolicy(VEC_SPACE, ACT_SPACE, lr, cem_dtype="float16")
+    with pytest.raises(ValueError, match=r"cem.dtype must be one of \('float32', 'bfloat16'\), got 'float16'"):
+        MlpPolicy(VEC_SPACE, ACT_SPACE, lr, cem=dict(dtype="float16"))
 
 
 @pytest.mark.parametrize("chunk_elements", [1, 64, 1000])

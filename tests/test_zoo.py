@@ -81,7 +81,7 @@ def test_train_qtopt_writes_model_checkpoints_evaluations_and_tensorboard(traine
     config = load_config(run_dir)
     # -params override the package's qtopt.yml; the rest comes from it.
     assert config["batch_size"] == 8 and config["cem_samples"] == 16
-    assert config["action_selection"] == "maxmin" and config["critic_regularizer"] == "cat"
+    assert config["policy_kwargs"]["action_selection"] == "maxmin" and config["critic_regularizer"] == "cat"
     with open(run_dir / ENV / "args.yml") as file:
         assert dict(yaml.unsafe_load(file))["seed"] == 3
 
@@ -128,7 +128,7 @@ def test_stock_baselines_use_the_package_hyperparameters(algo: str, tmp_path: Pa
     with open(Path(__file__).parents[1] / "hyperparams" / "qtopt.yml") as file:
         qtopt = yaml.safe_load(file)[ENV]
     # The same critic as QtOpt (NatureCNN features + qf layers) and the shared training settings.
-    assert "qf=[256, 256]" in config["policy_kwargs"] and "[256, 256]" in qtopt["policy_kwargs"]
+    assert "qf=[256, 256]" in config["policy_kwargs"] and qtopt["policy_kwargs"]["net_arch"] == [256, 256]
     assert config["policy"] == qtopt["policy"] == "CnnPolicy"
     for key in ("learning_rate", "gamma", "tau", "train_freq", "gradient_steps"):
         assert config[key] == qtopt[key], key

@@ -5,14 +5,17 @@ This module knows nothing about critics: QtOpt hands it a batched score function
 Neither SB3 nor sb3-contrib ships a CEM optimizer, hence this small implementation.
 """
 
-from collections.abc import Callable
-from typing import NamedTuple
+import dataclasses
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any, NamedTuple
 
 import torch as th
 
-from sb3_qtopt.common.checks import check_int
+from sb3_qtopt.common.checks import check_int, unknown_names
 
 CEM_OUTPUTS = ("best", "mean")
+CEM_DTYPES = {"float32": th.float32, "bfloat16": th.bfloat16}
 
 
 class CEMResult(NamedTuple):
@@ -35,7 +38,7 @@ def validate_cem_arguments(n_samples: int, n_elites: int, n_iterations: int, out
     :param n_elites: Number of best candidates the sampling distribution is refitted to (M)
     :param n_iterations: Number of CEM iterations
     :param output: ``"best"`` or ``"mean"``
-    :param prefix: Prefix of the argument names in the error message (``"cem_"`` for QtOpt)
+    :param prefix: Prefix of the argument names in the error message (``"cem."`` for :class:`CEMSettings`)
     """
     for name, value in (("samples", n_samples), ("elites", n_elites), ("iterations", n_iterations)):
         # an int or a numpy integer (e.g. from np.arange), not a bool (``cem_samples=True`` is surely a mistake)
@@ -151,39 +154,93 @@ def _brief(values: th.Tensor) -> str:
     return f"<tensor of shape {tuple(values.shape)}, min {values.min().item():g}, max {values.max().item():g}>"
 
 
-class CrossEntropyMethod:
+@dataclass(frozen=True)
+class CEMSettings:
     """
-    Configured batched CEM maximizer (validated once, then called many times).
+    The settings of QtOpt's CEM action search, validated once: the policy's ``cem`` argument.
 
-    :param n_samples: Number of candidates sampled per iteration (N)
-    :param n_elites: Number of best candidates the distribution is refitted to (M)
-    :param n_iterations: Number of iterations
-    :param output: ``"best"`` (highest-scoring sample seen) or ``"mean"`` (mean of the last elites)
+    Given in ``policy_kwargs`` as an instance or as a plain dict of its fields (what RL Zoo YAML and the
+    experiment harness pass; missing fields keep their defaults)::
+
+        QtOpt("CnnPolicy", env, policy_kwargs=dict(cem=CEMSettings(samples=32)))
+        QtOpt("CnnPolicy", env, policy_kwargs={"net_arch": [256, 256], "cem": {"samples": 32, "output": "mean"}})
+
+    as sb3-contrib's TQC takes ``n_quantiles`` in ``policy_kwargs``. The defaults are QT-Opt's
+    (Kalashnikov et al. 2018) and the paper's (Osa & Aizawa 2022, Section IV-C).
+
+    :param samples: Candidates sampled per iteration (N; 64 in QT-Opt)
+    :param elites: Best candidates the sampling distribution is refitted to (M; 5 in QT-Opt), at most ``samples``
+    :param iterations: Number of iterations (2 in QT-Opt)
+    :param output: ``"best"``: the highest-scoring candidate seen over all iterations (the paper, Section IV-C);
+        ``"mean"``: the mean of the last elites (standard CEM)
+    :param dtype: Precision of the candidate scoring: ``"float32"`` (default, exact) or, opt-in, ``"bfloat16"``
+        (faster matrix products on CPUs with bf16 support; changes which candidate wins when scores are close;
+        the returned score of the chosen action is recomputed in float32)
     """
 
-    def __init__(self, n_samples: int = 64, n_elites: int = 5, n_iterations: int = 2, output: str = "best"):
-        validate_cem_arguments(n_samples, n_elites, n_iterations, output)
-        self.n_samples = n_samples
-        self.n_elites = n_elites
-        self.n_iterations = n_iterations
-        self.output = output
+    samples: int = 64
+    elites: int = 5
+    iterations: int = 2
+    output: str = "best"
+    dtype: str = "float32"
 
-    def __call__(
+    def __post_init__(self) -> None:
+        validate_cem_arguments(self.samples, self.elites, self.iterations, self.output, prefix="cem.")
+        if self.dtype not in CEM_DTYPES:
+            raise ValueError(f"cem.dtype must be one of {tuple(CEM_DTYPES)}, got {self.dtype!r}")
+        # Plain ints (numpy integers pass the checks): the settings are saved as JSON in the model's zip
+        for name in ("samples", "elites", "iterations"):
+            object.__setattr__(self, name, int(getattr(self, name)))
+
+    @classmethod
+    def from_value(cls, value: "CEMSettings | Mapping[str, Any] | None") -> "CEMSettings":
+        """
+        The settings ``value`` stands for: itself, the defaults for ``None``, or those of a dict of fields.
+
+        :param value: A :class:`CEMSettings`, a mapping of some of its fields (e.g. ``{"samples": 32}``), or ``None``
+        :return: the validated settings
+        """
+        if value is None:
+            return cls()
+        if isinstance(value, cls):
+            return value
+        if isinstance(value, Mapping):
+            valid = [field.name for field in dataclasses.fields(cls)]
+            unknown = unknown_names(value, valid)
+            if unknown:
+                raise ValueError(f"cem has no setting {', '.join(unknown)}; valid names: {valid}")
+            return cls(**value)
+        raise ValueError(f"cem must be a CEMSettings, a dict of its fields or None, got {value!r}")
+
+    def to_dict(self) -> dict[str, Any]:
+        """The settings as plain data (``CEMSettings(**settings.to_dict()) == settings``)."""
+        return dataclasses.asdict(self)
+
+    @property
+    def torch_dtype(self) -> th.dtype:
+        """:attr:`dtype` as a torch dtype."""
+        return CEM_DTYPES[self.dtype]
+
+    def maximize(
         self,
         score_fn: Callable[[th.Tensor], th.Tensor],
         low: th.Tensor,
         high: th.Tensor,
         n_states: int,
         generator: th.Generator | None = None,
+        common_noise: bool = False,
+        check_box: bool = True,
     ) -> CEMResult:
         """
-        Run :func:`cem_maximize` with the stored settings.
+        Run :func:`cem_maximize` with these settings (:attr:`dtype` is the caller's: it scores the candidates).
 
         :param score_fn: Batched score function ``(n_states, n, action_dim) -> (n_states, n)``
         :param low: Lower bounds of the box
         :param high: Upper bounds of the box
         :param n_states: Number of states in the batch
         :param generator: Optional ``torch.Generator``
+        :param common_noise: Use the same standard normal samples for every state (see :func:`cem_maximize`)
+        :param check_box: Check the box (see :func:`cem_maximize`)
         :return: the maximizers and their scores
         """
         return cem_maximize(
@@ -191,15 +248,11 @@ class CrossEntropyMethod:
             low,
             high,
             n_states,
-            n_samples=self.n_samples,
-            n_elites=self.n_elites,
-            n_iterations=self.n_iterations,
+            n_samples=self.samples,
+            n_elites=self.elites,
+            n_iterations=self.iterations,
             output=self.output,
             generator=generator,
-        )
-
-    def __repr__(self) -> str:
-        return (
-            f"CrossEntropyMethod(n_samples={self.n_samples}, n_elites={self.n_elites}, "
-            f"n_iterations={self.n_iterations}, output={self.output!r})"
+            common_noise=common_noise,
+            check_box=check_box,
         )

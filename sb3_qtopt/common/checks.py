@@ -39,6 +39,17 @@ def check_learning_rate(value: Any) -> None:
         raise ValueError(f"learning_rate must be a number >= 0 or a schedule (a function of the progress), got {value!r}")
 
 
+def unknown_names(names: Any, valid: list[str]) -> list[str]:
+    """The ``names`` not in ``valid``, each quoted with the closest valid name: ``'epsilonn' (did you mean 'epsilon'?)``."""
+    described = []
+    for name in names:
+        if name in valid:
+            continue
+        close = difflib.get_close_matches(name, valid, n=1) if isinstance(name, str) else []
+        described.append(f"{name!r} (did you mean {close[0]!r}?)" if close else repr(name))
+    return described
+
+
 def check_name(kind: str, value: Any, valid: list[str]) -> None:
     """A ``ValueError`` listing the ``valid`` names (and the closest one) unless ``value`` is one of them."""
     if value in valid:

@@ -9,9 +9,11 @@ hyperparameters applied to every method (the same for all, so the comparison sta
 schedule), and how often a run checkpoints (``checkpoint_freq``, see
 :mod:`sb3_qtopt.experiments.checkpoint`).
 
-Every Qt-Opt variant uses the CEM's best sample (``cem_output="best"``, paper Section IV-C) except the
-one Fig. 9 compares against (``"mean"``). "Qt-Opt" is the original: single critic for selection
-(eq. 3-4), no regularizer.
+The policy's settings, ``action_selection`` and the CEM's (:class:`sb3_qtopt.CEMSettings`), are in
+``policy_kwargs``; merged one level deep, a method's ``cem`` replaces the YAML's whole ``cem`` entry (its
+other fields are then the defaults, which are the YAML's). Every Qt-Opt variant uses the CEM's best sample
+(``cem: {"output": "best"}``, paper Section IV-C) except the one Fig. 9 compares against (``"mean"``).
+"Qt-Opt" is the original: single critic for selection (eq. 3-4), no regularizer.
 """
 
 from __future__ import annotations
@@ -32,20 +34,18 @@ METHODS: dict[str, dict[str, Any]] = {
         "label": "Qt-Opt + maxmin action + cat",
         "algo": "qtopt",
         "hyperparams": {
-            "action_selection": "maxmin",
             "critic_regularizer": "cat",
             "critic_regularizer_kwargs": dict(_CAT),
-            "cem_output": "best",
+            "policy_kwargs": {"action_selection": "maxmin", "cem": {"output": "best"}},
         },
     },
     "qtopt": {
         "label": "Qt-Opt",
         "algo": "qtopt",
         "hyperparams": {
-            "action_selection": "single",
             "critic_regularizer": None,
             "critic_regularizer_kwargs": None,
-            "cem_output": "best",
+            "policy_kwargs": {"action_selection": "single", "cem": {"output": "best"}},
         },
     },
     "td3": {"label": "TD3", "algo": "td3", "hyperparams": {}},
@@ -55,20 +55,18 @@ METHODS: dict[str, dict[str, Any]] = {
         "label": "Qt-Opt + maxmin action",
         "algo": "qtopt",
         "hyperparams": {
-            "action_selection": "maxmin",
             "critic_regularizer": None,
             "critic_regularizer_kwargs": None,
-            "cem_output": "best",
+            "policy_kwargs": {"action_selection": "maxmin", "cem": {"output": "best"}},
         },
     },
     "qtopt_cat": {
         "label": "Qt-Opt + cat",
         "algo": "qtopt",
         "hyperparams": {
-            "action_selection": "single",
             "critic_regularizer": "cat",
             "critic_regularizer_kwargs": dict(_CAT),
-            "cem_output": "best",
+            "policy_kwargs": {"action_selection": "single", "cem": {"output": "best"}},
         },
     },
     # Fig. 9: CEM output = mean of the last elites instead of the best sample (maxmin + CAT).
@@ -76,10 +74,9 @@ METHODS: dict[str, dict[str, Any]] = {
         "label": "Qt-Opt + maxmin action + cat, CEM mean of elites",
         "algo": "qtopt",
         "hyperparams": {
-            "action_selection": "maxmin",
             "critic_regularizer": "cat",
             "critic_regularizer_kwargs": dict(_CAT),
-            "cem_output": "mean",
+            "policy_kwargs": {"action_selection": "maxmin", "cem": {"output": "mean"}},
         },
     },
     # Fig. 10: adversary (eq. 17 max-Q / eq. 27 smooth) x virtual target (eq. 20 conservative / eq. 28 smooth).
@@ -87,30 +84,27 @@ METHODS: dict[str, dict[str, Any]] = {
         "label": "max-Q adversary + smooth target",
         "algo": "qtopt",
         "hyperparams": {
-            "action_selection": "maxmin",
             "critic_regularizer": "cat",
             "critic_regularizer_kwargs": {"adversary": "max_q", "virtual_target": "smooth"},
-            "cem_output": "best",
+            "policy_kwargs": {"action_selection": "maxmin", "cem": {"output": "best"}},
         },
     },
     "qtopt_maxmin_cat_smooth_conservative": {
         "label": "smooth adversary + conservative target",
         "algo": "qtopt",
         "hyperparams": {
-            "action_selection": "maxmin",
             "critic_regularizer": "cat",
             "critic_regularizer_kwargs": {"adversary": "smooth", "virtual_target": "conservative"},
-            "cem_output": "best",
+            "policy_kwargs": {"action_selection": "maxmin", "cem": {"output": "best"}},
         },
     },
     "qtopt_maxmin_cat_smooth_smooth": {
         "label": "smooth adversary + smooth target",
         "algo": "qtopt",
         "hyperparams": {
-            "action_selection": "maxmin",
             "critic_regularizer": "cat",
             "critic_regularizer_kwargs": {"adversary": "smooth", "virtual_target": "smooth"},
-            "cem_output": "best",
+            "policy_kwargs": {"action_selection": "maxmin", "cem": {"output": "best"}},
         },
     },
     # Issue #10 item 4: two suspects for why maxmin + CAT does not help, one ablation each.
@@ -120,21 +114,18 @@ METHODS: dict[str, dict[str, Any]] = {
         "label": "Qt-Opt + maxmin action + cat, epsilon scaled to the image",
         "algo": "qtopt",
         "hyperparams": {
-            "action_selection": "maxmin",
             "critic_regularizer": "cat",
             "critic_regularizer_kwargs": {**_CAT, "epsilon_reference_shape": (1, 65, 84)},
-            "cem_output": "best",
+            "policy_kwargs": {"action_selection": "maxmin", "cem": {"output": "best"}},
         },
     },
     "qtopt_maxmin_cat_separate": {
         "label": "Qt-Opt + maxmin action + cat, separate critic networks",
         "algo": "qtopt",
         "hyperparams": {
-            "action_selection": "maxmin",
             "critic_regularizer": "cat",
             "critic_regularizer_kwargs": dict(_CAT),
-            "cem_output": "best",
-            "policy_kwargs": dict(_SEPARATE),
+            "policy_kwargs": {**_SEPARATE, "action_selection": "maxmin", "cem": {"output": "best"}},
         },
     },
 }
@@ -143,7 +134,10 @@ METHODS: dict[str, dict[str, Any]] = {
 METHODS["qtopt_maxmin_separate"] = {
     "label": "Qt-Opt + maxmin action, separate critic networks",
     "algo": "qtopt",
-    "hyperparams": {**METHODS["qtopt_maxmin"]["hyperparams"], "policy_kwargs": dict(_SEPARATE)},
+    "hyperparams": {
+        **METHODS["qtopt_maxmin"]["hyperparams"],
+        "policy_kwargs": {**METHODS["qtopt_maxmin"]["hyperparams"]["policy_kwargs"], **_SEPARATE},
+    },
 }
 
 #: The paper's figures (and Table 1) -> the methods they compare. Also usable as ``--methods`` groups.

@@ -21,7 +21,7 @@ Schema (every key required unless marked optional)::
     hypotheses:                         # a list of {id, statement}
       - {id: H1, statement: "..."}
     methods:                            # name -> {algo, label (optional), hyperparams (plain data)}
-      qtopt_maxmin_cat: {algo: qtopt, label: "Qt-Opt + maxmin + CAT", hyperparams: {action_selection: maxmin}}
+      qtopt_maxmin_cat: {algo: qtopt, label: "Qt-Opt + maxmin + CAT", hyperparams: {policy_kwargs: {action_selection: maxmin}}}
     levels: [Excavation-v0]             # registered Gymnasium ids
     seeds: [0, 1, 2, 3, 4]
     run:                                # the protocol settings of every trial

@@ -23,7 +23,7 @@ from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 from torch.nn import functional as F
 
-from sb3_qtopt.common.cem import cem_maximize, validate_cem_arguments
+from sb3_qtopt.common.cem import CEMSettings
 from sb3_qtopt.common.checks import check_int
 from sb3_qtopt.common.critics import (
     SeparateCriticsMixin,
@@ -33,27 +33,13 @@ from sb3_qtopt.common.critics import (
 )
 
 ACTION_SELECTIONS = ("maxmin", "single")
-CEM_DTYPES = {"float32": th.float32, "bfloat16": th.bfloat16}
 
 
-def validate_action_search_arguments(
-    cem_samples: int, cem_elites: int, cem_iterations: int, cem_output: str, action_selection: str, cem_dtype: str
-) -> None:
-    """
-    Raise a ``ValueError`` naming the bad argument (the checks shared by :class:`QtOptPolicy` and ``QtOpt``).
-
-    :param cem_samples: CEM candidates per iteration
-    :param cem_elites: CEM elites
-    :param cem_iterations: CEM iterations
-    :param cem_output: ``"best"`` or ``"mean"``
-    :param action_selection: ``"maxmin"`` or ``"single"``
-    :param cem_dtype: ``"float32"`` or ``"bfloat16"``
-    """
-    validate_cem_arguments(cem_samples, cem_elites, cem_iterations, cem_output, prefix="cem_")
+def check_action_selection(action_selection: Any) -> str:
+    """``action_selection`` if it is one of :data:`ACTION_SELECTIONS`, else a ``ValueError`` naming it."""
     if action_selection not in ACTION_SELECTIONS:
         raise ValueError(f"action_selection must be one of {ACTION_SELECTIONS}, got {action_selection!r}")
-    if cem_dtype not in CEM_DTYPES:
-        raise ValueError(f"cem_dtype must be one of {tuple(CEM_DTYPES)}, got {cem_dtype!r}")
+    return action_selection
 
 
 def preprocess_critic_obs(critic: ContinuousCritic, obs: PyTorchObs) -> PyTorchObs:
@@ -307,15 +293,13 @@ class QtOptPolicy(SeparateCriticsMixin):
     :param optimizer_kwargs: Additional keyword arguments, excluding the learning rate, to pass to the optimizer
     :param n_critics: Number of critic networks (2 in the paper; ``"maxmin"`` needs at least 2 to mean
         anything, but any positive number works)
-    :param cem_samples: CEM candidates per iteration (N)
-    :param cem_elites: CEM elites (M)
-    :param cem_iterations: CEM iterations
-    :param cem_output: ``"best"`` (highest-scoring sample seen) or ``"mean"`` (mean of last elites)
-    :param action_selection: ``"maxmin"``: ``argmax_a min_i Q_i(s, a)`` (eq. 22); ``"single"``:
-        ``argmax_a Q_1(s, a)`` (eq. 4)
-    :param cem_dtype: Precision of the CEM candidate scoring: ``"float32"`` (default, exact) or, opt-in,
-        ``"bfloat16"`` (faster matrix products on CPUs with bf16 support; changes which candidate wins
-        when scores are close; the returned score of the chosen action is recomputed in float32)
+    :param cem: The CEM search's settings: a :class:`~sb3_qtopt.common.cem.CEMSettings`, a dict of some of its
+        fields (``{"samples": 32, "output": "mean"}``, as RL Zoo YAML gives it) or ``None`` (QT-Opt's N=64, M=5,
+        2 iterations, best sample)
+    :param action_selection: What the CEM maximizes, when acting and in QtOpt's TD target: ``"maxmin"``:
+        ``argmax_a min_i Q_i(s, a)`` (eq. 22, target eq. 24); ``"single"``: ``argmax_a Q_1(s, a)``
+        (eq. 4, target eq. 3). A policy setting, not a CEM one (the CEM maximizes any score), and not an
+        algorithm one: a policy loaded on its own (``QtOptPolicy.load``, an exported agent) must act as trained
     :param separate_critic_networks: ``False`` (default, as SB3's TD3 and SAC): the q-networks share one
         features extractor (``ContinuousCritic``); ``True``: one features extractor per q-network
         (:class:`~sb3_qtopt.common.critics.SeparateFeaturesCritic`, the paper's "two separate models"; issues #10 and #24)
@@ -342,12 +326,8 @@ class QtOptPolicy(SeparateCriticsMixin):
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
         n_critics: int = 2,
-        cem_samples: int = 64,
-        cem_elites: int = 5,
-        cem_iterations: int = 2,
-        cem_output: str = "best",
+        cem: CEMSettings | dict[str, Any] | None = None,
         action_selection: str = "maxmin",
-        cem_dtype: str = "float32",
         separate_critic_networks: bool = False,
     ):
         super().__init__(
@@ -361,7 +341,8 @@ class QtOptPolicy(SeparateCriticsMixin):
             squash_output=True,
             normalize_images=normalize_images,
         )
-        validate_action_search_arguments(cem_samples, cem_elites, cem_iterations, cem_output, action_selection, cem_dtype)
+        cem = CEMSettings.from_value(cem)
+        action_selection = check_action_selection(action_selection)
         n_critics = check_int("n_critics", n_critics, 1)
         separate_critic_networks = check_separate_critic_networks(separate_critic_networks)
         check_image_size(self.observation_space, self.features_extractor_class, self.features_extractor_kwargs)
@@ -385,12 +366,8 @@ class QtOptPolicy(SeparateCriticsMixin):
         self.critic_arch = critic_arch
         self.activation_fn = activation_fn
         self.n_critics = n_critics
-        self.cem_samples = int(cem_samples)
-        self.cem_elites = int(cem_elites)
-        self.cem_iterations = int(cem_iterations)
-        self.cem_output = cem_output
+        self.cem = cem
         self.action_selection = action_selection
-        self.cem_dtype = cem_dtype
         self.separate_critic_networks = separate_critic_networks
         self.critic_kwargs = {
             "observation_space": self.observation_space,
@@ -433,12 +410,8 @@ class QtOptPolicy(SeparateCriticsMixin):
                 optimizer_kwargs=self.optimizer_kwargs,
                 features_extractor_class=self.features_extractor_class,
                 features_extractor_kwargs=self.features_extractor_kwargs,
-                cem_samples=self.cem_samples,
-                cem_elites=self.cem_elites,
-                cem_iterations=self.cem_iterations,
-                cem_output=self.cem_output,
+                cem=self.cem,
                 action_selection=self.action_selection,
-                cem_dtype=self.cem_dtype,
             )
         )
         return data
@@ -450,9 +423,7 @@ class QtOptPolicy(SeparateCriticsMixin):
         :param action_selection: Override of ``self.action_selection``
         :return: the indices
         """
-        selection = self.action_selection if action_selection is None else action_selection
-        if selection not in ACTION_SELECTIONS:
-            raise ValueError(f"action_selection must be one of {ACTION_SELECTIONS}, got {selection!r}")
+        selection = check_action_selection(self.action_selection if action_selection is None else action_selection)
         return tuple(range(self.n_critics)) if selection == "maxmin" else (0,)
 
     def cem_select(
@@ -482,26 +453,22 @@ class QtOptPolicy(SeparateCriticsMixin):
                 raise ValueError("cem_select: pass either generator or deterministic=True, not both")
             generator = self.deterministic_generator(features.device)
         indices = self.selection_critic_indices(action_selection)
-        head = SplitQHead(critic, features, indices, dtype=CEM_DTYPES[self.cem_dtype])
+        head = SplitQHead(critic, features, indices, dtype=self.cem.torch_dtype)
 
         def score_fn(candidates: th.Tensor) -> th.Tensor:
             q = head(candidates)
             return q[0] if q.shape[0] == 1 else q.min(dim=0).values
 
-        result = cem_maximize(
+        result = self.cem.maximize(
             score_fn,
             self._action_low,
             self._action_high,
             features.shape[-2],
-            n_samples=self.cem_samples,
-            n_elites=self.cem_elites,
-            n_iterations=self.cem_iterations,
-            output=self.cem_output,
             generator=generator,
             common_noise=deterministic,
             check_box=False,  # the constant [-1, 1] of SB3's scaled actions: nothing to check per call
         )
-        if self.cem_dtype == "float32":
+        if self.cem.dtype == "float32":
             return result
         # Low precision only decides which candidate wins: report the winner's exact score
         return result.actions, split_head_q_values(critic, features, result.actions.unsqueeze(1), indices).min(dim=0).values[
@@ -583,12 +550,8 @@ class CnnPolicy(QtOptPolicy):
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
         n_critics: int = 2,
-        cem_samples: int = 64,
-        cem_elites: int = 5,
-        cem_iterations: int = 2,
-        cem_output: str = "best",
+        cem: CEMSettings | dict[str, Any] | None = None,
         action_selection: str = "maxmin",
-        cem_dtype: str = "float32",
         separate_critic_networks: bool = False,
     ):
         super().__init__(
@@ -603,12 +566,8 @@ class CnnPolicy(QtOptPolicy):
             optimizer_class,
             optimizer_kwargs,
             n_critics,
-            cem_samples,
-            cem_elites,
-            cem_iterations,
-            cem_output,
+            cem,
             action_selection,
-            cem_dtype,
             separate_critic_networks,
         )
 
@@ -633,12 +592,8 @@ class MultiInputPolicy(QtOptPolicy):
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
         n_critics: int = 2,
-        cem_samples: int = 64,
-        cem_elites: int = 5,
-        cem_iterations: int = 2,
-        cem_output: str = "best",
+        cem: CEMSettings | dict[str, Any] | None = None,
         action_selection: str = "maxmin",
-        cem_dtype: str = "float32",
         separate_critic_networks: bool = False,
     ):
         super().__init__(
@@ -653,11 +608,7 @@ class MultiInputPolicy(QtOptPolicy):
             optimizer_class,
             optimizer_kwargs,
             n_critics,
-            cem_samples,
-            cem_elites,
-            cem_iterations,
-            cem_output,
+            cem,
             action_selection,
-            cem_dtype,
             separate_critic_networks,
         )

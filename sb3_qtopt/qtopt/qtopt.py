@@ -1,53 +1,111 @@
 """QtOpt: Q-learning with CEM action search, twin critics, maxmin action selection and a critic regularizer hook."""
 
-import difflib
+import contextvars
 import inspect
 import io
 import pathlib
-from typing import Any, ClassVar, TypeVar
+import warnings
+from collections.abc import Mapping
+from typing import Any, ClassVar, TypeVar, cast
 
 import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy, ContinuousCritic
 from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.common.utils import LinearSchedule, get_parameters_by_name, polyak_update
 from stable_baselines3.common.vec_env import VecEnv
+from stable_baselines3.her.her_replay_buffer import HerReplayBuffer
 from torch.nn import functional as F
 from torch.profiler import record_function
 
-from sb3_qtopt.common.checks import check_fraction, check_int, check_learning_rate, check_name
+from sb3_qtopt.common.cem import CEMSettings
+from sb3_qtopt.common.checks import check_fraction, check_int, check_learning_rate, check_name, unknown_names
 from sb3_qtopt.qtopt.policies import (
     CnnPolicy,
     MlpPolicy,
     MultiInputPolicy,
     QtOptPolicy,
+    check_action_selection,
     critic_features,
     critic_q_values,
     preprocess_critic_obs,
     split_head_q_values,
-    validate_action_search_arguments,
 )
 from sb3_qtopt.qtopt.regularizers import REGULARIZERS, CriticRegularizer
 
 SelfQtOpt = TypeVar("SelfQtOpt", bound="QtOpt")
+#: Stands in for the replay buffer while OffPolicyAlgorithm._setup_model runs (see QtOpt._setup_model)
+_NOT_YET_ALLOCATED = cast(ReplayBuffer, object())
+#: Set while QtOpt.load builds the model: its replay buffer then waits for the first learn()
+_LOADING: contextvars.ContextVar[bool] = contextvars.ContextVar("qtopt_loading", default=False)
 
 TARGET_POLICIES = ("target", "online")
-# Arguments QtOpt hands to the policy itself; giving them in policy_kwargs too would be ambiguous
-_POLICY_ARGS = ("cem_samples", "cem_elites", "cem_iterations", "cem_output", "action_selection", "cem_dtype")
+#: QtOpt arguments before the CEM settings moved into ``policy_kwargs`` -> the ``CEMSettings`` field they set
+#: (``action_selection`` is a policy argument of its own). Still accepted, with a ``FutureWarning``, and read
+#: from the files saved by those versions (which hold them as attributes and in ``policy_kwargs``).
+LEGACY_CEM_ARGS = {
+    "cem_samples": "samples",
+    "cem_elites": "elites",
+    "cem_iterations": "iterations",
+    "cem_output": "output",
+    "cem_dtype": "dtype",
+}
+LEGACY_POLICY_ARGS = (*LEGACY_CEM_ARGS, "action_selection")
+
+
+def legacy_policy_kwargs(policy_kwargs: dict[str, Any], legacy: dict[str, Any], override: bool = False) -> dict[str, Any]:
+    """
+    ``policy_kwargs`` with the legacy QtOpt arguments ``legacy`` (:data:`LEGACY_POLICY_ARGS`) moved to their
+    place: ``cem`` (a dict of :class:`~sb3_qtopt.common.cem.CEMSettings` fields) and ``action_selection``.
+
+    Legacy keys inside ``policy_kwargs`` itself (where files saved by those versions hold a copy of the
+    arguments) are moved too; ``legacy`` wins over them, as those versions' ``load(path, cem_samples=...)`` did.
+    A value given both the legacy and the new way must agree (a ``ValueError`` names both otherwise), unless
+    ``override``.
+
+    :param policy_kwargs: The policy keyword arguments (not modified)
+    :param legacy: Legacy argument name -> value
+    :param override: Whether ``legacy`` replaces the values of ``policy_kwargs`` (``load(path, cem_samples=...)``
+        changes the saved setting)
+    :return: new policy keyword arguments without legacy names
+    """
+    kwargs = dict(policy_kwargs)
+    legacy = {**{name: kwargs.pop(name) for name in LEGACY_POLICY_ARGS if name in kwargs}, **legacy}
+    if not legacy:
+        return kwargs
+    cem = kwargs.get("cem")
+    if cem is not None and not isinstance(cem, Mapping):
+        cem = CEMSettings.from_value(cem).to_dict()  # a CEMSettings sets every field (anything else: its ValueError)
+    cem = dict(cem or {})
+    for name, value in legacy.items():
+        settings, field = (cem, LEGACY_CEM_ARGS[name]) if name in LEGACY_CEM_ARGS else (kwargs, name)
+        if not override and field in settings and settings[field] != value:
+            place = f"policy_kwargs['cem'][{field!r}]" if settings is cem else f"policy_kwargs[{field!r}]"
+            raise ValueError(f"{name}={value!r} and {place}={settings[field]!r} disagree: give it once, in policy_kwargs")
+        settings[field] = value
+    if cem:
+        kwargs["cem"] = cem
+    return kwargs
+
+
+def _warn_legacy(legacy: dict[str, Any]) -> None:
+    """A ``FutureWarning`` for deprecated arguments, with their new spelling."""
+    if legacy:
+        warnings.warn(
+            f"QtOpt's arguments {sorted(legacy)} are deprecated and will be removed: give "
+            f"policy_kwargs={legacy_policy_kwargs({}, legacy)!r} instead (see sb3_qtopt.CEMSettings)",
+            FutureWarning,
+            stacklevel=3,
+        )
 
 
 def _check_arguments(
     learning_rate: Any,
-    cem_samples: Any,
-    cem_elites: Any,
-    cem_iterations: Any,
-    cem_output: Any,
-    action_selection: Any,
-    cem_dtype: Any,
     target_policy: Any,
     target_update_interval: Any,
     batch_size: Any,
@@ -61,7 +119,6 @@ def _check_arguments(
 ) -> None:
     """Raise a ``ValueError`` naming the bad argument: the checks of ``QtOpt.__init__`` and of ``load(**kwargs)``."""
     check_learning_rate(learning_rate)
-    validate_action_search_arguments(cem_samples, cem_elites, cem_iterations, cem_output, action_selection, cem_dtype)
     if target_policy not in TARGET_POLICIES:
         raise ValueError(f"target_policy must be one of {TARGET_POLICIES}, got {target_policy!r}")
     check_int("target_update_interval", target_update_interval, 1)
@@ -79,6 +136,12 @@ def _check_arguments(
 _CHECKED_ARGS = tuple(inspect.signature(_check_arguments).parameters)
 
 
+def _check_policy_settings(policy_kwargs: dict[str, Any]) -> None:
+    """The policy's checks of its ``cem`` and ``action_selection``, before the env is wrapped and the model built."""
+    CEMSettings.from_value(policy_kwargs.get("cem"))
+    check_action_selection(policy_kwargs.get("action_selection", "maxmin"))
+
+
 def _check_regularizer_kwargs(regularizer_class: type, kwargs: dict[str, Any]) -> None:
     """Raise a ``ValueError`` listing the valid names if ``kwargs`` has a name the constructor does not take."""
     try:
@@ -89,15 +152,10 @@ def _check_regularizer_kwargs(regularizer_class: type, kwargs: dict[str, Any]) -
         return
     keyword_kinds = (inspect.Parameter.POSITIONAL_OR_KEYWORD, inspect.Parameter.KEYWORD_ONLY)
     valid = [param.name for param in parameters if param.kind in keyword_kinds]
-    unknown = [name for name in kwargs if name not in valid]
+    unknown = unknown_names(kwargs, valid)
     if unknown:
-        names = []
-        for name in unknown:
-            close = difflib.get_close_matches(name, valid, n=1) if isinstance(name, str) else []
-            names.append(f"{name!r} (did you mean {close[0]!r}?)" if close else repr(name))
-        raise ValueError(
-            f"critic_regularizer_kwargs: {regularizer_class.__name__} has no argument {', '.join(names)}; valid names: {valid}"
-        )
+        name = regularizer_class.__name__
+        raise ValueError(f"critic_regularizer_kwargs: {name} has no argument {', '.join(unknown)}; valid names: {valid}")
 
 
 def _saved_policy_class(path: str | pathlib.Path | io.BufferedIOBase, custom_objects: dict[str, Any] | None) -> Any:
@@ -133,7 +191,8 @@ class QtOpt(OffPolicyAlgorithm):
     :param policy: The policy model to use (MlpPolicy, CnnPolicy, MultiInputPolicy, or a QtOptPolicy subclass)
     :param env: The environment to learn from (if registered in Gym, can be str); Box action space only
     :param learning_rate: Learning rate for Adam, it can be a function of the current progress remaining (from 1 to 0)
-    :param buffer_size: Size of the replay buffer
+    :param buffer_size: Size of the replay buffer (a model given by :meth:`load` allocates it at its first
+        ``learn()`` unless :meth:`load_replay_buffer` gives it one, so that a model loaded to act allocates none)
     :param learning_starts: How many steps of the model to collect transitions for before learning starts
         (actions are uniformly random until then)
     :param batch_size: Minibatch size for each gradient update
@@ -149,15 +208,6 @@ class QtOpt(OffPolicyAlgorithm):
     :param replay_buffer_kwargs: Keyword arguments to pass to the replay buffer on creation.
     :param optimize_memory_usage: Enable a memory efficient variant of the replay buffer at a cost of more complexity.
     :param n_steps: When n_step > 1, uses n-step return (with the NStepReplayBuffer) when updating the Q-value network.
-    :param cem_samples: CEM candidates per iteration (N; 64 in QT-Opt)
-    :param cem_elites: CEM elites the sampling distribution is refitted to (M; 5 in QT-Opt)
-    :param cem_iterations: CEM iterations (2 in QT-Opt)
-    :param cem_output: ``"best"``: the highest-scoring sample seen over all iterations (the paper, Section IV-C);
-        ``"mean"``: the mean of the last elites (standard CEM)
-    :param action_selection: ``"maxmin"``: ``argmax_a min_i Q_i`` (eq. 22) for acting and the target of eq. (24);
-        ``"single"``: ``argmax_a Q_1`` (eq. 4) for acting and the target of eq. (3)
-    :param cem_dtype: Precision of the CEM candidate scoring: ``"float32"`` (default, exact) or, opt-in,
-        ``"bfloat16"`` (faster on CPUs with bf16 matrix units; changes which candidate wins when scores are close)
     :param target_policy: Which critics CEM maximizes in the TD target: ``"target"`` (default, as QT-Opt and TD3:
         everything in the target uses the target critics) or ``"online"`` (double-Q style: the online critics
         pick ``a'``, the target critics evaluate it; costs one more features pass of the next observations)
@@ -180,9 +230,12 @@ class QtOpt(OffPolicyAlgorithm):
     :param tensorboard_log: The log location for tensorboard (if None, no logging)
     :param policy_kwargs: Additional arguments to be passed to the policy on creation (``net_arch``,
         ``activation_fn``, ``features_extractor_class``, ``features_extractor_kwargs``, ``n_critics``,
-        ``separate_critic_networks`` (one features extractor per critic, see
-        :class:`~sb3_qtopt.qtopt.policies.QtOptPolicy`), ...;
-        ``net_arch`` is a list of critic layers or a TD3-style dict whose ``"qf"`` entry is used)
+        ``cem`` (the CEM settings: a :class:`~sb3_qtopt.common.cem.CEMSettings` or a dict of its fields, such as
+        ``{"samples": 64, "elites": 5, "iterations": 2, "output": "best"}``), ``action_selection`` (``"maxmin"``:
+        ``argmax_a min_i Q_i`` (eq. 22) for acting and the target of eq. (24); ``"single"``: ``argmax_a Q_1``
+        (eq. 4) and eq. (3)), ``separate_critic_networks`` (one features extractor per critic), ...: see
+        :class:`~sb3_qtopt.qtopt.policies.QtOptPolicy`; ``net_arch`` is a list of critic layers or a TD3-style dict
+        whose ``"qf"`` entry is used)
     :param verbose: Verbosity level: 0 for no output, 1 for info messages (such as device or wrappers used), 2 for
         debug messages
     :param seed: Seed for the pseudo random generators (the CEM samples of exploration and of the TD target come
@@ -191,6 +244,8 @@ class QtOpt(OffPolicyAlgorithm):
     :param device: Device (cpu, cuda, ...) on which the code should be run.
         Setting it to auto, the code will be run on the GPU if possible.
     :param _init_setup_model: Whether or not to build the network at the creation of the instance
+    :param legacy_kwargs: The deprecated arguments ``cem_samples``, ``cem_elites``, ``cem_iterations``,
+        ``cem_output``, ``cem_dtype`` and ``action_selection`` (moved into ``policy_kwargs``; a ``FutureWarning``)
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
@@ -220,12 +275,6 @@ class QtOpt(OffPolicyAlgorithm):
         replay_buffer_kwargs: dict[str, Any] | None = None,
         optimize_memory_usage: bool = False,
         n_steps: int = 1,
-        cem_samples: int = 64,
-        cem_elites: int = 5,
-        cem_iterations: int = 2,
-        cem_output: str = "best",
-        action_selection: str = "maxmin",
-        cem_dtype: str = "float32",
         target_policy: str = "target",
         critic_regularizer: str | type[CriticRegularizer] | CriticRegularizer | None = "cat",
         critic_regularizer_kwargs: dict[str, Any] | None = None,
@@ -240,20 +289,20 @@ class QtOpt(OffPolicyAlgorithm):
         seed: int | None = None,
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
+        **legacy_kwargs: Any,
     ) -> None:
+        unknown = [name for name in legacy_kwargs if name not in LEGACY_POLICY_ARGS]
+        if unknown:  # Python's own error for an unknown keyword
+            raise TypeError(f"QtOpt.__init__() got an unexpected keyword argument {unknown[0]!r}")
+        _warn_legacy(legacy_kwargs)
+        if policy_kwargs is not None and not isinstance(policy_kwargs, dict):
+            raise ValueError(f"policy_kwargs must be a dict or None, got {policy_kwargs!r}")
+        policy_kwargs = legacy_policy_kwargs(policy_kwargs or {}, legacy_kwargs)
         # Validate everything that does not need the env first, so errors come early and name the argument
-        # The CEM settings are QtOpt arguments that _setup_model writes into policy_kwargs (_POLICY_ARGS)
-        search_args = dict(
-            cem_samples=cem_samples,
-            cem_elites=cem_elites,
-            cem_iterations=cem_iterations,
-            cem_output=cem_output,
-            action_selection=action_selection,
-            cem_dtype=cem_dtype,
-        )
+        # (the policy's own settings too: the CEM settings and action_selection)
+        _check_policy_settings(policy_kwargs)
         _check_arguments(
             learning_rate=learning_rate,
-            **search_args,
             target_policy=target_policy,
             target_update_interval=target_update_interval,
             batch_size=batch_size,
@@ -267,13 +316,6 @@ class QtOpt(OffPolicyAlgorithm):
         )
         if critic_regularizer_kwargs is not None and not isinstance(critic_regularizer_kwargs, dict):
             raise ValueError(f"critic_regularizer_kwargs must be a dict or None, got {critic_regularizer_kwargs!r}")
-        # A model's own policy_kwargs (which hold search_args) can be passed back in, but a value there
-        # that differs from the argument is ambiguous
-        clashes = {name: value for name, value in (policy_kwargs or {}).items() if name in _POLICY_ARGS}
-        conflicting = sorted(name for name, value in clashes.items() if value != search_args[name])
-        if conflicting:
-            given = ", ".join(f"{name}={clashes[name]!r} (argument: {search_args[name]!r})" for name in conflicting)
-            raise ValueError(f"policy_kwargs sets {given}: pass these as QtOpt arguments, not in policy_kwargs")
         # Build the regularizer now: its own ValueErrors (e.g. epsilon < 0) surface at construction
         self.critic_regularizer = critic_regularizer
         self.critic_regularizer_kwargs = critic_regularizer_kwargs or {}
@@ -306,13 +348,6 @@ class QtOpt(OffPolicyAlgorithm):
             support_multi_env=True,
         )
 
-        # Plain ints (numpy integers pass the checks), as saved in the zip's JSON
-        self.cem_samples = int(cem_samples)
-        self.cem_elites = int(cem_elites)
-        self.cem_iterations = int(cem_iterations)
-        self.cem_output = cem_output
-        self.action_selection = action_selection
-        self.cem_dtype = cem_dtype
         self.target_policy = target_policy
         self.target_update_interval = target_update_interval
         self.exploration_initial_eps = exploration_initial_eps
@@ -381,15 +416,28 @@ class QtOpt(OffPolicyAlgorithm):
         raise ValueError(f"critic_regularizer must be 'cat', None, a CriticRegularizer class or instance; got {spec!r}")
 
     def _setup_model(self) -> None:
-        # The CEM settings are QtOpt arguments (so that the RL Zoo can set them) but live in the policy,
-        # which runs the CEM in predict(): written into policy_kwargs, as SB3's SAC does with use_sde
-        # (issue #11). From the attributes, so that load(..., cem_samples=...) and zips saved before
-        # policy_kwargs held them get the model's values; a new dict, so the caller's is left alone.
+        # Files saved before the CEM settings moved into policy_kwargs hold them as attributes (and a copy in
+        # policy_kwargs), as do load(path, cem_samples=...)'s kwargs: moved to their place, not saved again.
+        # A new dict, so the caller's is left alone.
+        legacy = {name: self.__dict__.pop(name) for name in LEGACY_POLICY_ARGS if name in self.__dict__}
+        self.policy_kwargs = legacy_policy_kwargs(self.policy_kwargs, legacy, override=True)
+        if isinstance(self.policy_kwargs.get("cem"), CEMSettings):  # saved as the zip's JSON, not as a pickle
+            self.policy_kwargs["cem"] = self.policy_kwargs["cem"].to_dict()
         # load() sets the attributes without __init__'s checks: checked here too, so that
         # load(path, target_policy="bogus") or the Zoo's `-i model.zip -params ...` fail as __init__ does.
         _check_arguments(**{name: getattr(self, name) for name in _CHECKED_ARGS})
-        self.policy_kwargs = {**self.policy_kwargs, **{name: getattr(self, name) for name in _POLICY_ARGS}}
+        _check_policy_settings(self.policy_kwargs)
+        # A loaded model's replay buffer is allocated at its first learn() (_setup_learn), not here: a model
+        # loaded to act (rl_zoo3.enjoy and record_video pass buffer_size=1 only for their own list of
+        # algorithms, which has no qtopt) then builds no buffer of its training size. A new model gets its
+        # buffer now, as in SB3 (it may be filled before learn()). OffPolicyAlgorithm._setup_model builds one
+        # only where there is none, so a placeholder stands in for it meanwhile.
+        deferred = _LOADING.get() and self.replay_buffer is None
+        if deferred:
+            self.replay_buffer = _NOT_YET_ALLOCATED
         super()._setup_model()
+        if deferred:
+            self.replay_buffer = None
         self._create_aliases()
         # Running stats (batch norm) are hard-copied, see SB3 GH issue #996
         self.critic_batch_norm_stats = get_parameters_by_name(self.critic, ["running_"])
@@ -401,6 +449,36 @@ class QtOpt(OffPolicyAlgorithm):
         self.regularizer = self._make_regularizer()
         if self.regularizer is not None:
             self.regularizer.setup(self.policy)
+
+    def _setup_learn(
+        self,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        reset_num_timesteps: bool = True,
+        tb_log_name: str = "run",
+        progress_bar: bool = False,
+    ) -> tuple[int, BaseCallback]:
+        if self.replay_buffer is None:  # the first learn() of a loaded model without load_replay_buffer()
+            self.replay_buffer = self._make_replay_buffer()
+        return super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
+
+    def _make_replay_buffer(self) -> ReplayBuffer:
+        """The replay buffer, as ``OffPolicyAlgorithm._setup_model`` builds it (SB3 2.x), at the first ``learn()``."""
+        assert self.replay_buffer_class is not None  # set by OffPolicyAlgorithm._setup_model
+        # A local copy, as SB3's: the env must not be pickled with the kwargs when using HerReplayBuffer
+        replay_buffer_kwargs = self.replay_buffer_kwargs.copy()
+        if issubclass(self.replay_buffer_class, HerReplayBuffer):
+            assert self.env is not None, "You must pass an environment when using `HerReplayBuffer`"
+            replay_buffer_kwargs["env"] = self.env
+        return self.replay_buffer_class(
+            self.buffer_size,
+            self.observation_space,
+            self.action_space,
+            device=self.device,
+            n_envs=self.n_envs,
+            optimize_memory_usage=self.optimize_memory_usage,
+            **replay_buffer_kwargs,
+        )
 
     def _create_aliases(self) -> None:
         self.critic = self.policy.critic
@@ -577,9 +655,12 @@ class QtOpt(OffPolicyAlgorithm):
         :param custom_objects: Objects to use instead of the saved ones (as in SB3)
         :param print_system_info: Whether to print the system info of the saved model
         :param force_reset: Force a reset before training (as in SB3)
-        :param kwargs: Attributes to change on the model before it is built (as in SB3)
+        :param kwargs: Attributes to change on the model before it is built (as in SB3); the deprecated
+            ``cem_samples``, ..., ``action_selection`` (see ``__init__``) set the policy's settings, with a ``FutureWarning``
         :return: the loaded model
         """
+        _warn_legacy({name: value for name, value in kwargs.items() if name in LEGACY_POLICY_ARGS})
+        loading = _LOADING.set(True)
         try:
             return super().load(
                 path,
@@ -598,6 +679,8 @@ class QtOpt(OffPolicyAlgorithm):
             raise ValueError(
                 f"{path} was saved by {_saved_by(policy_class)}, not by QtOpt: load it with that algorithm's load()"
             ) from error
+        finally:
+            _LOADING.reset(loading)
 
     def _excluded_save_params(self) -> list[str]:
         # The regularizer is rebuilt from its spec (critic_regularizer + kwargs, which are saved;

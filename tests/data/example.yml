@@ -10,10 +10,9 @@ methods:
     algo: qtopt
     label: Qt-Opt + maxmin action + cat
     hyperparams:
-      action_selection: maxmin
       critic_regularizer: cat
       critic_regularizer_kwargs: {adversary: max_q, virtual_target: conservative}
-      policy_kwargs: {net_arch: [64, 64]}
+      policy_kwargs: {net_arch: [64, 64], action_selection: maxmin}
   sac:
     algo: sac
     hyperparams: {}
