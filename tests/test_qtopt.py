@@ -577,10 +577,6 @@ def test_hyperparameters_from_yaml():
         (dict(critic_regularizer=CAT, critic_regularizer_kwargs=dict(adversery="smooth")), r"did you mean 'adversary'"),
         (dict(target_update_interval=0), "target_update_interval"),
         (dict(exploration_final_eps=1.5), "exploration_final_eps"),
-        (
-            dict(cem_samples=4, policy_kwargs=dict(cem=dict(samples=8))),
-            r"cem_samples=4 and policy_kwargs\['cem'\]\['samples'\]=8",
-        ),
     ],
 )
 def test_bad_arguments(kwargs, match):
@@ -634,6 +630,10 @@ def test_deprecated_cem_arguments_warn_and_set_the_policy(tmp_path):
     )
     for a, b in zip(model.policy.parameters(), new.policy.parameters(), strict=True):
         assert th.equal(a, b)
+    # a deprecated argument wins over policy_kwargs, field by field (the Zoo's -params cem_samples:16 over the YAML's cem)
+    with pytest.warns(FutureWarning):
+        both = QtOpt("MlpPolicy", "Pendulum-v1", cem_samples=6, policy_kwargs=dict(cem=dict(samples=8, output="mean")))
+    assert both.policy.cem == CEMSettings(samples=6, output="mean")
     with pytest.raises(TypeError, match="unexpected keyword argument 'cem_sample'"):
         QtOpt("MlpPolicy", "Pendulum-v1", cem_sample=12)
     new.save(tmp_path / "new.zip")

@@ -4,8 +4,6 @@ import contextvars
 import inspect
 import io
 import pathlib
-import warnings
-from collections.abc import Mapping
 from typing import Any, ClassVar, TypeVar, cast
 
 import numpy as np
@@ -25,6 +23,7 @@ from torch.profiler import record_function
 
 from sb3_qtopt.common.cem import CEMSettings
 from sb3_qtopt.common.checks import check_fraction, check_int, check_learning_rate, check_name, unknown_names
+from sb3_qtopt.qtopt.legacy import LEGACY_POLICY_ARGS, legacy_policy_kwargs, warn_legacy
 from sb3_qtopt.qtopt.policies import (
     CnnPolicy,
     MlpPolicy,
@@ -45,63 +44,6 @@ _NOT_YET_ALLOCATED = cast(ReplayBuffer, object())
 _LOADING: contextvars.ContextVar[bool] = contextvars.ContextVar("qtopt_loading", default=False)
 
 TARGET_POLICIES = ("target", "online")
-#: QtOpt arguments before the CEM settings moved into ``policy_kwargs`` -> the ``CEMSettings`` field they set
-#: (``action_selection`` is a policy argument of its own). Still accepted, with a ``FutureWarning``, and read
-#: from the files saved by those versions (which hold them as attributes and in ``policy_kwargs``).
-LEGACY_CEM_ARGS = {
-    "cem_samples": "samples",
-    "cem_elites": "elites",
-    "cem_iterations": "iterations",
-    "cem_output": "output",
-    "cem_dtype": "dtype",
-}
-LEGACY_POLICY_ARGS = (*LEGACY_CEM_ARGS, "action_selection")
-
-
-def legacy_policy_kwargs(policy_kwargs: dict[str, Any], legacy: dict[str, Any], override: bool = False) -> dict[str, Any]:
-    """
-    ``policy_kwargs`` with the legacy QtOpt arguments ``legacy`` (:data:`LEGACY_POLICY_ARGS`) moved to their
-    place: ``cem`` (a dict of :class:`~sb3_qtopt.common.cem.CEMSettings` fields) and ``action_selection``.
-
-    Legacy keys inside ``policy_kwargs`` itself (where files saved by those versions hold a copy of the
-    arguments) are moved too; ``legacy`` wins over them, as those versions' ``load(path, cem_samples=...)`` did.
-    A value given both the legacy and the new way must agree (a ``ValueError`` names both otherwise), unless
-    ``override``.
-
-    :param policy_kwargs: The policy keyword arguments (not modified)
-    :param legacy: Legacy argument name -> value
-    :param override: Whether ``legacy`` replaces the values of ``policy_kwargs`` (``load(path, cem_samples=...)``
-        changes the saved setting)
-    :return: new policy keyword arguments without legacy names
-    """
-    kwargs = dict(policy_kwargs)
-    legacy = {**{name: kwargs.pop(name) for name in LEGACY_POLICY_ARGS if name in kwargs}, **legacy}
-    if not legacy:
-        return kwargs
-    cem = kwargs.get("cem")
-    if cem is not None and not isinstance(cem, Mapping):
-        cem = CEMSettings.from_value(cem).to_dict()  # a CEMSettings sets every field (anything else: its ValueError)
-    cem = dict(cem or {})
-    for name, value in legacy.items():
-        settings, field = (cem, LEGACY_CEM_ARGS[name]) if name in LEGACY_CEM_ARGS else (kwargs, name)
-        if not override and field in settings and settings[field] != value:
-            place = f"policy_kwargs['cem'][{field!r}]" if settings is cem else f"policy_kwargs[{field!r}]"
-            raise ValueError(f"{name}={value!r} and {place}={settings[field]!r} disagree: give it once, in policy_kwargs")
-        settings[field] = value
-    if cem:
-        kwargs["cem"] = cem
-    return kwargs
-
-
-def _warn_legacy(legacy: dict[str, Any]) -> None:
-    """A ``FutureWarning`` for deprecated arguments, with their new spelling."""
-    if legacy:
-        warnings.warn(
-            f"QtOpt's arguments {sorted(legacy)} are deprecated and will be removed: give "
-            f"policy_kwargs={legacy_policy_kwargs({}, legacy)!r} instead (see sb3_qtopt.CEMSettings)",
-            FutureWarning,
-            stacklevel=3,
-        )
 
 
 def _check_arguments(
@@ -294,7 +236,7 @@ class QtOpt(OffPolicyAlgorithm):
         unknown = [name for name in legacy_kwargs if name not in LEGACY_POLICY_ARGS]
         if unknown:  # Python's own error for an unknown keyword
             raise TypeError(f"QtOpt.__init__() got an unexpected keyword argument {unknown[0]!r}")
-        _warn_legacy(legacy_kwargs)
+        warn_legacy(legacy_kwargs)
         if policy_kwargs is not None and not isinstance(policy_kwargs, dict):
             raise ValueError(f"policy_kwargs must be a dict or None, got {policy_kwargs!r}")
         policy_kwargs = legacy_policy_kwargs(policy_kwargs or {}, legacy_kwargs)
@@ -420,7 +362,7 @@ class QtOpt(OffPolicyAlgorithm):
         # policy_kwargs), as do load(path, cem_samples=...)'s kwargs: moved to their place, not saved again.
         # A new dict, so the caller's is left alone.
         legacy = {name: self.__dict__.pop(name) for name in LEGACY_POLICY_ARGS if name in self.__dict__}
-        self.policy_kwargs = legacy_policy_kwargs(self.policy_kwargs, legacy, override=True)
+        self.policy_kwargs = legacy_policy_kwargs(self.policy_kwargs, legacy)
         if isinstance(self.policy_kwargs.get("cem"), CEMSettings):  # saved as the zip's JSON, not as a pickle
             self.policy_kwargs["cem"] = self.policy_kwargs["cem"].to_dict()
         # load() sets the attributes without __init__'s checks: checked here too, so that
@@ -659,7 +601,7 @@ class QtOpt(OffPolicyAlgorithm):
             ``cem_samples``, ..., ``action_selection`` (see ``__init__``) set the policy's settings, with a ``FutureWarning``
         :return: the loaded model
         """
-        _warn_legacy({name: value for name, value in kwargs.items() if name in LEGACY_POLICY_ARGS})
+        warn_legacy({name: value for name, value in kwargs.items() if name in LEGACY_POLICY_ARGS})
         loading = _LOADING.set(True)
         try:
             return super().load(
