@@ -175,7 +175,9 @@ def test_trial_spec_merges_yaml_dicts_and_protocol_and_reaches_the_zoo_as_one_fi
     assert regularizer.get("epsilon") == yaml_kwargs.get("epsilon") == 1.0
     assert spec.hyperparams["batch_size"] == protocol["hyperparams"]["batch_size"]
     assert spec.hyperparams["exploration_fraction"] == 1400 / 37_500  # the protocol's, for qtopt only
-    assert spec.hyperparams["policy_kwargs"] == {"net_arch": [256, 256]}  # the YAML's "dict(...)" as data
+    # the YAML's critic with the method's policy settings (a method's cem replaces the YAML's, one level deep)
+    policy_kwargs = {"net_arch": [256, 256], "action_selection": "maxmin", "cem": {"output": "best"}}
+    assert spec.hyperparams["policy_kwargs"] == policy_kwargs
     assert TrialSpec.from_json(spec.to_json()) == spec
     layout = sweep.RunLayout(str(tmp_path), spec.run_id)
     command = sweep.zoo_command(spec, layout, "/tmp/run", "/tmp/ck")
@@ -183,7 +185,7 @@ def test_trial_spec_merges_yaml_dicts_and_protocol_and_reaches_the_zoo_as_one_fi
     assert "-params" not in command and "--env-kwargs" not in command  # no value as a string argument
     config = yaml.safe_load(Path(command[command.index("--conf-file") + 1]).read_text())["Excavation-v0"]
     assert config["n_timesteps"] == protocol["n_timesteps"] and config["env_kwargs"] == {"image_size": [36, 44]}
-    assert config["policy_kwargs"] == {"net_arch": [256, 256]} and config["critic_regularizer_kwargs"] == regularizer
+    assert config["policy_kwargs"] == policy_kwargs and config["critic_regularizer_kwargs"] == regularizer
     (evaluation, checkpoint) = config["callback"]
     assert evaluation["sb3_qtopt.experiments.callbacks.TaskEvalCallback"]["eval_freq"] == protocol["eval_freq"]
     assert checkpoint["sb3_qtopt.experiments.checkpoint.TrialCheckpointCallback"]["run_id"] == spec.run_id

@@ -79,8 +79,8 @@ def test_exported_model_acts_like_the_run_and_loads_with_a_one_slot_buffer(
     th.manual_seed(0)
     source = QtOpt.load(run_dir / f"{ENV}.zip", device="cpu")
     agent = QtOpt.load(folder / "qtopt" / f"{ENV}_1" / f"{ENV}.zip", device="cpu")
-    assert source.replay_buffer is not None and agent.replay_buffer is not None
-    assert source.replay_buffer.buffer_size == 300 and agent.replay_buffer.buffer_size == 1
+    assert source.buffer_size == 300 and agent.buffer_size == 1
+    assert source.replay_buffer is None and agent.replay_buffer is None  # allocated at a first learn() only
     online, target = agent.policy.critic.state_dict(), agent.policy.critic_target.state_dict()
     assert all(th.equal(online[key], target[key]) for key in online)
     # the source's target network lags its online one, and the export kept the online one
@@ -123,7 +123,7 @@ def test_a_gif_of_the_exported_agent_on_its_own_image_size(exported: tuple[Path,
     folder, _ = exported
     model, env_kwargs = animation.trained_agent("qtopt", folder=folder)
     assert env_kwargs == {"image_size": (36, 44)}  # from the run's args.yml: the 65x84 default would not fit the CNN
-    assert model.replay_buffer.buffer_size == 1
+    assert model.buffer_size == 1 and model.replay_buffer is None
     animation.main(["--algo", "qtopt", "-f", str(folder), "-o", str(tmp_path / "agent.gif"), "--seed", "2"])
     with Image.open(tmp_path / "agent.gif") as image:
         assert image.n_frames >= 2
