@@ -20,7 +20,7 @@ from test_critic_options import (  # tests/ is on sys.path (rootdir-less test mo
 
 from sb3_qtopt import QtOpt
 from sb3_qtopt.baselines import SACCnnPolicy, SACPolicy, TD3CnnPolicy, TD3MultiInputPolicy, TD3Policy
-from sb3_qtopt.critics import SeparateFeaturesCritic
+from sb3_qtopt.common.critics import SeparateFeaturesCritic
 from sb3_qtopt.qtopt.policies import CnnPolicy as QtOptCnnPolicy
 
 SEPARATE: dict[str, Any] = dict(separate_critic_networks=True, **CNN_KWARGS)
@@ -30,13 +30,16 @@ ALGOS: dict[str, tuple[Any, Any, dict[str, Any]]] = {
     # policy_delay=1: the soft update after every step (TD3's default 2 delays it to every second one)
     "td3": (TD3, TD3CnnPolicy, dict(policy_delay=1)),
     "sac": (SAC, SACCnnPolicy, {}),
-    "qtopt": (QtOpt, "CnnPolicy", dict(cem_samples=8, cem_elites=2)),
+    "qtopt": (QtOpt, "CnnPolicy", {}),
 }
+#: algorithm -> its own policy arguments (QtOpt's CEM settings are the policy's)
+OWN_POLICY_KWARGS: dict[str, dict[str, Any]] = {"qtopt": dict(cem=dict(samples=8, elites=2))}
 
 
 def make_model(algo: str, **policy_kwargs: Any) -> Any:
     cls, policy, kwargs = ALGOS[algo]
-    return cls(policy, ImageEnv(), policy_kwargs={**SEPARATE, **policy_kwargs}, **SMALL, **kwargs)
+    own = OWN_POLICY_KWARGS.get(algo, {})
+    return cls(policy, ImageEnv(), policy_kwargs={**SEPARATE, **own, **policy_kwargs}, **SMALL, **kwargs)
 
 
 def parameter_ids(module: th.nn.Module) -> set[int]:

@@ -21,7 +21,7 @@ Schema (every key required unless marked optional)::
     hypotheses:                         # a list of {id, statement}
       - {id: H1, statement: "..."}
     methods:                            # name -> {algo, label (optional), hyperparams (plain data), levels (optional)}
-      qtopt_maxmin_cat: {algo: qtopt, label: "Qt-Opt + maxmin + CAT", hyperparams: {action_selection: maxmin}}
+      qtopt_maxmin_cat: {algo: qtopt, label: "Qt-Opt + maxmin + CAT", hyperparams: {policy_kwargs: {action_selection: maxmin}}}
       td3: {algo: td3, hyperparams: {}, levels: [Excavation-v0]}   # a method run on some of the levels only
     levels: [Excavation-v0]             # registered Gymnasium ids
     seeds: [0, 1, 2, 3, 4]
