@@ -93,12 +93,11 @@ from sb3_qtopt import QtOpt
 from sb3_qtopt.qtopt.policies import SplitQHead, critic_features, preprocess_critic_obs
 
 CAT_KWARGS: dict[str, Any] = dict(epsilon=1.0, xi=1e-6, adversary="max_q", virtual_target="conservative")
-(``epsilon=1.0``, as in ``hyperparams/qtopt.yml``), plain QtOpt (``action_selection="single"`` in policy_kwargs, no
-regularizer) and stock SB3 TD3 and SAC; QtOpt also with separate critic networks (``*_separate``: one CNN
-per twin critic, the comparison's configuration), and opt-in variants that change numerics. TD3 and SAC
-with separate critics are one entry each once their policies exist, e.g.
-``"td3_separate": Config(TD3, policy=..., policy_kwargs=..., shared="td3")``: the ratios against them and
-against their shared entries are then printed too.
+CAT: dict[str, Any] = dict(critic_regularizer="cat", critic_regularizer_kwargs=CAT_KWARGS)
+PLAIN: dict[str, Any] = dict(critic_regularizer=None)
+#: The policy's action selection (policy_kwargs): maxmin for QtOpt + maxmin + CAT, single for plain QtOpt
+MAXMIN: dict[str, Any] = dict(action_selection="maxmin")
+SINGLE: dict[str, Any] = dict(action_selection="single")
 SEPARATE: dict[str, Any] = dict(separate_critic_networks=True)
 #: TD3 and SAC with separate critic networks (``sb3_qtopt.baselines``): SB3's actor and its head, one CNN per critic
 ACTOR_CRITIC_SEPARATE: dict[str, Any] = dict(net_arch=dict(pi=[256, 256], qf=[256, 256]), **SEPARATE)
