@@ -243,3 +243,32 @@ def test_run_metrics_give_the_last_evaluations_q_gap(tmp_path: Path) -> None:
     # the last row, estimate minus return (not the first row's 8.0, not the other sign)
     assert metrics["last_q_gap"] == pytest.approx(2.25)
     assert metrics["last_task_progress"] == pytest.approx(0.6)
+
+
+def test_trials_refuse_yaml_entries_changed_since_the_registration(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A method inherits the RL Zoo YAML entry of its level: an edit of it after registering is refused."""
+    from sb3_qtopt import zoo
+
+    path = committed_registration(tmp_path)
+    repo = path.parent.parent
+    source = Path(zoo.hyperparams_dir())
+    (repo / "hyperparams").mkdir()
+    for name in ("qtopt.yml", "sac.yml"):
+        shutil.copy(source / name, repo / "hyperparams" / name)
+    git(repo, "add", "hyperparams")
+    git(repo, "commit", "-q", "-m", "yaml")
+    # the registration's commit is the one that last changed it: re-commit it after the YAML
+    path.write_text(path.read_text() + "\n")
+    git(repo, "commit", "-q", "-am", "register again")
+    monkeypatch.setattr(zoo, "hyperparams_dir", lambda: repo / "hyperparams")
+    reg = load_registration(str(path))
+    reg.check_yaml_unchanged()
+    sac = repo / "hyperparams" / "sac.yml"
+    text = sac.read_text()
+    # an entry no trial uses may change
+    sac.write_text(text + "\nSomeOtherEnv-v0:\n  policy: MlpPolicy\n")
+    reg.check_yaml_unchanged()
+    # the level's entry may not
+    sac.write_text(text.replace("learning_rate: !!float 3e-4", "learning_rate: !!float 1e-3", 1))
+    with pytest.raises(RegistrationError, match=r"sac\.yml's entry for Excavation-v0 differs"):
+        reg.check_yaml_unchanged()

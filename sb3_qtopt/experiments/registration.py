@@ -207,6 +207,37 @@ class Registration:
             self._ref.append(RegistrationRef(self.name, relative, commit))
         return self._ref[0]
 
+    def check_yaml_unchanged(self) -> None:
+        """Refuse if this package's RL Zoo YAML entries that the trials start from (``hyperparams/<algo>.yml``, the
+        entries of the registration's levels) differ from those at the registration's commit: the settings a
+        method inherits from them are part of what was registered.
+
+        :raises RegistrationError: naming the algorithm and level whose entry changed.
+        """
+        import yaml
+
+        from sb3_qtopt.zoo import config_for
+
+        root, _, commit = committed_file(self.path)
+        levels = set(self.levels) | set(self.tuning.levels if self.tuning else ())
+        for algo in sorted({method.algo for method in self.methods.values()}):
+            for level in sorted(levels):
+                path = config_for(algo, level)
+                if path is None:
+                    continue
+                relative = os.path.relpath(os.path.realpath(path), root)
+                old = _git(root, "show", f"{commit}:{relative}")
+                if old.returncode != 0:
+                    continue  # the YAML is not in this repository (an installed package): nothing to compare
+                with open(path) as file:
+                    now = (yaml.safe_load(file) or {}).get(level)
+                then = (yaml.safe_load(old.stdout) or {}).get(level)
+                if now != then:
+                    raise RegistrationError(
+                        f"{relative}'s entry for {level} differs from the one at the registration's commit {commit[:10]}: "
+                        f"the {algo} trials of {self.name} would inherit settings that were not registered"
+                    )
+
     def trials(self, phase: str = "evaluation", selected: dict[str, dict[str, Any]] | None = None) -> list[TrialSpec]:
         """The trial set of a phase, seed-major (a sweep stopped early has every method at the first seeds).
 

@@ -758,6 +758,7 @@ def registered_trials(path: str, phase: str) -> tuple[str, list[TrialSpec]]:
     """The registration's name and trial set of ``phase``; refuses a registration (or, for the evaluation
     of a tuned one, a selection) that is not committed and unmodified."""
     registration = load_registration(path)
+    registration.check_yaml_unchanged()
     selected = None
     if phase == "evaluation" and registration.tuning is not None:
         selected, selection_commit = load_selection(registration)
