@@ -60,7 +60,7 @@ ExcavationTrench80cm-v0: *excavation
 ExcavationTrench100cm-v0: *excavation
 ExcavationOrder-v1: *excavation
 
-# The settings of benchmarks/pendulum.py (docs/algorithm.md gives its figures over 3 seeds).
+# The settings of benchmarks/checks/pendulum.py and tests/test_qtopt_learning.py (docs/algorithm.md gives their figures).
 Pendulum-v1:
   n_timesteps: 20000
   policy: 'MlpPolicy'

@@ -157,13 +157,13 @@ def test_every_registered_version_is_pinned():
 def test_table_of_levels_in_the_docs_is_generated_from_the_result():
     import importlib.util
 
-    spec = importlib.util.spec_from_file_location("levels_table", ROOT / "benchmarks" / "levels_table.py")
+    spec = importlib.util.spec_from_file_location("levels_table", ROOT / "benchmarks" / "env_studies" / "levels_table.py")
     module = importlib.util.module_from_spec(spec)
     assert spec.loader is not None
     spec.loader.exec_module(module)
     result = json.loads(module.RESULT.read_text())
     text = module.DOC.read_text()
-    assert module.replace_block(text, module.render(result)) == text, "run python benchmarks/levels_table.py"
+    assert module.replace_block(text, module.render(result)) == text, "run python -m benchmarks.env_studies.levels_table"
     assert list(result["levels"]) == list(LEVELS)  # every level measured, in the registry's order
 
 

@@ -1,5 +1,5 @@
 """Interface tests of the reference policies and of the one evaluation loop (their success figures are
-measured by ``benchmarks/reference_policies.py``, not here)."""
+measured by ``benchmarks/env_studies/reference_policies.py``, not here)."""
 
 from __future__ import annotations
 

@@ -195,7 +195,7 @@ PROTOCOLS: dict[str, dict[str, Any]] = {
     },
     # The CPU protocol: Table 1 (4 methods x 3 seeds = 12 runs) within 150 minutes on a 2-core machine
     # with 2 workers (1 torch thread each). Sized from speeds measured on that machine with both workers
-    # busy and other jobs running (benchmarks/sweep_speed.py and the first minutes of a 6k-step sweep;
+    # busy and other jobs running (benchmarks/speed/sweep_speed.py and the first minutes of a 6k-step sweep;
     # docs/results.md, "CPU protocol"): while learning, Qt-Opt + maxmin + CAT ~1.7 steps/s, Qt-Opt
     # ~3.8 steps/s, TD3 ~8-13 steps/s. Differences from the paper: 3.5k steps instead of 250k, observation
     # 36x44 instead of 65x84, batch 64 instead of 256, learning_starts 500 instead of 5000, the buffer

@@ -33,7 +33,7 @@ def _policy_argument(name: str) -> Any:
     if name == PLANNER:
         from excavation_env.planning import RolloutPlanner
 
-        return RolloutPlanner  # a factory f(env, seed), with its default settings (benchmarks/planner_bound.py)
+        return RolloutPlanner  # a factory f(env, seed), with its default settings (benchmarks/env_studies/planner_bound.py)
     if name not in REFERENCE_POLICIES:
         raise ValueError(f"Unknown reference policy {name!r}; choose from {[*REFERENCE_POLICIES, PLANNER]}")
     return name

@@ -208,7 +208,7 @@ class SplitQHead:
         # floats, 33 MB for two critics at batch 256) do not fit in the CPU caches, and every layer then
         # streams them through main memory. Chunks of about CHUNK_ELEMENTS floats made the maxmin CEM
         # head 1.8x faster (single critic: 1.5x); every state is computed as before (bit-identical at the
-        # Excavation-v0 sizes on our machines, equal to GEMM rounding in general; benchmarks/cem_head_speed.py).
+        # Excavation-v0 sizes on our machines, equal to GEMM rounding in general; benchmarks/speed/cem_head_speed.py).
         # 1 MB (8 states of 64 candidates for two critics, 16 for one) suits the 2 MB L2 cache per core of
         # the Intel machine: at the protocol's batch 64 the TD target took 32 instead of 42 ms (CAT) and
         # 21 instead of 26 ms (plain) with 4 MB (issue #10, docs/speed.md).

@@ -19,7 +19,7 @@ far steadier than the wall clock) and the wall time per step. Each ratio of two 
 *paired*: the ratio of their CPU times within one repeat, so that a slow moment of the machine affects
 both; the median over repeats is reported::
 
-    OMP_NUM_THREADS=1 python benchmarks/protocol_speed.py --repeats 15 --steps 20
+    OMP_NUM_THREADS=1 python -m benchmarks.speed.protocol_speed --repeats 15 --steps 20
 
 **The FLOP bound.** ``FlopCounterMode`` counts the floating-point operations of the matrix products and
 convolutions (forward and backward) of ``learn()`` over a few steps of every model (``gflop_per_step``;
@@ -38,18 +38,18 @@ The table prints every measured ratio next to its bound and, where the issue set
 ``--gemm-rate`` times the CEM head's hidden-layer GEMM alone (256 x 256 weights, 16 states x 64 candidates:
 ``baddbmm``, the head's shape) and prints its FLOP rate, the floor of the head's time::
 
-    OMP_NUM_THREADS=1 python benchmarks/protocol_speed.py --gemm-rate --repeats 200
+    OMP_NUM_THREADS=1 python -m benchmarks.speed.protocol_speed --gemm-rate --repeats 200
 
 ``--breakdown`` runs each model for ``--steps`` steps with every stage of the loop wrapped in a CPU-time
 accumulator (exclusive times) and prints where the time of one step goes, and the cost of one
 ``TaskEvalCallback`` evaluation amortized over the protocol's 2,500 steps::
 
-    OMP_NUM_THREADS=1 python benchmarks/protocol_speed.py --breakdown --steps 150
+    OMP_NUM_THREADS=1 python -m benchmarks.speed.protocol_speed --breakdown --steps 150
 
 ``--head-chunks`` times the CEM head alone (``SplitQHead``, 64 states x 64 candidates) for several
 ``SplitQHead.CHUNK_ELEMENTS`` and checks that all give the same bits::
 
-    OMP_NUM_THREADS=1 python benchmarks/protocol_speed.py --head-chunks --repeats 25
+    OMP_NUM_THREADS=1 python -m benchmarks.speed.protocol_speed --head-chunks --repeats 25
 
 ``--whole-run`` measures what a run of the registered comparison (issue #24) costs, for its configurations
 (:data:`WHOLE_RUN_ALGOS`): the CPU seconds per environment step of the whole ``learn()`` loop after
@@ -57,13 +57,13 @@ accumulator (exclusive times) and prints where the time of one step goes, and th
 CPU seconds of one deterministic evaluation episode of 40 steps (SB3's ``evaluate_policy``) and of one env
 reset, all interleaved (:func:`whole_run`); the result file is rewritten after every repeat::
 
-    OMP_NUM_THREADS=1 python benchmarks/protocol_speed.py --whole-run --repeats 15 --steps 40 --learning-starts 500
+    OMP_NUM_THREADS=1 python -m benchmarks.speed.protocol_speed --whole-run --repeats 15 --steps 40 --learning-starts 500
 
 All modes write their section (``timings``, ``whole_run``, ``breakdown``, ``head_chunks``, ``gemm_rate``, or the name given by
-``--section``) into one result file, ``benchmarks/results/protocol_speed.json`` by default, keeping the
+``--section``) into one result file, ``benchmarks/speed/results/protocol_speed.json`` by default, keeping the
 other sections. The opt-in variants that change numerics::
 
-    OMP_NUM_THREADS=1 python benchmarks/protocol_speed.py --repeats 11 --steps 20 --section timings_opt_in \\
+    OMP_NUM_THREADS=1 python -m benchmarks.speed.protocol_speed --repeats 11 --steps 20 --section timings_opt_in \\
         --algos qtopt_maxmin_cat qtopt_maxmin_cat_bf16 qtopt_maxmin_cat_fused_adam qtopt_maxmin_cat_nolog \\
                 qtopt_plain qtopt_plain_bf16 qtopt_plain_fused_adam td3
 """
@@ -643,7 +643,7 @@ def main() -> None:
     parser.add_argument("--whole-run", action="store_true", help="CPU s per env step and per evaluation episode instead")
     parser.add_argument("--buffer-size", type=int, default=37_500, help="--whole-run: the replay buffer (the run's)")
     parser.add_argument("--eval-episodes", type=int, default=2, help="--whole-run: evaluation episodes per repeat")
-    parser.add_argument("--output", default="benchmarks/results/protocol_speed.json")
+    parser.add_argument("--output", default="benchmarks/speed/results/protocol_speed.json")
     parser.add_argument("--section", help="name of the result's section in --output (default: the mode's)")
     args = parser.parse_args()
     if args.algos is None:

@@ -23,12 +23,12 @@ result in the repository):
   1, a fixed policy's action value), with the same region count.
 
 Fractions come with 95 % intervals from a bootstrap over landscapes (``scipy.stats.bootstrap``, states of
-one landscape resampled together). The result is one file, ``benchmarks/results/levels.json``, written
-after every level; ``python benchmarks/levels_table.py`` regenerates the table of levels in
+one landscape resampled together). The result is one file, ``benchmarks/env_studies/results/levels.json``, written
+after every level; ``python -m benchmarks.env_studies.levels_table`` regenerates the table of levels in
 ``docs/environment.md`` from it.
 
-    OMP_NUM_THREADS=1 python benchmarks/levels.py                    # all levels, 100 landscapes
-    python benchmarks/levels.py --landscapes 3 --out /tmp/levels.json  # a cost estimate
+    OMP_NUM_THREADS=1 python -m benchmarks.env_studies.levels                    # all levels, 100 landscapes
+    python -m benchmarks.env_studies.levels --landscapes 3 --out /tmp/levels.json  # a cost estimate
 """
 
 from __future__ import annotations
@@ -260,7 +260,7 @@ def main() -> None:
         setattr(args, name, tuple(getattr(args, name)))
 
     out: dict[str, Any] = {
-        "command": "python benchmarks/levels.py " + " ".join(sys.argv[1:]),
+        "command": "python -m benchmarks.env_studies.levels " + " ".join(sys.argv[1:]),
         "args": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
         "seeds": [args.seed_start, args.seed_start + args.landscapes - 1],
         "host": {"cpus": os.cpu_count(), "python": platform.python_version(), "load_avg_1min_at_start": os.getloadavg()[0]},

@@ -13,26 +13,22 @@ the CPU time, for the Excavation-v0 critic (NatureCNN + [256, 256], two critics,
 - ``split_head_whole_batch``: the same with all states at once (the implementation before chunking);
 - ``split_head_bf16``: the same in bfloat16 (opt-in ``cem=dict(dtype="bfloat16")``; changes numerics).
 
-    python benchmarks/cem_head_speed.py --repeats 5 --output benchmarks/results/cem_head_speed.json
+    python -m benchmarks.speed.cem_head_speed --repeats 5 --output benchmarks/speed/results/cem_head_speed.json
 """
 
 import argparse
 import json
 import os
 import statistics
-import sys
 from collections.abc import Callable
-from pathlib import Path
 
 import numpy as np
 import torch as th
 from gymnasium import spaces
 
+from benchmarks.speed.protocol_speed import time_interleaved
 from sb3_qtopt.common.cem import cem_maximize
 from sb3_qtopt.qtopt.policies import CnnPolicy, SplitQHead, critic_features
-
-sys.path.insert(0, str(Path(__file__).parent))
-from protocol_speed import time_interleaved
 
 SMALL_BATCH = 8
 
@@ -42,7 +38,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--batch", type=int, default=256)
     parser.add_argument("--threads", type=int, default=0)
-    parser.add_argument("--output", default="benchmarks/results/cem_head_speed.json")
+    parser.add_argument("--output", default="benchmarks/speed/results/cem_head_speed.json")
     args = parser.parse_args()
     if args.threads:
         th.set_num_threads(args.threads)

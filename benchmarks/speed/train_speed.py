@@ -10,7 +10,7 @@ number of threads. Measures, in one process and interleaving the algorithms so t
 - median Excavation-v0 env step time;
 - replay buffer memory for 250k transitions, from the buffer arrays' ``nbytes``.
 
-    python benchmarks/train_speed.py --repeats 5 --steps 10 --output benchmarks/results/train_speed_quiet.json
+    python -m benchmarks.speed.train_speed --repeats 5 --steps 10 --output benchmarks/speed/results/train_speed.json
 
 ``--profile N`` prints torch.profiler tables of ``N`` gradient steps per algorithm instead.
 """
@@ -21,9 +21,7 @@ import json
 import os
 import platform
 import statistics
-import sys
 import time
-from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -32,8 +30,7 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.buffers import ReplayBuffer
 
-sys.path.insert(0, str(Path(__file__).parent))
-from protocol_speed import PROTOCOL, Setup, build, flops_per_step, make_env, summary, time_interleaved
+from benchmarks.speed.protocol_speed import PROTOCOL, Setup, build, flops_per_step, make_env, summary, time_interleaved
 
 #: Excavation-v0's default images (1x65x84), batch 256
 BATCH_256 = Setup(env_kwargs={}, policy_kwargs=PROTOCOL.policy_kwargs, common={**PROTOCOL.common, "batch_size": 256})
@@ -95,7 +92,7 @@ def main() -> None:
     parser.add_argument("--algos", nargs="+", default=["qtopt_maxmin_cat", "qtopt_plain", "td3", "sac"])
     parser.add_argument("--predict-calls", type=int, default=100, help="timed predict calls after every repeat")
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
-    parser.add_argument("--output", default="benchmarks/results/train_speed.json")
+    parser.add_argument("--output", default="benchmarks/speed/results/train_speed.json")
     parser.add_argument("--profile", type=int, default=0, help="profile this many train() steps per algorithm and exit")
     args = parser.parse_args()
     if args.threads:

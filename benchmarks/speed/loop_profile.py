@@ -4,16 +4,15 @@ The torch.profiler tables of ``train_speed.py --profile`` cover the gradient ste
 whole ``learn()`` loop (env step, ``predict``, replay buffer, gradient step, SB3 bookkeeping) from outside
 the process and attributes every sample to the innermost stage on its stack:
 
-    py-spy record -f raw -r 200 -o benchmarks/results/loop_qtopt_maxmin_cat.txt -- \\
-        python benchmarks/loop_profile.py run --algo qtopt_maxmin_cat --steps 40
-    python benchmarks/loop_profile.py summarize benchmarks/results/loop_*.txt   # or the gzipped .txt.gz
+    py-spy record -f raw -r 200 -o benchmarks/speed/results/loop_qtopt_maxmin_cat.txt -- \\
+        python -m benchmarks.speed.loop_profile run --algo qtopt_maxmin_cat --steps 40
+    python -m benchmarks.speed.loop_profile summarize benchmarks/speed/results/loop_*.txt   # or the gzipped .txt.gz
 
 (``pip install py-spy``; the ``run`` part alone also works without it.)
 """
 
 import argparse
 import gzip
-import sys
 from collections import Counter
 from pathlib import Path
 
@@ -61,9 +60,8 @@ def summarize(paths: list[str]) -> None:
 
 
 def run(algo: str, steps: int, learning_starts: int) -> None:
-    sys.path.insert(0, str(Path(__file__).parent))
-    from protocol_speed import build
-    from train_speed import BATCH_256
+    from benchmarks.speed.protocol_speed import build
+    from benchmarks.speed.train_speed import BATCH_256
 
     model = build(algo, learning_starts, seed=0, setup=BATCH_256)
     # Fill the buffer outside the measured call (the summary keeps learn() frames below this function only)

@@ -3,10 +3,10 @@
 Runs :class:`excavation_env.planning.RolloutPlanner` and the reference policies (random, greedy,
 scripted) on the same landscapes (reset seeds ``--seed-start ...``) for every pile type, prints the
 success rate, task progress, return, episode length and the planner's compute per episode, and writes
-them to ``benchmarks/results/planner_bound[_TAG].json``.
+them to ``benchmarks/env_studies/results/planner_bound[_TAG].json``.
 
-    python benchmarks/planner_bound.py                                   # Excavation-v0, seeds 200000-200099
-    python benchmarks/planner_bound.py --env-id ExcavationOrder-v0 --shapes default --tag order
+    python -m benchmarks.env_studies.planner_bound                                   # Excavation-v0, seeds 200000-200099
+    python -m benchmarks.env_studies.planner_bound --env-id ExcavationOrder-v0 --shapes default --tag order
 
 Single process on purpose (the development machine is shared); about 3-4 s per planner episode there.
 """

@@ -1,6 +1,6 @@
 """Pictures of ExcavationOrder-v0 for docs/environment.md (needs matplotlib; about a minute).
 
-    python benchmarks/order_pictures.py        # writes docs/_static/excavation_order_*.png
+    python -m benchmarks.figures.order_pictures        # writes docs/_static/excavation_order_*.png
 
 - ``excavation_order_initial.png``: ``render()`` frames of the initial landscapes of seeds 0-3.
 - ``excavation_order_episodes.png``: greedy (K=32), scripted and the rollout planner on seed 0, final frames.
@@ -24,7 +24,7 @@ from excavation_env import ORDER_ENV_ID
 from excavation_env.planning import RolloutPlanner
 from excavation_env.policies import GreedyPolicy, ReferencePolicy, ScriptedPolicy
 
-OUT = Path(__file__).resolve().parents[1] / "docs" / "_static"
+OUT = Path(__file__).resolve().parents[2] / "docs" / "_static"
 
 
 def final_frame(name: str, seed: int) -> tuple[np.ndarray, str]:

@@ -10,18 +10,14 @@ Gaussians around a per-state mean with the given standard deviations (1 is the f
 second iteration's is that of the 5 elites). It prints the mean and largest fraction per state and the
 fraction in the union over chunks of 16 states (the head's chunk of one critic)::
 
-    OMP_NUM_THREADS=1 python benchmarks/relu_switching.py --steps 4000
+    OMP_NUM_THREADS=1 python -m benchmarks.speed.relu_switching --steps 4000
 """
 
 import argparse
-import sys
-from pathlib import Path
 
 import torch as th
 
-sys.path.insert(0, str(Path(__file__).parent))
-from protocol_speed import build
-
+from benchmarks.speed.protocol_speed import build
 from sb3_qtopt.qtopt.policies import critic_features, preprocess_critic_obs
 
 

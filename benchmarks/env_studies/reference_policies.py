@@ -2,12 +2,12 @@
 
 Usage::
 
-    python benchmarks/reference_policies.py                       # 100 episodes each, seeds 0..99
-    python benchmarks/reference_policies.py --episodes 20 --policies scripted greedy
-    python benchmarks/reference_policies.py --env-kwargs '{"pile_shape": "layer"}' --tag layer
+    python -m benchmarks.env_studies.reference_policies                       # 100 episodes each, seeds 0..99
+    python -m benchmarks.env_studies.reference_policies --episodes 20 --policies scripted greedy
+    python -m benchmarks.env_studies.reference_policies --env-kwargs '{"pile_shape": "layer"}' --tag layer
 
 Writes ``reference_policies[_TAG].json`` and ``.md`` (a Markdown table) to ``--out-dir``
-(default ``benchmarks/results/``). Episode ``i`` of every policy starts from ``reset(seed=seed + i)``,
+(default ``benchmarks/env_studies/results/``). Episode ``i`` of every policy starts from ``reset(seed=seed + i)``,
 so all policies face the same landscapes.
 """
 
@@ -61,7 +61,7 @@ def main() -> None:
             f"success {result['success_rate']:.2f}  length {result['mean_ep_length']:5.1f}  "
             f"({result['wall_time_s']:.0f} s)"
         )
-    command = "python benchmarks/reference_policies.py " + " ".join(
+    command = "python -m benchmarks.env_studies.reference_policies " + " ".join(
         [f"--episodes {args.episodes}", f"--seed {args.seed}", "--policies " + " ".join(args.policies)]
         + ([f"--greedy-candidates {args.greedy_candidates}"] if "greedy" in args.policies else [])
         + ([f"--env-kwargs '{json.dumps(args.env_kwargs)}'"] if args.env_kwargs else [])

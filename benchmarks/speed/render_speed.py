@@ -1,12 +1,12 @@
 """Time of one ``render()`` frame (rgb_array) of Excavation-v0, optionally against another renderer (#13).
 
-    python benchmarks/render_speed.py
+    python -m benchmarks.speed.render_speed
     git show 7817ced:excavation_env/render.py > /tmp/render_before.py  # the renderer before #13's labels
-    python benchmarks/render_speed.py --compare /tmp/render_before.py   # before/after on the same machine
+    python -m benchmarks.speed.render_speed --compare /tmp/render_before.py   # before/after on the same machine
 
 The frames are drawn on the states of a scripted episode (seed 0); with ``--compare`` the two renderers
 alternate frame by frame, so that a change of the machine's load affects both alike. Prints the median
-and p90 time per frame and writes ``benchmarks/results/render_speed.json``.
+and p90 time per frame and writes ``benchmarks/speed/results/render_speed.json``.
 """
 
 from __future__ import annotations

@@ -8,7 +8,7 @@ stops it after the evaluation at ``--steps``, and compares, column by column and
 columns, its evaluation rows, evaluation episodes and training episodes (``Monitor``) up to that step
 with the trial's own::
 
-    python benchmarks/snapshot_equivalence.py logs/sweeps/NAME Excavation-v0/qtopt_maxmin_cat/seed0 \\
+    python -m benchmarks.checks.snapshot_equivalence logs/sweeps/NAME Excavation-v0/qtopt_maxmin_cat/seed0 \\
         --code logs/sweeps/cpu_long_ablations/code --steps 2500
 
 Prints ``IDENTICAL`` or the first rows that differ, and exits 0 or 1. Minutes of CPU (one torch thread).

@@ -2,8 +2,8 @@
 
 Usage::
 
-    python benchmarks/env_speed.py                      # 4000 timed steps per workload
-    python benchmarks/env_speed.py --steps 20000 --out benchmarks/results/env_speed.json
+    python -m benchmarks.speed.env_speed                      # 4000 timed steps per workload
+    python -m benchmarks.speed.env_speed --steps 20000 --out benchmarks/speed/results/env_speed.json
 
 Two workloads: uniformly random actions (short episodes, many scoops into empty ground) and the
 scripted reference policy (full episodes, every scoop cuts and settles soil). Only ``env.step`` is timed;

@@ -11,17 +11,15 @@ of 1x65x84 images (Excavation-v0):
 - ``cnn_forward_input_grad_*``: forward of the whole NatureCNN plus the input gradient, as CAT computes
   it, by plain autograd and inside ``FoldInputGradConv2d``.
 
-    python benchmarks/cat_input_grad_speed.py --repeats 15 --output benchmarks/results/cat_input_grad_speed.json
+    python -m benchmarks.speed.cat_input_grad_speed --repeats 15 --output benchmarks/speed/results/cat_input_grad_speed.json
 """
 
 import argparse
 import json
 import os
 import statistics
-import sys
 import warnings
 from collections.abc import Callable
-from pathlib import Path
 
 import numpy as np
 import torch as th
@@ -29,10 +27,8 @@ from gymnasium import spaces
 from stable_baselines3.common.torch_layers import NatureCNN
 from torch.nn import functional as F
 
+from benchmarks.speed.protocol_speed import time_interleaved
 from sb3_qtopt.common.input_gradients import FoldInputGradConv2d
-
-sys.path.insert(0, str(Path(__file__).parent))
-from protocol_speed import time_interleaved
 
 
 def main() -> None:
@@ -40,7 +36,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=15)
     parser.add_argument("--batch", type=int, default=256)
     parser.add_argument("--threads", type=int, default=0)
-    parser.add_argument("--output", default="benchmarks/results/cat_input_grad_speed.json")
+    parser.add_argument("--output", default="benchmarks/speed/results/cat_input_grad_speed.json")
     args = parser.parse_args()
     if args.threads:
         th.set_num_threads(args.threads)

@@ -1,6 +1,7 @@
 """Training speed of each sweep method under a protocol, through the real RL Zoo command (sizes the CPU protocol).
 
-    python benchmarks/sweep_speed.py --protocol cpu --methods table1 --steps 1600 --output benchmarks/results/sweep_speed.json
+    python -m benchmarks.speed.sweep_speed --protocol cpu --methods table1 --steps 1600 \\
+        --output benchmarks/speed/results/sweep_speed_cpu.json
 
 Each method trains ``--steps`` steps (one at a time, sequentially: one heavy process) with the protocol's
 hyperparameters and env kwargs; ``TaskEvalCallback`` evaluates at ``learning_starts`` and at the end, so

@@ -1,11 +1,11 @@
 """Do resets matter? Where a reset of Excavation-v0 spends its time, and its share of env time (#12 item 5).
 
-    python benchmarks/reset_profile.py
+    python -m benchmarks.speed.reset_profile
 
 Times ``reset(seed=...)`` and its parts (drawing the field, settling it until stable, the retention
 layer and its settling) over ``--resets`` seeds, and the share of resets in the env time of episodes
 of uniformly random actions (the policy of early training, whose episodes last about 2 steps) and of
-the scripted policy. Writes ``benchmarks/results/reset_profile.json``.
+the scripted policy. Writes ``benchmarks/speed/results/reset_profile.json``.
 """
 
 from __future__ import annotations

@@ -7,7 +7,7 @@ This saves an untrained QtOpt model of the paper's Excavation-v0 protocol (65x84
 ``buffer_size=1``, printing for each load its CPU and wall-clock time, the peak resident memory of the process
 and the bytes of the buffer's observation arrays (none before ``learn()``)::
 
-    python benchmarks/load_buffer.py [--repeats 2]
+    python -m benchmarks.speed.load_buffer [--repeats 2]
 """
 
 from __future__ import annotations

@@ -12,9 +12,9 @@ regions (6-neighbour connectivity on the grid) of near-optimal actions, those wi
 
 Regions smaller than ``--min-cells`` grid cells are not counted (single cells at the edge of the
 tolerance would otherwise count as modes). Prints, for every level and episode phase, the mean number
-of regions and the fraction of states with two or more, and writes ``benchmarks/results/multimodality.json``.
+of regions and the fraction of states with two or more, and writes ``benchmarks/env_studies/results/multimodality.json``.
 
-    python benchmarks/multimodality.py
+    python -m benchmarks.env_studies.multimodality
 """
 
 from __future__ import annotations

@@ -1,10 +1,11 @@
-"""Learning sanity check: QtOpt (maxmin + CAT, MlpPolicy) on Pendulum-v1 (issue 3, item 4).
+"""Learning figures: QtOpt (maxmin + CAT, MlpPolicy) on Pendulum-v1 over several seeds (issue 3, item 4).
 
-Goal: mean return > -250 over 10 deterministic evaluation episodes after at most 20k steps, for each of
-3 seeds. Prints per-seed figures and writes them to a JSON file after every evaluation, so a long run
-can be watched (and is not lost if interrupted).
+The pass/fail form of this check is the slow test ``tests/test_qtopt_learning.py`` (one seed); this script
+gives the multi-seed learning curves of docs/algorithm.md. Goal: mean return > -250 over 10 deterministic
+evaluation episodes after at most 20k steps, for each of 3 seeds. Prints per-seed figures and writes them
+to a JSON file after every evaluation, so a long run can be watched (and is not lost if interrupted).
 
-    python benchmarks/pendulum.py --seeds 0 1 2 --timesteps 20000 --output benchmarks/results/pendulum.json
+    python -m benchmarks.checks.pendulum --seeds 0 1 2 --timesteps 20000 --output benchmarks/checks/results/pendulum.json
 """
 
 import argparse
@@ -12,34 +13,23 @@ import json
 import os
 import platform
 import time
+from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 import torch as th
+import yaml
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
 
 from sb3_qtopt import QtOpt
 
-# Hyperparameters: those of the RL Zoo's TD3 on Pendulum-v1 where they apply (gamma, lr, buffer),
-# a small critic so that the CEM head (2 x 256 x 64 x 2 candidates per step) stays cheap on a CPU.
-HYPERPARAMS: dict[str, Any] = dict(
-    learning_rate=1e-3,
-    buffer_size=200_000,
-    learning_starts=1000,
-    batch_size=256,
-    gamma=0.98,
-    tau=0.005,
-    train_freq=1,
-    gradient_steps=1,
-    exploration_fraction=0.1,
-    exploration_initial_eps=1.0,
-    exploration_final_eps=0.05,
-    critic_regularizer="cat",
-    critic_regularizer_kwargs=dict(epsilon=0.01),
-    policy_kwargs=dict(net_arch=[64, 64], cem=dict(output="best"), action_selection="maxmin"),
-)
+# The settings of hyperparams/qtopt.yml's Pendulum-v1 entry (their one home; tests/test_qtopt_learning.py
+# trains with them too): those of the RL Zoo's TD3 on Pendulum-v1 where they apply (gamma, lr, buffer), a
+# small critic so that the CEM head (2 x 256 x 64 x 2 candidates per step) stays cheap on a CPU.
+_ENTRY = yaml.safe_load((Path(__file__).resolve().parents[2] / "hyperparams" / "qtopt.yml").read_text())["Pendulum-v1"]
+HYPERPARAMS: dict[str, Any] = {k: v for k, v in _ENTRY.items() if k not in ("policy", "n_timesteps")}
 
 
 def evaluate(model: QtOpt, seed: int, n_episodes: int) -> tuple[float, float]:
@@ -54,18 +44,18 @@ def evaluate(model: QtOpt, seed: int, n_episodes: int) -> tuple[float, float]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    parser.add_argument("--timesteps", type=int, default=20_000)
+    parser.add_argument("--timesteps", type=int, default=_ENTRY["n_timesteps"])
     parser.add_argument("--eval-every", type=int, default=5_000, help="evaluate every this many steps")
     parser.add_argument("--eval-episodes", type=int, default=10)
     parser.add_argument("--goal", type=float, default=-250.0)
     parser.add_argument("--threads", type=int, default=1, help="torch threads (1: leave cores to others)")
-    parser.add_argument("--output", default="benchmarks/results/pendulum.json")
+    parser.add_argument("--output", default="benchmarks/checks/results/pendulum.json")
     args = parser.parse_args()
     th.set_num_threads(args.threads)
     os.makedirs(os.path.dirname(args.output) or ".", exist_ok=True)
 
     results: dict[str, Any] = {
-        "command": "python benchmarks/pendulum.py "
+        "command": "python -m benchmarks.checks.pendulum "
         + " ".join(
             f"--{k.replace('_', '-')} {' '.join(map(str, v)) if isinstance(v, list) else v}" for k, v in vars(args).items()
         ),
@@ -75,7 +65,7 @@ def main() -> None:
         "seeds": {},
     }
     for seed in args.seeds:
-        model = QtOpt("MlpPolicy", "Pendulum-v1", seed=seed, verbose=0, **HYPERPARAMS)
+        model = QtOpt(_ENTRY["policy"], "Pendulum-v1", seed=seed, verbose=0, **HYPERPARAMS)
         curve: list[dict[str, float]] = []
         results["seeds"][str(seed)] = {"curve": curve}
         start = time.time()

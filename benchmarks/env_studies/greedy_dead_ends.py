@@ -2,7 +2,7 @@
 
 Usage::
 
-    python benchmarks/greedy_dead_ends.py --episodes 20 --probes 3000
+    python -m benchmarks.env_studies.greedy_dead_ends --episodes 20 --probes 3000
 
 Runs the greedy reference policy on seeds ``0 .. episodes-1``. For every episode that ends below 90 %
 task progress it restores the state before the failing scoop and tries ``--probes`` uniform random
@@ -10,7 +10,7 @@ actions: if one of them fills at least half a bucket, the episode was not a dead
 just did not find that scoop among its own candidates; the fraction of probes that fill half a bucket
 says how rare such scoops have become. It also compares the scripted and the greedy policy in the first
 state where each has removed ``--compare-at`` (75 %) of the soil: which fraction of random actions still
-fills half a bucket there? Writes ``benchmarks/results/greedy_dead_ends.json``.
+fills half a bucket there? Writes ``benchmarks/env_studies/results/greedy_dead_ends.json``.
 """
 
 from __future__ import annotations

@@ -2,8 +2,8 @@
 
 Usage::
 
-    python benchmarks/env_pictures.py                 # writes docs/_static/excavation_*.png
-    python benchmarks/env_pictures.py --no-q-map      # skip the (slower, ~1 min) action-value map
+    python -m benchmarks.figures.env_pictures                 # writes docs/_static/excavation_*.png
+    python -m benchmarks.figures.env_pictures --no-q-map      # skip the (slower, ~1 min) action-value map
 
 Figures:
 
@@ -33,7 +33,7 @@ import matplotlib.pyplot as plt
 import excavation_env
 from excavation_env.policies import make_policy
 
-OUT = Path(__file__).resolve().parents[1] / "docs" / "_static"
+OUT = Path(__file__).resolve().parents[2] / "docs" / "_static"
 
 
 def episode_frames(policy_name: str, seed: int, n_frames: int = 6) -> tuple[list[np.ndarray], list[str], dict]:
