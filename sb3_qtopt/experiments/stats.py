@@ -175,6 +175,24 @@ def probability_of_improvement(x: np.ndarray, y: np.ndarray, reps: int = 2000, s
     return point, float(interval["pair"][0, 0]), float(interval["pair"][1, 0])
 
 
+def interval_of(function: Any, scores: tuple[np.ndarray, ...], reps: int = 2000, seed: int = 0) -> tuple[float, float, float]:
+    """A scalar statistic of several (runs x tasks) score matrices with its 95% percentile interval from
+    rliable's stratified bootstrap, every matrix resampled independently, runs within each task
+    (``rliable.library.StratifiedIndependentBootstrap``, which ``get_interval_estimates`` uses for a tuple).
+
+    :param function: ``function(*scores) -> float``.
+    :param scores: the matrices (their run counts may differ).
+    :return: ``(point, low, high)``.
+    """
+    from rliable import library as rly
+
+    matrices = tuple(np.asarray(m, dtype=float) for m in scores)
+    if not matrices or any(m.ndim != 2 or not m.size for m in matrices):
+        raise ValueError(f"scores must be non-empty (runs x tasks) matrices, got shapes {[m.shape for m in matrices]}")
+    interval = _rliable_intervals({"s": matrices}, lambda *m: np.array([function(*m)]), reps, False, seed, rly)
+    return float(function(*matrices)), float(interval["s"][0, 0]), float(interval["s"][1, 0])
+
+
 def iqm_with_ci(scores: np.ndarray, reps: int = 2000, seed: int = 0) -> tuple[float, float, float, str]:
     """IQM over a (runs x tasks) score matrix with a 95% stratified-bootstrap interval over runs; and how."""
     return interval_estimate(scores, "iqm", task_bootstrap=False, reps=reps, seed=seed)

@@ -1,0 +1,670 @@
+"""The report of the registered comparison ``when_qtopt`` (issue #24): its reading rule, applied mechanically.
+
+Usage::
+
+    python -m sb3_qtopt.experiments.comparison results/when_qtopt --registration registrations/when_qtopt.yml \\
+        --out docs/results_when_qtopt [--write-docs]
+
+From the evaluation phase's dataset (:mod:`~sb3_qtopt.experiments.dataset`) it computes exactly what the
+registration's ``reading_rule`` names, and nothing else:
+
+- a run's score: ``final_task_progress`` (%, the final evaluation's mean over its 100 episodes), and
+  ``final_success_rate`` (%) and ``last_q_gap`` (the Q estimate of the fixed initial states minus the
+  discounted return obtained from them, at the periodic evaluation at the last step);
+- per (level, method) cell: IQM and mean over runs with 95 % percentile intervals from rliable's stratified
+  bootstrap (:func:`~sb3_qtopt.experiments.stats.seed_level_table`);
+- P(X > Y) with its interval (:func:`~sb3_qtopt.experiments.stats.probability_of_improvement`) and the
+  three-way verdict of :func:`verdict` for every pair the rule names, per level, and over the levels as
+  rliable's tasks for H3 and H4;
+- H2's slope of D_l = IQM(QtOpt X) - IQM(SAC) on the registered multimodal-state fractions, with the interval
+  from resampling every (level, method) cell independently (rliable's ``StratifiedIndependentBootstrap``,
+  :func:`~sb3_qtopt.experiments.stats.interval_of`), and the same slope on the value-measure fractions as a
+  check without a verdict;
+- the default configuration the rule selects from H3's verdict.
+
+Every bootstrap uses numpy seed 0 and is seeded on its own, so a statistic does not depend on which other
+statistics were computed before it, and the same dataset gives a byte-identical report. A verdict needs at
+least :data:`MIN_RUNS` runs in every cell of its statistic; until then it reads :data:`TOO_FEW`.
+
+Writes ``README.md`` (the report), ``cells.csv``, ``pairs.csv``, ``slopes.csv``, ``hypotheses.csv`` and the
+figure ``qtopt_minus_sac.png`` under ``--out``; with ``--write-docs`` it also replaces (or adds) the
+generated block ``<!-- begin generated: when-qtopt -->`` ... ``<!-- end generated: when-qtopt -->`` of the
+README and ``docs/results.md`` with the "which algorithm when" paragraph.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import sys
+import warnings
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from sb3_qtopt.experiments import dataset, stats
+from sb3_qtopt.experiments.registration import Registration, load_registration
+from sb3_qtopt.experiments.report import comparison_provenance
+
+#: the registered number of bootstrap resamples and their numpy seed
+REPS, SEED = 10_000, 0
+#: a statistic gets a verdict once every cell it uses has this many runs
+MIN_RUNS = 3
+TOO_FEW = "too few runs yet"
+NO_DIFFERENCE = "no difference shown"
+PROPOSED, MAXMIN, SAC, TD3, SAC_SHARED = "qtopt_maxmin_cat", "qtopt_maxmin", "sac", "td3", "sac_shared_cnn"
+QTOPT_VARIANTS = (PROPOSED, MAXMIN)
+H1_LEVEL = "Excavation-v0"
+#: H2's x, registered in the reading rule (benchmarks/results/levels.json: multimodal.fill.all.fraction)
+ONE_STEP_FRACTION = {
+    "Excavation-v0": 0.020,
+    "ExcavationTrench80cm-v0": 0.150,
+    "ExcavationTrench100cm-v0": 0.390,
+    "ExcavationOrder-v1": 0.473,
+}
+#: the check's x (multimodal.value.all.fraction), same levels
+VALUE_FRACTION = {
+    "Excavation-v0": 0.10,
+    "ExcavationTrench80cm-v0": 0.36,
+    "ExcavationTrench100cm-v0": 0.26,
+    "ExcavationOrder-v1": 0.56,
+}
+_AGGREGATES = ("iqm", "iqm_low", "iqm_high", "mean", "mean_low", "mean_high")
+METRICS = {"final_task_progress": "task progress", "final_success_rate": "success rate", "last_q_gap": "Q gap"}
+BLOCK = "when-qtopt"
+FIGURE = "qtopt_minus_sac.png"
+
+
+def direction(low: float, high: float) -> int:
+    """The rule's reading of P(X > Y)'s interval: 1 (X ahead) if its lower end is above 0.5, -1 (Y ahead) if
+    its upper end is below 0.5, else 0."""
+    return 1 if low > 0.5 else -1 if high < 0.5 else 0
+
+
+def verdict(low: float, high: float, x: str, y: str) -> str:
+    """The rule's verdict on P(X > Y) in its three words: ``"X ahead of Y"``, ``"Y ahead of X"`` or
+    :data:`NO_DIFFERENCE`."""
+    return {1: f"{x} ahead of {y}", -1: f"{y} ahead of {x}", 0: NO_DIFFERENCE}[direction(low, high)]
+
+
+def _reading(pair: dict[str, Any], ahead: str, behind: str) -> str:
+    """A hypothesis's words for its pair's verdict (:data:`TOO_FEW` passes through)."""
+    if pair["verdict"] == TOO_FEW:
+        return TOO_FEW
+    return {1: ahead, -1: behind, 0: NO_DIFFERENCE}[direction(pair["p_low"], pair["p_high"])]
+
+
+def slope_verdict(low: float, high: float) -> str:
+    """H2's verdict on the slope's interval."""
+    return "supported" if low > 0 else "contradicted" if high < 0 else "not shown"
+
+
+def _iqm(scores: np.ndarray) -> float:
+    from rliable import metrics
+
+    return float(metrics.aggregate_iqm(scores))
+
+
+def slope(d: Sequence[float], m: Sequence[float]) -> float:
+    """The least-squares slope of ``d`` on ``m``."""
+    m_arr, d_arr = np.asarray(m, dtype=float), np.asarray(d, dtype=float)
+    centred = m_arr - m_arr.mean()
+    return float(centred @ (d_arr - d_arr.mean()) / (centred @ centred))
+
+
+# ----------------------------------------------------------------------------------------------- scores
+def run_scores(data: dataset.Dataset, registration: Registration) -> tuple[pd.DataFrame, list[Any], list[str]]:
+    """One row per complete evaluation-phase run of the registration: ``method``, ``level``, ``seed`` and the
+    :data:`METRICS` (in %, except the gap); the runs used (for their provenance); and notes on runs left out.
+
+    :raises ValueError: a run's final evaluation is not the registered number of episodes.
+    """
+    notes: list[str] = []
+    table = data.run_table
+    n_final = int(registration.run.get("final_n_eval_episodes", 0))
+    n_timesteps = int(registration.run["n_timesteps"])
+    evaluations = data.evaluations
+    rows, used = [], []
+    skipped: dict[str, int] = {}
+    for run, (_, row) in zip(data.runs, table.iterrows(), strict=True):
+        phase = json.loads(row.spec).get("phase", "evaluation") if row.spec else "evaluation"
+        why = (
+            "not complete" if row.status != "complete"
+            else "of another registration" if row.registration != registration.name
+            else "of the tuning phase" if phase != "evaluation"
+            else "of a method the registration lacks" if row.method not in registration.methods
+            else "on a level the registration lacks" if row.env_id not in registration.levels
+            else ""
+        )  # fmt: skip
+        if why:
+            skipped[why] = skipped.get(why, 0) + 1
+            continue
+        mine = evaluations[evaluations.run_id == row.run_id]
+        final = mine[mine.kind == "final"]
+        if len(final) != 1:
+            skipped["without one final evaluation"] = skipped.get("without one final evaluation", 0) + 1
+            continue
+        final_row = final.iloc[0]
+        if n_final and int(final_row.n_episodes) != n_final:
+            raise ValueError(
+                f"Run {row.run_id}: its final evaluation has {int(final_row.n_episodes)} episodes, the registration {n_final}"
+            )
+        last = mine[(mine.kind == "periodic") & (mine.timesteps == n_timesteps)]
+        gap = float(last.q_estimate.iloc[0] - last.q_states_discounted_return.iloc[0]) if len(last) else np.nan
+        rows.append(
+            {
+                "method": row.method,
+                "level": row.env_id,
+                "seed": int(row.seed),
+                "final_task_progress": 100.0 * float(final_row.mean_task_progress),
+                "final_success_rate": 100.0 * float(final_row.success_rate),
+                "last_q_gap": gap,
+            }
+        )
+        used.append(run)
+    for why, count in sorted(skipped.items()):
+        notes.append(f"{count} run(s) of the dataset left out: {why}.")
+    columns = ["method", "level", "seed", *METRICS]
+    frame = pd.DataFrame(rows, columns=columns).sort_values(["level", "method", "seed"], kind="stable")
+    return frame.reset_index(drop=True), used, notes
+
+
+def _cell(scores: pd.DataFrame, method: str, level: str, metric: str) -> pd.Series:
+    """The finite scores of one (level, method) cell, indexed by seed."""
+    rows = scores[(scores.method == method) & (scores.level == level)]
+    return rows.set_index("seed")[metric].dropna().sort_index()
+
+
+def _matrix(scores: pd.DataFrame, method: str, levels: Sequence[str], metric: str) -> tuple[np.ndarray, int]:
+    """``(runs x levels)`` scores of a method, and the smallest cell's run count. rliable's tasks are the
+    columns, so a matrix over several levels takes the seeds present on every one of them."""
+    cells = [_cell(scores, method, level, metric) for level in levels]
+    seeds = sorted(set.intersection(*(set(c.index) for c in cells)))
+    matrix = np.array([[c.loc[s] for c in cells] for s in seeds], dtype=float).reshape(len(seeds), len(levels))
+    return matrix, min(len(c) for c in cells)
+
+
+# ------------------------------------------------------------------------------------------ statistics
+@dataclass
+class Comparison:
+    """Everything the report says, as tables: what the rule computes from one dataset."""
+
+    registration: Registration
+    scores: pd.DataFrame
+    cells: pd.DataFrame
+    pairs: pd.DataFrame
+    slopes: pd.DataFrame
+    hypotheses: pd.DataFrame
+    differences: pd.DataFrame
+    floors: dict[str, str]
+    default: dict[str, Any]
+    notes: list[str] = field(default_factory=list)
+    header: list[str] = field(default_factory=list)
+
+    def label(self, method: str) -> str:
+        return self.registration.methods[method].label
+
+    def levels_of(self, method: str) -> tuple[str, ...]:
+        levels = self.registration.methods[method].levels
+        return tuple(level for level in self.registration.levels if levels is None or level in levels)
+
+
+def _cells(scores: pd.DataFrame, registration: Registration, reps: int) -> pd.DataFrame:
+    rows = []
+    for level in registration.levels:
+        for name, method in registration.methods.items():
+            if method.levels is not None and level not in method.levels:
+                continue
+            row: dict[str, Any] = {"level": level, "method": name, "expected": len(registration.seeds)}
+            for metric in METRICS:
+                cell = _cell(scores, name, level, metric)
+                row[f"{metric}_n"] = len(cell)
+                row.update({f"{metric}_{key}": np.nan for key in _AGGREGATES})
+                if len(cell):
+                    # each cell seeded on its own (seed 0): its interval does not depend on the other cells
+                    table = stats.seed_level_table({name: cell.to_numpy()[:, None]}, reps=reps, seed=SEED).iloc[0]
+                    row.update({f"{metric}_{key}": float(table[key]) for key in _AGGREGATES})
+            rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def _pair(
+    scores: pd.DataFrame,
+    labels: Callable[[str], str],
+    x: str,
+    y: str,
+    levels: Sequence[str],
+    metric: str,
+    role: str,
+    judged: bool,
+    reps: int,
+) -> dict[str, Any]:
+    """P(X > Y) of ``metric`` over ``levels`` (rliable's tasks), its interval and, where ``judged``, verdict."""
+    mx, nx = _matrix(scores, x, levels, metric)
+    my, ny = _matrix(scores, y, levels, metric)
+    row: dict[str, Any] = {"level": levels[0] if len(levels) == 1 else "all levels", "metric": metric, "role": role}
+    row.update({"x": x, "y": y, "n_x": len(mx), "n_y": len(my), "p": np.nan, "p_low": np.nan, "p_high": np.nan})
+    if len(mx) and len(my):
+        row["p"], row["p_low"], row["p_high"] = stats.probability_of_improvement(mx, my, reps=reps, seed=SEED)
+    if not judged:
+        row["verdict"] = ""
+    elif min(nx, ny, len(mx), len(my)) < MIN_RUNS:
+        row["verdict"] = TOO_FEW
+    else:
+        row["verdict"] = verdict(row["p_low"], row["p_high"], labels(x), labels(y))
+    return row
+
+
+def success_floor(scores: pd.DataFrame, level: str) -> str:
+    """``"floored"`` if every run of every method on ``level`` has 0 % success, ``"saturated"`` if 100 %,
+    else ``""`` (success is then read by the P rule)."""
+    values = scores[scores.level == level].final_success_rate.dropna()
+    if len(values) and (values == 0.0).all():
+        return "floored"
+    if len(values) and (values == 100.0).all():
+        return "saturated"
+    return ""
+
+
+def named_pairs(registration: Registration, level: str) -> list[tuple[str, str, str, bool]]:
+    """The pairs the rule names on one level: ``(x, y, role, judged)``; judged pairs get a verdict."""
+    pairs = [(v, SAC, "which algorithm when", True) for v in QTOPT_VARIANTS]
+    pairs.append((PROPOSED, MAXMIN, "H3, per level (no verdict of its own)", False))
+    if level == H1_LEVEL:
+        pairs.append((SAC, PROPOSED, "H1", True))
+        pairs.append((SAC, SAC_SHARED, "linking arm: separate critics for SAC", True))
+        # "TD3's scores, reported with the same verdict rule": against each other method of the main ladder
+        pairs += [(TD3, other, "linking arm: TD3", True) for other in (PROPOSED, MAXMIN, SAC)]
+    methods = registration.methods
+    present = [name for name, m in methods.items() if m.levels is None or level in m.levels]
+    return [p for p in pairs if p[0] in present and p[1] in present]
+
+
+def _slopes(scores: pd.DataFrame, registration: Registration, reps: int) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """H2: per QtOpt variant, D_l per level with its interval, and the slope of D_l on each registered x."""
+    levels = registration.levels
+    differences, rows = [], []
+    for variant in QTOPT_VARIANTS:
+        cells = [_cell(scores, variant, level, "final_task_progress").to_numpy()[:, None] for level in levels]
+        cells += [_cell(scores, SAC, level, "final_task_progress").to_numpy()[:, None] for level in levels]
+        counts = [len(c) for c in cells]
+        for index, level in enumerate(levels):
+            row: dict[str, Any] = {"variant": variant, "level": level, "m_one_step": ONE_STEP_FRACTION[level],
+                   "m_value": VALUE_FRACTION[level], "n_x": counts[index], "n_sac": counts[index + len(levels)]}  # fmt: skip
+            row.update(d=np.nan, d_low=np.nan, d_high=np.nan)
+            pair = (cells[index], cells[index + len(levels)])
+            if min(len(c) for c in pair):
+                row["d"], row["d_low"], row["d_high"] = stats.interval_of(
+                    lambda a, b: _iqm(a) - _iqm(b), pair, reps=reps, seed=SEED
+                )
+            differences.append(row)
+        for x_name, fractions, judged in (("one-step", ONE_STEP_FRACTION, True), ("value measure", VALUE_FRACTION, False)):
+            m = [fractions[level] for level in levels]
+            row = {"variant": variant, "x": x_name, "n_min": min(counts)}
+            row.update(b=np.nan, b_low=np.nan, b_high=np.nan)
+
+            def b_of(*c: np.ndarray, m: list[float] = m) -> float:
+                half = len(c) // 2
+                return slope([_iqm(c[i]) - _iqm(c[half + i]) for i in range(half)], m)
+
+            if min(counts):
+                # the rule's resampling: every (level, method) cell redrawn independently, which is rliable's
+                # StratifiedIndependentBootstrap over the 8 cells (rliable has no slope function; b_of is it)
+                row["b"], row["b_low"], row["b_high"] = stats.interval_of(b_of, tuple(cells), reps=reps, seed=SEED)
+            row["verdict"] = (
+                "" if not judged else TOO_FEW if min(counts) < MIN_RUNS else slope_verdict(row["b_low"], row["b_high"])
+            )
+            rows.append(row)
+    return pd.DataFrame(differences), pd.DataFrame(rows)
+
+
+def _exploration_fraction(data: dataset.Dataset, scores: pd.DataFrame, method: str) -> str:
+    """The exploration_fraction the evaluation runs of ``method`` used (its tuning's selection)."""
+    table = data.run_table
+    values = set()
+    for _, row in table[(table.method == method) & (table.status == "complete")].iterrows():
+        if row.spec and row.env_id in set(scores.level[scores.method == method]):
+            values.add(json.loads(row.spec).get("hyperparams", {}).get("exploration_fraction"))
+    values.discard(None)
+    return ", ".join(str(v) for v in sorted(values)) if values else "unknown"
+
+
+def analyse(data: dataset.Dataset, registration: Registration, reps: int = REPS, allow_mixed: bool = False) -> Comparison:
+    """Apply the registered reading rule to a dataset.
+
+    :param data: the evaluation phase's dataset (complete runs are used; partial ones are counted as missing).
+    :param registration: the comparison's registration.
+    :param reps: bootstrap resamples (the rule's :data:`REPS`; fewer only for tests).
+    :param allow_mixed: report runs that mix code versions or CPU types (with a warning) instead of refusing.
+    :raises ValueError: the registration is not this rule's, the runs mix code versions or CPU types, or a
+        run's final evaluation is not the registered one.
+    """
+    check_registration(registration)
+    if reps < 1:
+        raise ValueError(f"reps must be >= 1, got {reps}")
+    scores, used, notes = run_scores(data, registration)
+    header, warnings_ = comparison_provenance(used, allow_mixed)
+    notes = [*warnings_, *notes]
+    cells = _cells(scores, registration, reps)
+    label = lambda method: registration.methods[method].label  # noqa: E731
+    floors = {level: success_floor(scores, level) for level in registration.levels}
+    pairs = []
+    for level in registration.levels:
+        for x, y, role, judged in named_pairs(registration, level):
+            pairs.append(_pair(scores, label, x, y, [level], "final_task_progress", role, judged, reps))
+            if not floors[level]:  # success is read by the same rule where it is neither floored nor saturated
+                role = f"success rate of the {role.split(' (')[0]} pair"
+                pairs.append(_pair(scores, label, x, y, [level], "final_success_rate", role, judged, reps))
+    differences, slopes = _slopes(scores, registration, reps)
+    levels = list(registration.levels)
+    h3 = _pair(scores, label, PROPOSED, MAXMIN, levels, "final_task_progress", "H3", True, reps)
+    h4 = _pair(scores, label, MAXMIN, PROPOSED, levels, "last_q_gap", "H4", True, reps)
+    pairs += [h3, h4]
+    pair_table = pd.DataFrame(pairs)
+    h1 = pair_table[(pair_table.role == "H1") & (pair_table.metric == "final_task_progress")].iloc[0].to_dict()
+    # "SAC ahead = H1 holds": any other verdict does not make it hold
+    h1_text = _reading(h1, "H1 holds", "H1 does not hold").replace(NO_DIFFERENCE, "H1 does not hold")
+    h3_text = _reading(h3, "CAT improves", "CAT hurts")
+    h4_text = _reading(h4, "CAT reduces the overestimation", "CAT increases it")
+    rows = [{"id": "H1", "statistic": f"P({label(SAC)} > {label(PROPOSED)}), {H1_LEVEL}", **_interval(h1, "p"),
+             "verdict": h1["verdict"], "reading": h1_text}]  # fmt: skip
+    for variant, hid in zip(QTOPT_VARIANTS, ("H2a", "H2b"), strict=True):
+        for _, s in slopes[slopes.variant == variant].iterrows():
+            check = s.x != "one-step"
+            rows.append({"id": hid + (" (check)" if check else ""),
+                         "statistic": f"slope of D_l = IQM({label(variant)}) - IQM({label(SAC)}) on the {s.x} fraction [pp]",
+                         "value": s.b, "low": s.b_low, "high": s.b_high, "verdict": s.verdict,
+                         "reading": "check, no verdict of its own" if check else s.verdict})  # fmt: skip
+    rows.append({"id": "H3", "statistic": f"P({label(PROPOSED)} > {label(MAXMIN)}), the 4 levels as tasks",
+                 **_interval(h3, "p"), "verdict": h3["verdict"], "reading": h3_text})  # fmt: skip
+    rows.append({"id": "H4", "statistic": f"P(gap of {label(MAXMIN)} > gap of {label(PROPOSED)}), the 4 levels as tasks",
+                 **_interval(h4, "p"), "verdict": h4["verdict"], "reading": h4_text})  # fmt: skip
+    hypotheses = pd.DataFrame(rows)
+    default: dict[str, Any] = {"method": None, "because": h3_text, "exploration_fraction": None}
+    if h3_text != TOO_FEW:
+        default["method"] = PROPOSED if h3_text == "CAT improves" else MAXMIN
+        default["exploration_fraction"] = _exploration_fraction(data, scores, default["method"])
+    return Comparison(registration, scores, cells, pair_table, slopes, hypotheses, differences, floors, default, notes, header)
+
+
+def _interval(row: dict[str, Any], key: str) -> dict[str, float]:
+    return {"value": row[key], "low": row[f"{key}_low"], "high": row[f"{key}_high"]}
+
+
+def check_registration(registration: Registration) -> None:
+    """Refuse a registration whose reading rule is not the one this module implements: its methods, its
+    levels (those with registered fractions) and the fractions written in its rule must be this module's."""
+    needed = {PROPOSED, MAXMIN, SAC, TD3, SAC_SHARED}
+    missing = sorted(needed - set(registration.methods))
+    if missing:
+        raise ValueError(f"{registration.path}: the when_qtopt rule needs the methods {sorted(needed)}; missing {missing}")
+    if tuple(registration.levels) != tuple(ONE_STEP_FRACTION):
+        raise ValueError(f"{registration.path}: levels {list(registration.levels)}, the rule's are {list(ONE_STEP_FRACTION)}")
+    if H1_LEVEL not in (registration.methods[TD3].levels or ()) or H1_LEVEL not in (
+        registration.methods[SAC_SHARED].levels or ()
+    ):
+        raise ValueError(f"{registration.path}: the linking arms must run on {H1_LEVEL}")
+    rule = " ".join(registration.reading_rule.split())
+    for level, value in ONE_STEP_FRACTION.items():
+        if f"{level} {value:.3f}" not in rule:
+            raise ValueError(f"{registration.path}: its reading rule does not register {level} {value:.3f}")
+    values = ", ".join(f"{VALUE_FRACTION[level]:.2f}" for level in ONE_STEP_FRACTION)
+    if f"({values})" not in rule:
+        raise ValueError(f"{registration.path}: its reading rule does not register the value-measure fractions ({values})")
+
+
+# --------------------------------------------------------------------------------------------- writing
+def _stat(cell: pd.Series, metric: str, aggregate: str, unit: str = " %", digits: int = 1) -> str:
+    """A cell's aggregate with its interval, as the report writes it."""
+    value, low, high = (cell[f"{metric}_{aggregate}{end}"] for end in ("", "_low", "_high"))
+    return "-" if not np.isfinite(value) else f"{value:.{digits}f}{unit} [{low:.{digits}f}, {high:.{digits}f}]"
+
+
+def _p(value: float, low: float, high: float) -> str:
+    return "-" if not np.isfinite(value) else f"{value:.2f} [{low:.2f}, {high:.2f}]"
+
+
+def _cell_row(comparison: Comparison, level: str, method: str) -> pd.Series:
+    cells = comparison.cells
+    return cells[(cells.level == level) & (cells.method == method)].iloc[0]
+
+
+def which_when(comparison: Comparison) -> list[str]:
+    """The "which algorithm when" sentences: per level, each QtOpt variant's verdict on P(QtOpt > SAC) with
+    the IQMs and P, nothing more."""
+    lines = []
+    pairs = comparison.pairs
+    for level in comparison.registration.levels:
+        sac = _cell_row(comparison, level, SAC)
+        parts = []
+        for variant in QTOPT_VARIANTS:
+            row = pairs[
+                (pairs.level == level) & (pairs.x == variant) & (pairs.y == SAC) & (pairs.metric == "final_task_progress")
+            ]
+            pair = row.iloc[0]
+            cell = _cell_row(comparison, level, variant)
+            p = _p(pair.p, pair.p_low, pair.p_high)
+            parts.append(
+                f"{comparison.label(variant)} against {comparison.label(SAC)}: {pair.verdict} "
+                f"(IQM {_stat(cell, 'final_task_progress', 'iqm')} against {_stat(sac, 'final_task_progress', 'iqm')}, "
+                f"P({comparison.label(variant)} > {comparison.label(SAC)}) = {p}; "
+                f"{int(cell.final_task_progress_n)} and {int(sac.final_task_progress_n)} runs)"
+            )
+        lines.append(f"- On `{level}`, " + "; ".join(parts) + ".")
+    return lines
+
+
+def paragraph(comparison: Comparison, report_link: str) -> str:
+    """The generated block's text for the README and docs/results.md."""
+    reg = comparison.registration
+    run = reg.run
+    text = [
+        f"### Which algorithm when: the registered comparison `{reg.name}`",
+        "",
+        f"Final task progress on {run.get('final_n_eval_episodes', '?')} unseen landscapes after "
+        f"{int(run['n_timesteps']):,} training steps, {len(reg.seeds)} runs per method and level; IQM over runs "
+        "with 95 % intervals and P(QtOpt > SAC) with its interval (rliable), read by the registered rule "
+        f"([full report]({report_link})):",
+        "",
+        *which_when(comparison),
+        "",
+        "These are the registered rule's verdicts. Any other reading of these runs is exploratory.",
+    ]
+    return "\n".join(text)
+
+
+def _table(header: list[str], rows: list[list[str]]) -> list[str]:
+    return ["| " + " | ".join(header) + " |", "|" + "---|" * len(header), *("| " + " | ".join(r) + " |" for r in rows)]
+
+
+def markdown(comparison: Comparison, command: str) -> str:
+    """The full report."""
+    reg = comparison.registration
+    out = [f"# The registered comparison `{reg.name}`: which algorithm when", ""]
+    out += [f"Generated by `{command}`; do not edit by hand.", ""]
+    out += comparison.header or ["No registered runs yet.", ""]
+    out += [*(f"{note}" for note in comparison.notes if note.startswith("**Warning")), ""]
+    out += ["## Runs", "", "Complete runs per cell (of the registered seeds); statistics use the runs present.", ""]
+    rows = []
+    for name in reg.methods:
+        rows.append([comparison.label(name)] + [
+            f"{int(_cell_row(comparison, level, name).final_task_progress_n)} / {len(reg.seeds)}"
+            if level in comparison.levels_of(name) else "" for level in reg.levels
+        ])  # fmt: skip
+    out += _table(["method", *(f"`{level}`" for level in reg.levels)], rows)
+    missing = [
+        f"{name}/{level}/seed{seed}"
+        for name in reg.methods
+        for level in comparison.levels_of(name)
+        for seed in reg.seeds
+        if seed not in set(comparison.scores.seed[(comparison.scores.method == name) & (comparison.scores.level == level)])
+    ]
+    out += ["", f"Missing runs ({len(missing)}): " + (", ".join(missing) if missing else "none") + ".", ""]
+    out += [f'A verdict needs at least {MIN_RUNS} runs in every cell of its statistic (else "{TOO_FEW}").', ""]
+    out += ["## Which algorithm when", "", *which_when(comparison), ""]
+    out += ["## Hypotheses", ""]
+    rows = [
+        [h.id, h.statistic, _p(h.value, h.low, h.high) if not h.id.startswith("H2") else
+         ("-" if not np.isfinite(h.value) else f"{h.value:.1f} [{h.low:.1f}, {h.high:.1f}]"), h.verdict or "-", h.reading]
+        for h in comparison.hypotheses.itertuples()
+    ]  # fmt: skip
+    out += _table(["", "statistic", "value [95 % interval]", "verdict", "reading"], rows)
+    default = comparison.default
+    out += ["", "## QtOpt's default configuration", ""]
+    if default["method"] is None:
+        out += [f"Not decided: H3 has {TOO_FEW}.", ""]
+    else:
+        out += [
+            f"{comparison.label(default['method'])} (H3: {default['because']}), with exploration_fraction "
+            f"{default['exploration_fraction']} (its tuning's selection).",
+            "",
+        ]
+    out += ["## Per level", ""]
+    for level in reg.levels:
+        fractions = f"{ONE_STEP_FRACTION[level]:.3f} (one-step), {VALUE_FRACTION[level]:.2f} (value measure)"
+        out += [f"### `{level}`", "", f"Multimodal-state fraction: {fractions}.", ""]
+        rows = []
+        for name in reg.methods:
+            if level not in comparison.levels_of(name):
+                continue
+            c = _cell_row(comparison, level, name)
+            rows.append([
+                comparison.label(name), str(int(c.final_task_progress_n)), _stat(c, "final_task_progress", "iqm"),
+                _stat(c, "final_task_progress", "mean"), _stat(c, "final_success_rate", "mean"),
+                _stat(c, "last_q_gap", "iqm", "", 2), str(int(c.last_q_gap_n)),
+            ])  # fmt: skip
+        out += _table(
+            ["method", "runs", "task progress IQM", "task progress mean", "success mean", "Q gap IQM", "runs with a gap"], rows
+        )
+        floor = comparison.floors[level]
+        if floor:
+            out += ["", f"Success is {floor} on this level ({'0' if floor == 'floored' else '100'} % in every run of "
+                    "every method): no verdict on it.", ""]  # fmt: skip
+        else:
+            out += ["", 'Success is read by the same P rule on this level (rows "success rate" below).', ""]
+        pairs = comparison.pairs
+        rows = [
+            [f"P({comparison.label(p.x)} > {comparison.label(p.y)})", METRICS[p.metric], p.role,
+             _p(p.p, p.p_low, p.p_high), f"{p.n_x}, {p.n_y}", p.verdict or "-"]
+            for p in pairs[pairs.level == level].itertuples()
+        ]  # fmt: skip
+        out += [*_table(["pair", "metric", "role", "P [95 % interval]", "runs", "verdict"], rows), ""]
+    out += ["## QtOpt minus SAC against the multimodal-state fraction", "", f"![QtOpt minus SAC]({FIGURE})", ""]
+    rows = [
+        [comparison.label(d.variant), f"`{d.level}`", f"{d.m_one_step:.3f}",
+         "-" if not np.isfinite(d.d) else f"{d.d:.1f} [{d.d_low:.1f}, {d.d_high:.1f}]"]
+        for d in comparison.differences.itertuples()
+    ]  # fmt: skip
+    out += _table(["variant", "level", "one-step fraction", "D_l = IQM(QtOpt) - IQM(SAC), pp"], rows)
+    out += ["", "D_l's intervals and the slopes' (in the hypotheses' table): rliable's stratified bootstrap, every "
+            "(level, method) cell's runs redrawn independently, numpy seed 0.", ""]  # fmt: skip
+    other = [note for note in comparison.notes if not note.startswith("**Warning")]
+    if other:
+        out += ["## Notes", "", *(f"- {note}" for note in other), ""]
+    out += ["## The registered reading rule", "", "```text", reg.reading_rule, "```", ""]
+    return "\n".join(out)
+
+
+def plot(comparison: Comparison, path: str) -> None:
+    """QtOpt minus SAC (IQM difference, pp) against the one-step multimodal-state fraction, both variants,
+    with the per-level intervals of D_l and the fitted least-squares lines."""
+    import matplotlib
+
+    matplotlib.use("Agg")  # files only
+    import matplotlib.pyplot as plt
+
+    fig, axis = plt.subplots(figsize=(6.0, 4.0))
+    differences = comparison.differences
+    for (variant, marker), color in zip(((PROPOSED, "o"), (MAXMIN, "s")), ("tab:red", "tab:blue"), strict=True):
+        d = differences[(differences.variant == variant) & np.isfinite(differences.d)]
+        if d.empty:
+            continue
+        s = comparison.slopes[(comparison.slopes.variant == variant) & (comparison.slopes.x == "one-step")].iloc[0]
+        label = comparison.label(variant)
+        if np.isfinite(s.b):
+            label += f": b = {s.b:.1f} [{s.b_low:.1f}, {s.b_high:.1f}] pp per unit"
+            m = np.array([min(ONE_STEP_FRACTION.values()), max(ONE_STEP_FRACTION.values())])
+            all_d = differences[differences.variant == variant]
+            intercept = float(all_d.d.mean() - s.b * all_d.m_one_step.mean())
+            axis.plot(m, intercept + s.b * m, color=color, linewidth=1)
+        axis.errorbar(d.m_one_step, d.d, yerr=[d.d - d.d_low, d.d_high - d.d], fmt=marker, color=color, capsize=3, label=label)
+    axis.axhline(0.0, color="grey", linewidth=0.8)
+    axis.set_xlabel("multimodal-state fraction (one-step, registered)")
+    axis.set_ylabel("IQM(QtOpt) - IQM(SAC), final task progress [pp]")
+    axis.set_title(f"{comparison.registration.name}: QtOpt minus SAC (95 % intervals)", fontsize=10)
+    axis.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110, metadata={"Software": None})
+    plt.close(fig)
+
+
+def write_block(path: str, text: str, before: str | None = None) -> None:
+    """Replace the generated block of ``path`` with ``text``; add it (before the line ``before``, else at the
+    end) where the file has none."""
+    begin, end = f"<!-- begin generated: {BLOCK} -->", f"<!-- end generated: {BLOCK} -->"
+    with open(path) as file:
+        content = file.read()
+    block = f"{begin}\n{text}\n{end}"
+    pattern = re.compile(re.escape(begin) + r".*?" + re.escape(end), re.DOTALL)
+    if pattern.search(content):
+        content = pattern.sub(lambda _: block, content, count=1)
+    elif before is not None and f"\n{before}\n" in content:
+        content = content.replace(f"\n{before}\n", f"\n{block}\n\n{before}\n", 1)
+    else:
+        content = content.rstrip("\n") + f"\n\n{block}\n"
+    with open(path, "w") as file:
+        file.write(content)
+
+
+def write(comparison: Comparison, out: str, command: str) -> list[str]:
+    """Write the report's files under ``out``; return their paths."""
+    os.makedirs(out, exist_ok=True)
+    written = []
+    tables = {"cells.csv": comparison.cells, "pairs.csv": comparison.pairs, "slopes.csv": comparison.slopes,
+              "hypotheses.csv": comparison.hypotheses, "differences.csv": comparison.differences}  # fmt: skip
+    for name, table in tables.items():
+        table.to_csv(os.path.join(out, name), index=False)
+        written.append(os.path.join(out, name))
+    plot(comparison, os.path.join(out, FIGURE))
+    written.append(os.path.join(out, FIGURE))
+    with open(os.path.join(out, "README.md"), "w") as file:
+        file.write(markdown(comparison, command))
+    written.append(os.path.join(out, "README.md"))
+    return written
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m sb3_qtopt.experiments.comparison", description=__doc__.split("\n\n")[0])
+    parser.add_argument("dataset", help="the evaluation phase's dataset (results/<name>)")
+    parser.add_argument("--registration", required=True, help="the comparison's registration (registrations/<name>.yml)")
+    parser.add_argument("--out", default="docs/results_when_qtopt")
+    parser.add_argument("--bootstrap-reps", type=int, default=REPS, help="bootstrap resamples (registered: 10,000)")
+    parser.add_argument("--allow-mixed", action="store_true", help="report runs of several code versions or CPU types")
+    parser.add_argument("--write-docs", action="store_true", help="update the generated blocks of --readme and --results-doc")
+    parser.add_argument("--readme", default="README.md")
+    parser.add_argument("--results-doc", default="docs/results.md")
+    args = parser.parse_args(argv)
+    registration = load_registration(args.registration)
+    data = dataset.load(args.dataset)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FutureWarning)
+        comparison = analyse(data, registration, args.bootstrap_reps, args.allow_mixed)
+    command = "python -m sb3_qtopt.experiments.comparison " + " ".join(argv if argv is not None else sys.argv[1:])
+    written = write(comparison, args.out, command)
+    if args.write_docs:
+        for doc, before in ((args.readme, "## Python"), (args.results_doc, "## The long CPU protocol")):
+            link = os.path.relpath(os.path.join(args.out, "README.md"), os.path.dirname(os.path.abspath(doc)))
+            write_block(doc, paragraph(comparison, link), before)
+            written.append(doc)
+    for path in written:
+        print(f"Wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

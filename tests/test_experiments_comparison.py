@@ -1,0 +1,311 @@
+"""Tests of sb3_qtopt.experiments.comparison: the when_qtopt reading rule, on small synthetic datasets."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from sb3_qtopt.experiments import comparison, dataset
+from sb3_qtopt.experiments.callbacks import SUMMARY_COLUMNS
+from sb3_qtopt.experiments.registration import load_registration
+
+LEVELS = list(comparison.ONE_STEP_FRACTION)
+REPS = 50  # the registered 10,000 only in the command's default
+N_STEPS = 20_000
+
+REGISTRATION = """\
+name: when_qtopt
+hypotheses:
+  - {id: H1, statement: SAC beats QtOpt + maxmin + CAT on Excavation-v0.}
+methods:
+  qtopt_maxmin_cat: {algo: qtopt, label: QtOpt + maxmin + CAT, hyperparams: {critic_regularizer: cat}}
+  qtopt_maxmin: {algo: qtopt, label: QtOpt + maxmin, hyperparams: {critic_regularizer: null}}
+  sac: {algo: sac, label: SAC, hyperparams: {}}
+  td3: {algo: td3, label: TD3, levels: [Excavation-v0], hyperparams: {}}
+  sac_shared_cnn: {algo: sac, label: SAC shared, levels: [Excavation-v0], hyperparams: {}}
+levels: [Excavation-v0, ExcavationTrench80cm-v0, ExcavationTrench100cm-v0, ExcavationOrder-v1]
+seeds: [0, 1, 2, 3, 4]
+run: {n_timesteps: 20000, eval_freq: 2500, n_eval_episodes: 10, n_q_states: 20, final_n_eval_episodes: 100}
+metrics: [final_task_progress, final_success_rate, last_q_gap]
+reading_rule: |
+  (the registered fractions, as the rule writes them) Excavation-v0 0.020,
+  ExcavationTrench80cm-v0 0.150, ExcavationTrench100cm-v0 0.390, ExcavationOrder-v1 0.473. The value-measure
+  fraction (0.10, 0.36, 0.26, 0.56).
+compute_plan: none
+"""
+
+
+@pytest.fixture
+def registration_path(tmp_path: Path) -> str:
+    path = tmp_path / "when_qtopt.yml"
+    path.write_text(REGISTRATION)
+    return str(path)
+
+
+def _base(method: str, level: str) -> float:
+    """Task progress (%) of a default synthetic cell: QtOpt ahead of SAC by 40 * m_l pp."""
+    m = comparison.ONE_STEP_FRACTION[level]
+    return {"sac": 60.0, "qtopt_maxmin_cat": 50.0 + 40.0 * m, "qtopt_maxmin": 45.0 + 40.0 * m}.get(method, 55.0)
+
+
+def write_dataset(
+    folder: Path,
+    progress: dict[tuple[str, str], list[float]] | None = None,
+    success: dict[tuple[str, str], list[float]] | None = None,
+    gap: dict[tuple[str, str], list[float]] | None = None,
+    drop: set[tuple[str, str, int]] = frozenset(),  # type: ignore[assignment]
+    exploration: float = 0.4,
+) -> str:
+    """A dataset with the schema of sb3_qtopt.experiments.dataset: every registered cell with 5 runs (unless
+    dropped), scores given per (method, level) or the defaults (+- seed spread)."""
+    spread = np.array([-2.0, -1.0, 0.0, 1.0, 2.0])
+    runs, evaluations = [], []
+    for method in ("qtopt_maxmin_cat", "qtopt_maxmin", "sac", "td3", "sac_shared_cnn"):
+        for level in LEVELS if method not in ("td3", "sac_shared_cnn") else LEVELS[:1]:
+            tp = (progress or {}).get((method, level), list(_base(method, level) + spread))
+            sr = (success or {}).get((method, level), [50.0 + s for s in spread])
+            qg = (gap or {}).get((method, level), [1.0 + 0.1 * s for s in spread])
+            for seed in range(5):
+                if (method, level, seed) in drop:
+                    continue
+                run_id = f"{level}/{method}/seed{seed}"
+                spec = {
+                    "phase": "evaluation",
+                    "method": method,
+                    "env_id": level,
+                    "seed": seed,
+                    "hyperparams": {"exploration_fraction": exploration} if method.startswith("qtopt") else {},
+                }
+                runs.append({**dict.fromkeys(dataset.RUN_COLUMNS, ""), "method": method, "seed": seed,
+                             "status": "complete", "trial": seed, "run_id": run_id, "folder": run_id,
+                             "wall_time_s": "100.0", "env_id": level, "cpu": "Test CPU", "cpu_types": "Test CPU",
+                             "code_commit": "c0de", "registration": "when_qtopt",
+                             "registration_path": "registrations/when_qtopt.yml", "registration_commit": "4e9",
+                             "spec": json.dumps(spec, sort_keys=True)})  # fmt: skip
+                row = dict.fromkeys(SUMMARY_COLUMNS, 0.0)
+                tags = {"method": method, "seed": seed, "status": "complete", "trial": seed, "run_id": run_id}
+                periodic = {**row, "timesteps": N_STEPS, "n_episodes": 10, "q_estimate": 5.0 + qg[seed],
+                            "q_states_discounted_return": 5.0, **tags, "kind": "periodic"}  # fmt: skip
+                final = {**row, "timesteps": N_STEPS, "n_episodes": 100, "mean_task_progress": tp[seed] / 100.0,
+                         "success_rate": sr[seed] / 100.0, **tags, "kind": "final"}  # fmt: skip
+                evaluations += [periodic, final]
+    folder.mkdir(parents=True, exist_ok=True)
+    pd.DataFrame(runs, columns=dataset.RUN_COLUMNS).to_csv(folder / "runs.csv", index=False)
+    columns = [*SUMMARY_COLUMNS, *dataset.TAGS, "run_id", "kind"]
+    pd.DataFrame(evaluations, columns=columns).to_csv(folder / "evaluations.csv", index=False)
+    pd.DataFrame(columns=[*dataset.TAGS, "run_id"]).to_csv(folder / "episodes.csv", index=False)
+    meta = {"format": 1, "name": "when_qtopt", "source": "synthetic", "protocol_name": "when_qtopt",
+            "protocol": {}, "code_commit": "c0de"}  # fmt: skip
+    (folder / "sweep.json").write_text(json.dumps(meta))
+    return str(folder)
+
+
+def analyse(folder: str, registration_path: str, **kwargs: Any) -> comparison.Comparison:
+    return comparison.analyse(dataset.load(folder), load_registration(registration_path), reps=REPS, **kwargs)
+
+
+def _hypothesis(result: comparison.Comparison, hid: str) -> pd.Series:
+    return result.hypotheses.set_index("id").loc[hid]
+
+
+def _pair(result: comparison.Comparison, level: str, x: str, y: str, metric: str = "final_task_progress") -> pd.Series:
+    p = result.pairs
+    return p[(p.level == level) & (p.x == x) & (p.y == y) & (p.metric == metric)].iloc[0]
+
+
+def _flat(value: float) -> list[float]:
+    return [value] * 5
+
+
+def test_verdict_reads_the_interval_at_the_right_end() -> None:
+    # an interval straddling 0.5 is no difference, whichever side the point or either end is on
+    # (fails if "ahead" is read from the upper end, or "behind" from the lower one)
+    assert comparison.verdict(0.51, 0.9, "X", "Y") == "X ahead of Y"
+    assert comparison.verdict(0.1, 0.49, "X", "Y") == "Y ahead of X"
+    assert comparison.verdict(0.3, 0.9, "X", "Y") == comparison.NO_DIFFERENCE
+    assert comparison.verdict(0.1, 0.7, "X", "Y") == comparison.NO_DIFFERENCE
+    assert comparison.verdict(0.5, 0.8, "X", "Y") == comparison.NO_DIFFERENCE  # "above 0.5", strictly
+    assert comparison.slope_verdict(0.1, 3.0) == "supported"
+    assert comparison.slope_verdict(-3.0, -0.1) == "contradicted"
+    assert comparison.slope_verdict(-1.0, 5.0) == "not shown"
+    assert comparison.slope_verdict(-5.0, 1.0) == "not shown"
+
+
+def test_which_algorithm_when_ahead_behind_and_no_difference(tmp_path: Path, registration_path: str) -> None:
+    # the default cells: SAC 60 %, QtOpt + maxmin + CAT 50 + 40 m_l, QtOpt + maxmin 45 + 40 m_l (+- 2 per seed)
+    result = analyse(write_dataset(tmp_path / "d"), registration_path)
+    behind = _pair(result, "Excavation-v0", "qtopt_maxmin_cat", "sac")  # 50.8 against 60
+    assert behind.p < 0.5 and behind.verdict == "SAC ahead of QtOpt + maxmin + CAT"
+    ahead = _pair(result, "ExcavationOrder-v1", "qtopt_maxmin_cat", "sac")  # 68.9 against 60
+    assert ahead.p > 0.5 and ahead.verdict == "QtOpt + maxmin + CAT ahead of SAC"
+    level = _pair(result, "ExcavationTrench100cm-v0", "qtopt_maxmin", "sac")  # 60.6 against 60: overlapping runs
+    assert level.p_low < 0.5 < level.p_high and level.verdict == comparison.NO_DIFFERENCE
+    # the cells: IQM of the 5 runs (rliable), intervals around it
+    cell = result.cells.set_index(["level", "method"]).loc[("ExcavationOrder-v1", "qtopt_maxmin_cat")]
+    assert cell.final_task_progress_iqm == pytest.approx(50.0 + 40.0 * 0.473)
+    assert cell.final_task_progress_iqm_low < cell.final_task_progress_iqm < cell.final_task_progress_iqm_high
+    lines = comparison.which_when(result)
+    assert len(lines) == 4 and "SAC ahead of QtOpt + maxmin + CAT" in lines[0]
+    assert "P(QtOpt + maxmin + CAT > SAC) = 0.00" in lines[0] and "5 and 5 runs" in lines[0]
+
+
+def test_h1_h3_h4_branches(tmp_path: Path, registration_path: str) -> None:
+    result = analyse(write_dataset(tmp_path / "default"), registration_path)
+    assert _hypothesis(result, "H1").reading == "H1 holds"  # P(SAC > CAT) on Excavation-v0: SAC 60 against 50.8
+    assert _hypothesis(result, "H1").value > 0.5
+    assert _hypothesis(result, "H3").reading == "CAT improves"  # CAT 5 pp above maxmin on every level
+    assert _hypothesis(result, "H4").reading == comparison.NO_DIFFERENCE  # the same gaps
+    # CAT worse than maxmin on every level, CAT ahead of SAC on Excavation-v0, maxmin's gap larger
+    progress = {("qtopt_maxmin_cat", level): [40.0, 41.0, 42.0, 43.0, 44.0] for level in LEVELS}
+    progress[("qtopt_maxmin_cat", "Excavation-v0")] = [70.0, 71.0, 72.0, 73.0, 74.0]
+    gap = {("qtopt_maxmin", level): [3.0, 3.1, 3.2, 3.3, 3.4] for level in LEVELS}
+    result = analyse(write_dataset(tmp_path / "other", progress=progress, gap=gap), registration_path)
+    assert _hypothesis(result, "H1").reading == "H1 does not hold"
+    assert _hypothesis(result, "H3").reading == "CAT hurts"
+    assert _hypothesis(result, "H4").reading == "CAT reduces the overestimation"
+    assert _hypothesis(result, "H4").value > 0.5  # P(gap of maxmin > gap of CAT)
+    # no difference on Excavation-v0 between SAC and CAT: H1 does not hold either; CAT's gap the larger one
+    progress = {("qtopt_maxmin_cat", "Excavation-v0"): [58.0, 59.0, 60.0, 61.0, 62.0]}
+    gap = {("qtopt_maxmin_cat", level): [3.0, 3.1, 3.2, 3.3, 3.4] for level in LEVELS}
+    result = analyse(write_dataset(tmp_path / "third", progress=progress, gap=gap), registration_path)
+    assert _hypothesis(result, "H1").verdict == comparison.NO_DIFFERENCE
+    assert _hypothesis(result, "H1").reading == "H1 does not hold"
+    assert _hypothesis(result, "H4").reading == "CAT increases it"
+
+
+def test_the_slope_of_a_constructed_case(tmp_path: Path, registration_path: str) -> None:
+    # every run of a cell scores the same: D_l = 25 m_l - 3 exactly for CAT, -10 m_l + 1 for maxmin, so the
+    # slope is known, and an interval that resamples runs within cells has no width (one that resampled
+    # runs across levels, or the levels themselves, would have)
+    m = comparison.ONE_STEP_FRACTION
+    progress = {("sac", level): _flat(50.0) for level in LEVELS}
+    progress.update({("qtopt_maxmin_cat", level): _flat(47.0 + 25.0 * m[level]) for level in LEVELS})
+    progress.update({("qtopt_maxmin", level): _flat(51.0 - 10.0 * m[level]) for level in LEVELS})
+    result = analyse(write_dataset(tmp_path / "d", progress=progress), registration_path)
+    slopes = result.slopes.set_index(["variant", "x"])
+    h2a = slopes.loc[("qtopt_maxmin_cat", "one-step")]
+    assert h2a.b == pytest.approx(25.0) and h2a.b_low == pytest.approx(25.0) and h2a.b_high == pytest.approx(25.0)
+    assert h2a.verdict == "supported"
+    h2b = slopes.loc[("qtopt_maxmin", "one-step")]
+    assert h2b.b == pytest.approx(-10.0) and h2b.verdict == "contradicted"
+    # the check: the same D_l on the value-measure fractions (fails if the one-step x is used for it, or
+    # the value measure for H2)
+    d = [25.0 * m[level] - 3.0 for level in LEVELS]
+    expected = np.polyfit([comparison.VALUE_FRACTION[level] for level in LEVELS], d, 1)[0]
+    check = slopes.loc[("qtopt_maxmin_cat", "value measure")]
+    assert check.b == pytest.approx(expected) and abs(expected - 25.0) > 1.0 and check.verdict == ""
+    differences = result.differences[result.differences.variant == "qtopt_maxmin_cat"]
+    assert differences.d.to_numpy() == pytest.approx(d)
+    assert differences.d_low.to_numpy() == pytest.approx(d) and differences.d_high.to_numpy() == pytest.approx(d)
+    # with spread within the cells, the interval has width and holds the point; a flat D_l is "not shown"
+    noisy = {("qtopt_maxmin_cat", level): [40.0, 50.0, 60.0, 70.0, 45.0] for level in LEVELS}
+    result = analyse(write_dataset(tmp_path / "noisy", progress=noisy), registration_path)
+    h2a = result.slopes.set_index(["variant", "x"]).loc[("qtopt_maxmin_cat", "one-step")]
+    assert h2a.b_low < h2a.b < h2a.b_high and h2a.b == pytest.approx(0.0, abs=1e-9)
+    assert h2a.verdict == "not shown"
+
+
+def test_a_partial_dataset_counts_runs_and_withholds_verdicts(tmp_path: Path, registration_path: str) -> None:
+    drop = {("sac", "ExcavationOrder-v1", s) for s in (0, 1, 2)} | {("qtopt_maxmin_cat", "Excavation-v0", 4)}
+    folder = write_dataset(tmp_path / "d", drop=drop)
+    result = analyse(folder, registration_path)
+    assert _pair(result, "ExcavationOrder-v1", "qtopt_maxmin_cat", "sac").verdict == comparison.TOO_FEW
+    assert _pair(result, "ExcavationOrder-v1", "qtopt_maxmin_cat", "sac").n_y == 2
+    for hid in ("H2a", "H2b"):  # the slope uses SAC's Order-v1 cell
+        assert _hypothesis(result, hid).verdict == comparison.TOO_FEW
+    # 4 runs are enough; H3 spans the levels with CAT's 4 common seeds
+    assert _pair(result, "Excavation-v0", "qtopt_maxmin_cat", "sac").verdict == "SAC ahead of QtOpt + maxmin + CAT"
+    assert _hypothesis(result, "H1").reading == "H1 holds"
+    assert _hypothesis(result, "H3").reading == "CAT improves"
+    out = tmp_path / "out"
+    comparison.write(result, str(out), "cmd")
+    text = (out / "README.md").read_text()
+    assert "| SAC | 5 / 5 | 5 / 5 | 5 / 5 | 2 / 5 |" in text
+    assert "| QtOpt + maxmin + CAT | 4 / 5 | 5 / 5 | 5 / 5 | 5 / 5 |" in text
+    assert "Missing runs (4):" in text and "sac/ExcavationOrder-v1/seed0" in text
+    # H3 with too few runs: no default configuration yet
+    drop = {("qtopt_maxmin", "ExcavationTrench80cm-v0", s) for s in (0, 1, 2, 3)}
+    result = analyse(write_dataset(tmp_path / "e", drop=drop), registration_path)
+    assert _hypothesis(result, "H3").reading == comparison.TOO_FEW and result.default["method"] is None
+
+
+def test_success_is_marked_floored_or_saturated_only_when_every_run_is(tmp_path: Path, registration_path: str) -> None:
+    methods = ("qtopt_maxmin_cat", "qtopt_maxmin", "sac")
+    success = {(m, "ExcavationTrench80cm-v0"): _flat(0.0) for m in methods}
+    success.update({(m, "ExcavationTrench100cm-v0"): _flat(100.0) for m in methods})
+    # on Order-v1 one method is at 0 % in every run but the others are not: read by the rule
+    success.update({("sac", "ExcavationOrder-v1"): _flat(0.0)})
+    result = analyse(write_dataset(tmp_path / "d", success=success), registration_path)
+    assert result.floors == {"Excavation-v0": "", "ExcavationTrench80cm-v0": "floored",
+                             "ExcavationTrench100cm-v0": "saturated", "ExcavationOrder-v1": ""}  # fmt: skip
+    pairs = result.pairs[result.pairs.metric == "final_success_rate"]
+    assert set(pairs.level) == {"Excavation-v0", "ExcavationOrder-v1"}
+    assert _pair(result, "ExcavationOrder-v1", "qtopt_maxmin", "sac", "final_success_rate").verdict == (
+        "QtOpt + maxmin ahead of SAC"
+    )
+    out = tmp_path / "out"
+    comparison.write(result, str(out), "cmd")
+    text = (out / "README.md").read_text()
+    assert "Success is floored on this level (0 % in every run of every method): no verdict on it." in text
+    assert "Success is saturated on this level (100 % in every run" in text
+
+
+def test_default_configuration_follows_h3(tmp_path: Path, registration_path: str) -> None:
+    result = analyse(write_dataset(tmp_path / "improves", exploration=0.1), registration_path)
+    assert result.default == {"method": "qtopt_maxmin_cat", "because": "CAT improves", "exploration_fraction": "0.1"}
+    # CAT no different from maxmin: the cheaper maxmin
+    progress = {("qtopt_maxmin_cat", level): list(45.0 + 40.0 * comparison.ONE_STEP_FRACTION[level]
+                                                  + np.array([-2.0, -1.0, 0.0, 1.0, 2.0])) for level in LEVELS}  # fmt: skip
+    result = analyse(write_dataset(tmp_path / "same", progress=progress, exploration=1.0), registration_path)
+    assert result.default == {"method": "qtopt_maxmin", "because": comparison.NO_DIFFERENCE, "exploration_fraction": "1.0"}
+
+
+def _digests(folder: Path) -> dict[str, str]:
+    return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(folder.iterdir())}
+
+
+def test_the_command_regenerates_byte_identical_files_and_docs_blocks(
+    tmp_path: Path, registration_path: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    folder = write_dataset(tmp_path / "d")
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "docs").mkdir()
+    (tmp_path / "README.md").write_text("# Project\n\n## Where things stand\n\nOld.\n\n## Python\n\nCode.\n")
+    (tmp_path / "docs" / "results.md").write_text("# Results\n\n## Summary\n\nText.\n")
+    argv = [folder, "--registration", registration_path, "--out", "docs/results_when_qtopt",
+            "--bootstrap-reps", str(REPS), "--write-docs"]  # fmt: skip
+    assert comparison.main(argv) == 0
+    first = _digests(tmp_path / "docs" / "results_when_qtopt")
+    docs = [(tmp_path / "README.md").read_text(), (tmp_path / "docs" / "results.md").read_text()]
+    assert comparison.main(argv) == 0
+    assert _digests(tmp_path / "docs" / "results_when_qtopt") == first
+    assert [(tmp_path / "README.md").read_text(), (tmp_path / "docs" / "results.md").read_text()] == docs
+    readme = docs[0]
+    assert readme.count("<!-- begin generated: when-qtopt -->") == 1
+    assert readme.index("<!-- end generated: when-qtopt -->") < readme.index("## Python")
+    assert "(docs/results_when_qtopt/README.md)" in readme and "(results_when_qtopt/README.md)" in docs[1]
+    assert "SAC ahead of QtOpt + maxmin + CAT" in readme
+    report = (tmp_path / "docs" / "results_when_qtopt" / "README.md").read_text()
+    assert "Registration: `registrations/when_qtopt.yml` at commit `4e9`. Code: commit `c0de`. CPU type: Test CPU." in report
+    assert {"README.md", "cells.csv", "pairs.csv", "slopes.csv", "hypotheses.csv", comparison.FIGURE} <= set(first)
+
+
+def test_refuses_mixed_cpu_types_and_another_rule(tmp_path: Path, registration_path: str) -> None:
+    folder = write_dataset(tmp_path / "d")
+    runs = pd.read_csv(Path(folder) / "runs.csv", dtype=str, keep_default_na=False)
+    runs.loc[3, "cpu_types"] = "Other CPU"
+    runs.to_csv(Path(folder) / "runs.csv", index=False)
+    with pytest.raises(ValueError, match="CPU types"):
+        analyse(folder, registration_path)
+    assert any("Warning" in note for note in analyse(folder, registration_path, allow_mixed=True).notes)
+    other = tmp_path / "rule" / "when_qtopt.yml"
+    other.parent.mkdir()
+    other.write_text(REGISTRATION.replace("ExcavationOrder-v1 0.473", "ExcavationOrder-v1 0.600"))
+    with pytest.raises(ValueError, match=r"ExcavationOrder-v1 0\.473"):
+        analyse(folder, str(other))
