@@ -309,3 +309,32 @@ def test_refuses_mixed_cpu_types_and_another_rule(tmp_path: Path, registration_p
     other.write_text(REGISTRATION.replace("ExcavationOrder-v1 0.473", "ExcavationOrder-v1 0.600"))
     with pytest.raises(ValueError, match=r"ExcavationOrder-v1 0\.473"):
         analyse(folder, str(other))
+
+
+def test_refuses_final_evaluations_off_the_registered_landscapes(tmp_path: Path, registration_path: str) -> None:
+    folder = Path(write_dataset(tmp_path / "d"))
+    tags = {"method": "sac", "seed": 0, "status": "complete", "trial": 0, "run_id": "Excavation-v0/sac/seed0"}
+
+    def episodes(start: int) -> None:
+        rows = [{**tags, "kind": "final", "reset_seed": start + i, "task_progress": 0.6} for i in range(100)]
+        pd.DataFrame(rows).to_csv(folder / "episodes.csv", index=False)
+
+    episodes(3_000_000)  # the registered landscapes: accepted
+    assert len(analyse(str(folder), registration_path).scores) == 70
+    episodes(5_000_000)  # the tuning phase's
+    with pytest.raises(ValueError, match=r"registered landscapes 3000000\.\.3000099"):
+        analyse(str(folder), registration_path)
+
+
+def test_write_docs_needs_runs(tmp_path: Path, registration_path: str) -> None:
+    folder = write_dataset(
+        tmp_path / "d", drop={(m, lv, s) for m in comparison.METHODS_OF_RULE for lv in LEVELS for s in range(5)}
+    )
+    readme = tmp_path / "README.md"
+    readme.write_text("# Project\n")
+    argv = [folder, "--registration", registration_path, "--out", str(tmp_path / "out"), "--bootstrap-reps", "5",
+            "--write-docs", "--readme", str(readme), "--results-doc", str(readme)]  # fmt: skip
+    with pytest.raises(ValueError, match="no complete run"):
+        comparison.main(argv)
+    assert readme.read_text() == "# Project\n"
+    assert "Missing runs (70)" in (tmp_path / "out" / "README.md").read_text()

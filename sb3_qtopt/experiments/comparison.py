@@ -59,6 +59,7 @@ TOO_FEW = "too few runs yet"
 NO_DIFFERENCE = "no difference shown"
 PROPOSED, MAXMIN, SAC, TD3, SAC_SHARED = "qtopt_maxmin_cat", "qtopt_maxmin", "sac", "td3", "sac_shared_cnn"
 QTOPT_VARIANTS = (PROPOSED, MAXMIN)
+METHODS_OF_RULE = (PROPOSED, MAXMIN, SAC, TD3, SAC_SHARED)
 H1_LEVEL = "Excavation-v0"
 #: H2's x, registered in the reading rule (benchmarks/results/levels.json: multimodal.fill.all.fraction)
 ONE_STEP_FRACTION = {
@@ -118,13 +119,28 @@ def slope(d: Sequence[float], m: Sequence[float]) -> float:
 
 
 # ----------------------------------------------------------------------------------------------- scores
+def _levels_of(registration: Registration, method: str) -> tuple[str, ...]:
+    """The levels a method runs on in the evaluation phase, in the registration's order."""
+    levels = registration.methods[method].levels
+    return tuple(level for level in registration.levels if levels is None or level in levels)
+
+
 def run_scores(data: dataset.Dataset, registration: Registration) -> tuple[pd.DataFrame, list[Any], list[str]]:
     """One row per complete evaluation-phase run of the registration: ``method``, ``level``, ``seed`` and the
     :data:`METRICS` (in %, except the gap); the runs used (for their provenance); and notes on runs left out.
 
-    :raises ValueError: a run's final evaluation is not the registered number of episodes.
+    :raises ValueError: a run's final evaluation is not the registered one (its number of episodes, and its
+        landscapes where the dataset has its episodes).
     """
+    from sb3_qtopt.experiments.callbacks import FINAL_EVAL_SEED
+
     notes: list[str] = []
+    first = int(registration.run.get("final_eval_seed") or FINAL_EVAL_SEED)
+    episodes = data.episodes
+    landscapes = pd.Series(dtype=object)
+    if {"kind", "reset_seed", "run_id"} <= set(episodes.columns):
+        final_episodes = episodes[episodes.kind == "final"]
+        landscapes = final_episodes.groupby("run_id").reset_seed.apply(lambda seeds: sorted(int(s) for s in seeds))
     table = data.run_table
     n_final = int(registration.run.get("final_n_eval_episodes", 0))
     n_timesteps = int(registration.run["n_timesteps"])
@@ -139,6 +155,8 @@ def run_scores(data: dataset.Dataset, registration: Registration) -> tuple[pd.Da
             else "of the tuning phase" if phase != "evaluation"
             else "of a method the registration lacks" if row.method not in registration.methods
             else "on a level the registration lacks" if row.env_id not in registration.levels
+            else "on a level its method does not run" if row.env_id not in _levels_of(registration, row.method)
+            else "of a seed the registration lacks" if int(row.seed) not in registration.seeds
             else ""
         )  # fmt: skip
         if why:
@@ -153,6 +171,10 @@ def run_scores(data: dataset.Dataset, registration: Registration) -> tuple[pd.Da
         if n_final and int(final_row.n_episodes) != n_final:
             raise ValueError(
                 f"Run {row.run_id}: its final evaluation has {int(final_row.n_episodes)} episodes, the registration {n_final}"
+            )
+        if row.run_id in landscapes.index and landscapes[row.run_id] != list(range(first, first + n_final)):
+            raise ValueError(
+                f"Run {row.run_id}: its final evaluation is not on the registered landscapes {first}..{first + n_final - 1}"
             )
         last = mine[(mine.kind == "periodic") & (mine.timesteps == n_timesteps)]
         gap = float(last.q_estimate.iloc[0] - last.q_states_discounted_return.iloc[0]) if len(last) else np.nan
@@ -210,8 +232,7 @@ class Comparison:
         return self.registration.methods[method].label
 
     def levels_of(self, method: str) -> tuple[str, ...]:
-        levels = self.registration.methods[method].levels
-        return tuple(level for level in self.registration.levels if levels is None or level in levels)
+        return _levels_of(self.registration, method)
 
 
 def _cells(scores: pd.DataFrame, registration: Registration, reps: int) -> pd.DataFrame:
@@ -399,7 +420,7 @@ def _interval(row: dict[str, Any], key: str) -> dict[str, float]:
 def check_registration(registration: Registration) -> None:
     """Refuse a registration whose reading rule is not the one this module implements: its methods, its
     levels (those with registered fractions) and the fractions written in its rule must be this module's."""
-    needed = {PROPOSED, MAXMIN, SAC, TD3, SAC_SHARED}
+    needed = set(METHODS_OF_RULE)
     missing = sorted(needed - set(registration.methods))
     if missing:
         raise ValueError(f"{registration.path}: the when_qtopt rule needs the methods {sorted(needed)}; missing {missing}")
@@ -587,17 +608,21 @@ def plot(comparison: Comparison, path: str) -> None:
         s = comparison.slopes[(comparison.slopes.variant == variant) & (comparison.slopes.x == "one-step")].iloc[0]
         label = comparison.label(variant)
         if np.isfinite(s.b):
-            label += f": b = {s.b:.1f} [{s.b_low:.1f}, {s.b_high:.1f}] pp per unit"
+            label += f": b = {s.b:.1f} [{s.b_low:.1f}, {s.b_high:.1f}] pp per unit fraction"
             m = np.array([min(ONE_STEP_FRACTION.values()), max(ONE_STEP_FRACTION.values())])
             all_d = differences[differences.variant == variant]
             intercept = float(all_d.d.mean() - s.b * all_d.m_one_step.mean())
             axis.plot(m, intercept + s.b * m, color=color, linewidth=1)
         axis.errorbar(d.m_one_step, d.d, yerr=[d.d - d.d_low, d.d_high - d.d], fmt=marker, color=color, capsize=3, label=label)
     axis.axhline(0.0, color="grey", linewidth=0.8)
+    for level, fraction in ONE_STEP_FRACTION.items():  # which level each x is
+        axis.annotate(level, (fraction, 0.0), xycoords=("data", "axes fraction"), xytext=(2, 3), textcoords="offset points",
+                      rotation=90, fontsize=6, color="grey")  # fmt: skip
     axis.set_xlabel("multimodal-state fraction (one-step, registered)")
     axis.set_ylabel("IQM(QtOpt) - IQM(SAC), final task progress [pp]")
     axis.set_title(f"{comparison.registration.name}: QtOpt minus SAC (95 % intervals)", fontsize=10)
-    axis.legend(fontsize=7)
+    if axis.get_legend_handles_labels()[0]:
+        axis.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=110, metadata={"Software": None})
     plt.close(fig)
@@ -656,6 +681,8 @@ def main(argv: list[str] | None = None) -> int:
         comparison = analyse(data, registration, args.bootstrap_reps, args.allow_mixed)
     command = "python -m sb3_qtopt.experiments.comparison " + " ".join(argv if argv is not None else sys.argv[1:])
     written = write(comparison, args.out, command)
+    if args.write_docs and comparison.scores.empty:
+        raise ValueError(f"--write-docs: {args.dataset} has no complete run of {registration.name} yet; nothing to summarize")
     if args.write_docs:
         for doc, before in ((args.readme, "## Python"), (args.results_doc, "## The long CPU protocol")):
             link = os.path.relpath(os.path.join(args.out, "README.md"), os.path.dirname(os.path.abspath(doc)))
