@@ -104,7 +104,7 @@ def interval_estimate(
 
 
 def _rliable_intervals(
-    scores: dict[str, Any], function: Any, reps: int, task_bootstrap: bool, seed: int, rly: Any
+    scores: dict[str, Any], function: Any, reps: int, task_bootstrap: bool, seed: int, rly: Any, confidence: float = 0.95
 ) -> dict[str, np.ndarray]:
     """``rliable.library.get_interval_estimates``, reproducible: rliable draws its bootstrap indices from
     numpy's global RNG (not from ``random_state``), so it is seeded here and the caller's state given back."""
@@ -114,7 +114,12 @@ def _rliable_intervals(
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", FutureWarning)  # arch deprecates the RandomState rliable passes
             _, intervals = rly.get_interval_estimates(
-                scores, function, reps=reps, task_bootstrap=task_bootstrap, random_state=np.random.RandomState(seed)
+                scores,
+                function,
+                reps=reps,
+                task_bootstrap=task_bootstrap,
+                confidence_interval_size=confidence,
+                random_state=np.random.RandomState(seed),
             )
     finally:
         np.random.set_state(global_state)  # noqa: NPY002
@@ -154,9 +159,12 @@ def seed_level_table(scores: dict[str, np.ndarray], reps: int = 2000, seed: int 
     return pd.DataFrame(rows)
 
 
-def probability_of_improvement(x: np.ndarray, y: np.ndarray, reps: int = 2000, seed: int = 0) -> tuple[float, float, float]:
+def probability_of_improvement(
+    x: np.ndarray, y: np.ndarray, reps: int = 2000, seed: int = 0, confidence: float = 0.95
+) -> tuple[float, float, float]:
     """P(X > Y): the probability that a run of X scores above a run of Y, averaged over levels (rliable's
-    ``probability_of_improvement``, Agarwal et al. 2021), with its 95% stratified-bootstrap interval.
+    ``probability_of_improvement``, Agarwal et al. 2021), with its stratified-bootstrap percentile interval
+    (``confidence``: its size, 95 % by default).
 
     :param x: ``(n_seeds_x, n_levels)`` scores of method X.
     :param y: ``(n_seeds_y, n_levels)`` scores of method Y, the same levels.
@@ -170,7 +178,7 @@ def probability_of_improvement(x: np.ndarray, y: np.ndarray, reps: int = 2000, s
         raise ValueError(f"x and y must be (seeds x levels) matrices with the same levels, got {x.shape} and {y.shape}")
     point = float(metrics.probability_of_improvement(x, y))
     interval = _rliable_intervals(
-        {"pair": (x, y)}, lambda a, b: np.array([metrics.probability_of_improvement(a, b)]), reps, False, seed, rly
+        {"pair": (x, y)}, lambda a, b: np.array([metrics.probability_of_improvement(a, b)]), reps, False, seed, rly, confidence
     )
     return point, float(interval["pair"][0, 0]), float(interval["pair"][1, 0])
 
