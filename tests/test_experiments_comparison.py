@@ -135,6 +135,12 @@ def test_verdict_reads_the_interval_at_the_right_end() -> None:
     assert comparison.slope_verdict(-3.0, -0.1) == "contradicted"
     assert comparison.slope_verdict(-1.0, 5.0) == "not shown"
     assert comparison.slope_verdict(-5.0, 1.0) == "not shown"
+    # the robustness checks (leave-one-level-out and value-measure points) must share the interval's sign
+    assert comparison.slope_verdict(0.1, 3.0, [1.0, 2.0, 0.5]) == "supported"
+    assert comparison.slope_verdict(0.1, 3.0, [1.0, -0.1, 0.5]) == comparison.NOT_ROBUST
+    assert comparison.slope_verdict(-3.0, -0.1, [-1.0, -2.0]) == "contradicted"
+    assert comparison.slope_verdict(-3.0, -0.1, [-1.0, 0.0]) == comparison.NOT_ROBUST
+    assert comparison.slope_verdict(-1.0, 3.0, [1.0, 2.0]) == "not shown"
 
 
 def test_which_algorithm_when_ahead_behind_and_no_difference(tmp_path: Path, registration_path: str) -> None:
@@ -166,17 +172,29 @@ def test_h1_h3_h4_branches(tmp_path: Path, registration_path: str) -> None:
     progress[("qtopt_maxmin_cat", "Excavation-v0")] = [70.0, 71.0, 72.0, 73.0, 74.0]
     gap = {("qtopt_maxmin", level): [3.0, 3.1, 3.2, 3.3, 3.4] for level in LEVELS}
     result = analyse(write_dataset(tmp_path / "other", progress=progress, gap=gap), registration_path)
-    assert _hypothesis(result, "H1").reading == "H1 does not hold"
+    assert _hypothesis(result, "H1").reading == "H1 reversed"
     assert _hypothesis(result, "H3").reading == "CAT hurts"
     assert _hypothesis(result, "H4").reading == "CAT reduces the overestimation"
     assert _hypothesis(result, "H4").value > 0.5  # P(gap of maxmin > gap of CAT)
-    # no difference on Excavation-v0 between SAC and CAT: H1 does not hold either; CAT's gap the larger one
+    # no difference on Excavation-v0 between SAC and CAT: H1 not shown; CAT's gap the larger one
     progress = {("qtopt_maxmin_cat", "Excavation-v0"): [58.0, 59.0, 60.0, 61.0, 62.0]}
     gap = {("qtopt_maxmin_cat", level): [3.0, 3.1, 3.2, 3.3, 3.4] for level in LEVELS}
     result = analyse(write_dataset(tmp_path / "third", progress=progress, gap=gap), registration_path)
     assert _hypothesis(result, "H1").verdict == comparison.NO_DIFFERENCE
-    assert _hypothesis(result, "H1").reading == "H1 does not hold"
+    assert _hypothesis(result, "H1").reading == "H1 not shown"
     assert _hypothesis(result, "H4").reading == "CAT increases it"
+    # maxmin's gap larger, but CAT's IQM gap below 0 on Order-v1: not "reduces" (fails if the level check is
+    # left out, or read from maxmin's gaps)
+    gap = {("qtopt_maxmin", level): [3.0, 3.1, 3.2, 3.3, 3.4] for level in LEVELS}
+    gap[("qtopt_maxmin_cat", "ExcavationOrder-v1")] = [-0.5, -0.4, -0.3, -0.2, -0.1]
+    result = analyse(write_dataset(tmp_path / "under", gap=gap), registration_path)
+    assert _hypothesis(result, "H4").value > 0.5
+    assert _hypothesis(result, "H4").reading == (
+        "CAT turns overestimation into underestimation there: `ExcavationOrder-v1`"
+    )
+    cell = result.cells.set_index(["level", "method"]).loc[("ExcavationOrder-v1", "qtopt_maxmin_cat")]
+    # the Q estimate and the return reported separately (q = 5 + gap, return 5)
+    assert cell.last_q_estimate_iqm == pytest.approx(4.7) and cell.last_q_return_iqm == pytest.approx(5.0)
 
 
 def test_the_slope_of_a_constructed_case(tmp_path: Path, registration_path: str) -> None:

@@ -53,6 +53,13 @@ from sb3_qtopt.experiments.report import comparison_provenance
 
 #: the registered number of bootstrap resamples and their numpy seed
 REPS, SEED = 10_000, 0
+#: the rule's interval sizes: 95 % for H1-H4 (and the linking arms, success), 95 % Bonferroni-corrected over the 8
+#: per-level "which algorithm when" verdicts (1 - 0.05 / 8 = 99.375 %, the rule's "99.4 %") for those
+CONFIDENCE, WHICH_WHEN_CONFIDENCE = 0.95, 1.0 - 0.05 / 8
+WHICH_WHEN = "which algorithm when"
+#: the random policy's scores per level, for runs that failed because of the method (the rule's
+#: benchmarks/results/levels.json, now at this path)
+LEVELS_JSON = "benchmarks/env_studies/results/levels.json"
 #: a statistic gets a verdict once every cell it uses has this many runs
 MIN_RUNS = 3
 TOO_FEW = "too few runs yet"
@@ -75,8 +82,16 @@ VALUE_FRACTION = {
     "ExcavationTrench100cm-v0": 0.26,
     "ExcavationOrder-v1": 0.56,
 }
+#: the trench levels (H2's slope over them only is reported, with no verdict)
+TRENCH_LEVELS = ("ExcavationTrench80cm-v0", "ExcavationTrench100cm-v0", "ExcavationOrder-v1")
 _AGGREGATES = ("iqm", "iqm_low", "iqm_high", "mean", "mean_low", "mean_high")
-METRICS = {"final_task_progress": "task progress", "final_success_rate": "success rate", "last_q_gap": "Q gap"}
+METRICS = {
+    "final_task_progress": "task progress",
+    "final_success_rate": "success rate",
+    "last_q_gap": "Q gap",
+    "last_q_estimate": "Q estimate",
+    "last_q_return": "discounted return",
+}
 BLOCK = "when-qtopt"
 FIGURE = "qtopt_minus_sac.png"
 
@@ -100,9 +115,52 @@ def _reading(pair: dict[str, Any], ahead: str, behind: str) -> str:
     return {1: ahead, -1: behind, 0: NO_DIFFERENCE}[direction(pair["p_low"], pair["p_high"])]
 
 
-def slope_verdict(low: float, high: float) -> str:
-    """H2's verdict on the slope's interval."""
-    return "supported" if low > 0 else "contradicted" if high < 0 else "not shown"
+NOT_ROBUST = "not shown (not robust)"
+
+
+def slope_verdict(low: float, high: float, checks: Sequence[float] = ()) -> str:
+    """H2's verdict: "supported" only if the slope's interval is above 0 and every point estimate of
+    ``checks`` (the 4 leave-one-level-out slopes and the value-measure slope) is above 0; "contradicted"
+    symmetrically; else "not shown", :data:`NOT_ROBUST` where the interval alone would have decided."""
+    sign = 1 if low > 0 else -1 if high < 0 else 0
+    if sign == 0:
+        return "not shown"
+    if all(sign * float(c) > 0 for c in checks):
+        return "supported" if sign > 0 else "contradicted"
+    return NOT_ROBUST
+
+
+def simulate_rule(
+    n_runs: int = 5, n_datasets: int = 1000, reps: int = 2000, seed: int = 0, effect: float = 1.0
+) -> dict[str, float]:
+    """The P rule at ``n_runs`` vs ``n_runs`` runs of normal scores, simulated: per interval size (95 % and
+    99.4 %), the false-positive rate (either "ahead" verdict when there is no true difference) and the power
+    (X ahead when X's mean is ``effect`` seed standard deviations higher), over ``n_datasets`` seeded datasets
+    with ``reps`` bootstrap resamples each.
+
+    The bootstrap is rliable's for one task (each method's runs redrawn independently, percentile interval),
+    written here vectorised over the resamples: through rliable it would take minutes for the 2 x n_datasets
+    intervals. Its precision: a rate r has a binomial standard error sqrt(r (1 - r) / n_datasets).
+    """
+    rng = np.random.default_rng(seed)
+    levels = {"95": CONFIDENCE, "99.4": WHICH_WHEN_CONFIDENCE}
+    hits = {f"{kind}_{name}": 0 for kind in ("false_positive", "power") for name in levels}
+    for _ in range(n_datasets):
+        for kind, shift in (("false_positive", 0.0), ("power", effect)):
+            x, y = rng.normal(shift, 1.0, n_runs), rng.normal(0.0, 1.0, n_runs)
+            bx = x[rng.integers(0, n_runs, (reps, n_runs))]
+            by = y[rng.integers(0, n_runs, (reps, n_runs))]
+            # rliable's probability_of_improvement: P(X > Y) + P(X = Y) / 2 over all pairs of runs
+            greater = bx[:, :, None] > by[:, None, :]
+            equal = bx[:, :, None] == by[:, None, :]
+            p = greater.mean(axis=(1, 2)) + 0.5 * equal.mean(axis=(1, 2))
+            for name, c in levels.items():
+                low, high = np.percentile(p, [100 * (1 - c) / 2, 100 * (1 + c) / 2])
+                sign = direction(float(low), float(high))
+                hits[f"{kind}_{name}"] += sign != 0 if kind == "false_positive" else sign == 1
+    result = {key: value / n_datasets for key, value in hits.items()}
+    result.update(n_runs=n_runs, n_datasets=n_datasets, reps=reps, seed=seed, effect=effect)
+    return result
 
 
 def _iqm(scores: np.ndarray) -> float:
@@ -125,12 +183,36 @@ def _levels_of(registration: Registration, method: str) -> tuple[str, ...]:
     return tuple(level for level in registration.levels if levels is None or level in levels)
 
 
-def run_scores(data: dataset.Dataset, registration: Registration) -> tuple[pd.DataFrame, list[Any], list[str]]:
-    """One row per complete evaluation-phase run of the registration: ``method``, ``level``, ``seed`` and the
-    :data:`METRICS` (in %, except the gap); the runs used (for their provenance); and notes on runs left out.
+def random_policy_scores(path: str = LEVELS_JSON) -> dict[str, dict[str, float]]:
+    """Per level, the random policy's ``final_task_progress`` and ``final_success_rate`` (%) in ``path``
+    (benchmarks/env_studies/levels.py's result): what a run that failed because of the method scores."""
+    with open(path) as file:
+        levels = json.load(file)["levels"]
+    return {
+        level: {
+            "final_task_progress": 100.0 * float(entry["summary"]["policies"]["random"]["mean_task_progress"]),
+            "final_success_rate": 100.0 * float(entry["summary"]["policies"]["random"]["success_rate"]),
+        }
+        for level, entry in levels.items()
+    }
 
+
+def run_scores(
+    data: dataset.Dataset,
+    registration: Registration,
+    method_failures: Sequence[str] = (),
+    random_scores: dict[str, dict[str, float]] | None = None,
+) -> tuple[pd.DataFrame, list[Any], list[str]]:
+    """One row per complete evaluation-phase run of the registration: ``method``, ``level``, ``seed``,
+    ``failed`` and the :data:`METRICS` (in %, except the Q values); the runs used (for their provenance); and
+    notes on runs left out.
+
+    :param method_failures: run ids of runs that failed because of the method (the lead's judgement, after a
+        rerun): each scores the random policy's task progress and success on its level (``random_scores``,
+        default :func:`random_policy_scores`), without Q values. Other failed runs are missing (rerun them).
     :raises ValueError: a run's final evaluation is not the registered one (its number of episodes, and its
-        landscapes where the dataset has its episodes).
+        landscapes where the dataset has its episodes); a named method failure is not a failed run of the
+        dataset's evaluation phase.
     """
     from sb3_qtopt.experiments.callbacks import FINAL_EVAL_SEED
 
@@ -147,10 +229,17 @@ def run_scores(data: dataset.Dataset, registration: Registration) -> tuple[pd.Da
     evaluations = data.evaluations
     rows, used = [], []
     skipped: dict[str, int] = {}
+    failures = set(method_failures)
+    unknown = sorted(failures - set(table.run_id))
+    if unknown:
+        raise ValueError(f"--method-failure: {unknown} not run(s) of this dataset")
     for run, (_, row) in zip(data.runs, table.iterrows(), strict=True):
         phase = json.loads(row.spec).get("phase", "evaluation") if row.spec else "evaluation"
+        failed = row.run_id in failures
+        if failed and row.status == "complete":
+            raise ValueError(f"--method-failure {row.run_id}: the run is complete, it did not fail")
         why = (
-            "not complete" if row.status != "complete"
+            "not complete" if row.status != "complete" and not failed
             else "of another registration" if row.registration != registration.name
             else "of the tuning phase" if phase != "evaluation"
             else "of a method the registration lacks" if row.method not in registration.methods
@@ -159,8 +248,21 @@ def run_scores(data: dataset.Dataset, registration: Registration) -> tuple[pd.Da
             else "of a seed the registration lacks" if int(row.seed) not in registration.seeds
             else ""
         )  # fmt: skip
+        if why and failed:
+            raise ValueError(f"--method-failure {row.run_id}: the run is {why}")
         if why:
             skipped[why] = skipped.get(why, 0) + 1
+            continue
+        if failed:
+            if random_scores is None:
+                random_scores = random_policy_scores()
+            rows.append({"method": row.method, "level": row.env_id, "seed": int(row.seed), "failed": True,
+                         **random_scores[row.env_id], "last_q_gap": np.nan, "last_q_estimate": np.nan,
+                         "last_q_return": np.nan})  # fmt: skip
+            notes.append(
+                f"Run {row.run_id} failed because of the method: it scores the random policy's task progress "
+                f"on {row.env_id}, {random_scores[row.env_id]['final_task_progress']:.1f} % ({LEVELS_JSON})."
+            )
             continue
         mine = evaluations[evaluations.run_id == row.run_id]
         final = mine[mine.kind == "final"]
@@ -177,21 +279,25 @@ def run_scores(data: dataset.Dataset, registration: Registration) -> tuple[pd.Da
                 f"Run {row.run_id}: its final evaluation is not on the registered landscapes {first}..{first + n_final - 1}"
             )
         last = mine[(mine.kind == "periodic") & (mine.timesteps == n_timesteps)]
-        gap = float(last.q_estimate.iloc[0] - last.q_states_discounted_return.iloc[0]) if len(last) else np.nan
+        q = float(last.q_estimate.iloc[0]) if len(last) else np.nan
+        discounted = float(last.q_states_discounted_return.iloc[0]) if len(last) else np.nan
         rows.append(
             {
                 "method": row.method,
                 "level": row.env_id,
                 "seed": int(row.seed),
+                "failed": False,
                 "final_task_progress": 100.0 * float(final_row.mean_task_progress),
                 "final_success_rate": 100.0 * float(final_row.success_rate),
-                "last_q_gap": gap,
+                "last_q_gap": q - discounted,
+                "last_q_estimate": q,
+                "last_q_return": discounted,
             }
         )
         used.append(run)
     for why, count in sorted(skipped.items()):
         notes.append(f"{count} run(s) of the dataset left out: {why}.")
-    columns = ["method", "level", "seed", *METRICS]
+    columns = ["method", "level", "seed", "failed", *METRICS]
     frame = pd.DataFrame(rows, columns=columns).sort_values(["level", "method", "seed"], kind="stable")
     return frame.reset_index(drop=True), used, notes
 
@@ -227,6 +333,7 @@ class Comparison:
     default: dict[str, Any]
     notes: list[str] = field(default_factory=list)
     header: list[str] = field(default_factory=list)
+    simulation: dict[str, float] = field(default_factory=dict)
 
     def label(self, method: str) -> str:
         return self.registration.methods[method].label
@@ -264,14 +371,19 @@ def _pair(
     role: str,
     judged: bool,
     reps: int,
+    confidence: float = CONFIDENCE,
 ) -> dict[str, Any]:
-    """P(X > Y) of ``metric`` over ``levels`` (rliable's tasks), its interval and, where ``judged``, verdict."""
+    """P(X > Y) of ``metric`` over ``levels`` (rliable's tasks), its ``confidence`` interval and, where
+    ``judged``, verdict."""
     mx, nx = _matrix(scores, x, levels, metric)
     my, ny = _matrix(scores, y, levels, metric)
     row: dict[str, Any] = {"level": levels[0] if len(levels) == 1 else "all levels", "metric": metric, "role": role}
-    row.update({"x": x, "y": y, "n_x": len(mx), "n_y": len(my), "p": np.nan, "p_low": np.nan, "p_high": np.nan})
+    row.update({"x": x, "y": y, "n_x": len(mx), "n_y": len(my), "confidence": confidence})
+    row.update({"p": np.nan, "p_low": np.nan, "p_high": np.nan})
     if len(mx) and len(my):
-        row["p"], row["p_low"], row["p_high"] = stats.probability_of_improvement(mx, my, reps=reps, seed=SEED)
+        row["p"], row["p_low"], row["p_high"] = stats.probability_of_improvement(
+            mx, my, reps=reps, seed=SEED, confidence=confidence
+        )
     if not judged:
         row["verdict"] = ""
     elif min(nx, ny, len(mx), len(my)) < MIN_RUNS:
@@ -294,7 +406,7 @@ def success_floor(scores: pd.DataFrame, level: str) -> str:
 
 def named_pairs(registration: Registration, level: str) -> list[tuple[str, str, str, bool]]:
     """The pairs the rule names on one level: ``(x, y, role, judged)``; judged pairs get a verdict."""
-    pairs = [(v, SAC, "which algorithm when", True) for v in QTOPT_VARIANTS]
+    pairs = [(v, SAC, WHICH_WHEN, True) for v in QTOPT_VARIANTS]
     pairs.append((PROPOSED, MAXMIN, "H3, per level (no verdict of its own)", False))
     if level == H1_LEVEL:
         pairs.append((SAC, PROPOSED, "H1", True))
@@ -324,23 +436,38 @@ def _slopes(scores: pd.DataFrame, registration: Registration, reps: int) -> tupl
                     lambda a, b: _iqm(a) - _iqm(b), pair, reps=reps, seed=SEED
                 )
             differences.append(row)
-        for x_name, fractions, judged in (("one-step", ONE_STEP_FRACTION, True), ("value measure", VALUE_FRACTION, False)):
-            m = [fractions[level] for level in levels]
-            row = {"variant": variant, "x": x_name, "n_min": min(counts)}
-            row.update(b=np.nan, b_low=np.nan, b_high=np.nan)
+        # the one-step slope (judged), then its checks: the value-measure slope, the 4 leave-one-level-out
+        # slopes (points only), and the slope over the three trench levels (reported, no verdict)
+        fits: list[tuple[str, dict[str, float], tuple[str, ...], bool]] = [
+            ("one-step", ONE_STEP_FRACTION, tuple(levels), True),
+            ("value measure", VALUE_FRACTION, tuple(levels), True),
+            *((f"one-step, without {out}", ONE_STEP_FRACTION, tuple(lv for lv in levels if lv != out), False)
+              for out in levels),
+            ("one-step, trench levels only", ONE_STEP_FRACTION, TRENCH_LEVELS, True),
+        ]  # fmt: skip
+        for x_name, fractions, fit_levels, with_interval in fits:
+            index = [levels.index(level) for level in fit_levels]
+            fit = [cells[i] for i in index] + [cells[i + len(levels)] for i in index]
+            m = [fractions[level] for level in fit_levels]
+            row = {"variant": variant, "x": x_name, "n_min": min(len(c) for c in fit)}
+            row.update(b=np.nan, b_low=np.nan, b_high=np.nan, verdict="")
 
             def b_of(*c: np.ndarray, m: list[float] = m) -> float:
                 half = len(c) // 2
                 return slope([_iqm(c[i]) - _iqm(c[half + i]) for i in range(half)], m)
 
-            if min(counts):
+            if row["n_min"] and with_interval:
                 # the rule's resampling: every (level, method) cell redrawn independently, which is rliable's
-                # StratifiedIndependentBootstrap over the 8 cells (rliable has no slope function; b_of is it)
-                row["b"], row["b_low"], row["b_high"] = stats.interval_of(b_of, tuple(cells), reps=reps, seed=SEED)
-            row["verdict"] = (
-                "" if not judged else TOO_FEW if min(counts) < MIN_RUNS else slope_verdict(row["b_low"], row["b_high"])
-            )
+                # StratifiedIndependentBootstrap over the cells (rliable has no slope function; b_of is it)
+                row["b"], row["b_low"], row["b_high"] = stats.interval_of(b_of, tuple(fit), reps=reps, seed=SEED)
+            elif row["n_min"]:
+                row["b"] = b_of(*fit)
             rows.append(row)
+        first = len(rows) - len(fits)
+        checks = [rows[i]["b"] for i in range(first + 1, first + 2 + len(levels))]  # value measure, leave-one-out
+        rows[first]["verdict"] = (
+            TOO_FEW if rows[first]["n_min"] < MIN_RUNS else slope_verdict(rows[first]["b_low"], rows[first]["b_high"], checks)
+        )
     return pd.DataFrame(differences), pd.DataFrame(rows)
 
 
@@ -355,21 +482,60 @@ def _exploration_fraction(data: dataset.Dataset, scores: pd.DataFrame, method: s
     return ", ".join(str(v) for v in sorted(values)) if values else "unknown"
 
 
-def analyse(data: dataset.Dataset, registration: Registration, reps: int = REPS, allow_mixed: bool = False) -> Comparison:
+def tuning_code_commits(tuning_dataset: str) -> set[str]:
+    """The code commits of the complete runs in the tuning phase's dataset (its ``runs.csv``)."""
+    path = os.path.join(tuning_dataset, "runs.csv")
+    if not os.path.exists(path):
+        raise ValueError(f"{path} not found: the evaluation runs are checked against the tuning phase's code commit")
+    runs = pd.read_csv(path, dtype=str, keep_default_na=False)
+    return set(runs.code_commit[runs.status == "complete"]) - {""}
+
+
+def check_tuning_commit(used: Sequence[Any], tuning_commits: set[str], allow_mixed: bool) -> list[str]:
+    """Refuse (``ValueError``) evaluation runs whose code commit is not the tuning phase's one commit; with
+    ``allow_mixed``, a loud warning instead."""
+    evaluation = {run.provenance.get("code_commit", "") or "unknown" for run in used}
+    if len(tuning_commits) == 1 and (not evaluation or evaluation == tuning_commits):
+        return []
+    message = (
+        f"the evaluation runs' code commit(s) {sorted(evaluation)} are not the tuning phase's {sorted(tuning_commits)}: "
+        "all runs of the evaluation phase come from the tuning phase's one commit"
+    )
+    if not allow_mixed:
+        raise ValueError(f"Refusing to report: {message}. Rerun them there, or pass --allow-mixed")
+    return [f"**Warning: {message}.** Reported with --allow-mixed; not the registered comparison."]
+
+
+def analyse(
+    data: dataset.Dataset,
+    registration: Registration,
+    reps: int = REPS,
+    allow_mixed: bool = False,
+    tuning_commits: set[str] | None = None,
+    method_failures: Sequence[str] = (),
+    random_scores: dict[str, dict[str, float]] | None = None,
+    simulation: dict[str, float] | None = None,
+) -> Comparison:
     """Apply the registered reading rule to a dataset.
 
     :param data: the evaluation phase's dataset (complete runs are used; partial ones are counted as missing).
     :param registration: the comparison's registration.
     :param reps: bootstrap resamples (the rule's :data:`REPS`; fewer only for tests).
-    :param allow_mixed: report runs that mix code versions or CPU types (with a warning) instead of refusing.
-    :raises ValueError: the registration is not this rule's, the runs mix code versions or CPU types, or a
-        run's final evaluation is not the registered one.
+    :param allow_mixed: report runs that mix code versions or CPU types, or whose code is not the tuning
+        phase's, (with a warning) instead of refusing.
+    :param tuning_commits: the tuning phase's code commits (:func:`tuning_code_commits`); None: not checked.
+    :param method_failures: see :func:`run_scores`.
+    :param simulation: :func:`simulate_rule`'s result, to print (None: not simulated).
+    :raises ValueError: the registration is not this rule's, the runs mix code versions or CPU types or are
+        not of the tuning phase's commit, or a run's final evaluation is not the registered one.
     """
     check_registration(registration)
     if reps < 1:
         raise ValueError(f"reps must be >= 1, got {reps}")
-    scores, used, notes = run_scores(data, registration)
+    scores, used, notes = run_scores(data, registration, method_failures, random_scores)
     header, warnings_ = comparison_provenance(used, allow_mixed)
+    if tuning_commits is not None:
+        warnings_ += check_tuning_commit(used, tuning_commits, allow_mixed)
     notes = [*warnings_, *notes]
     cells = _cells(scores, registration, reps)
     label = lambda method: registration.methods[method].label  # noqa: E731
@@ -377,7 +543,8 @@ def analyse(data: dataset.Dataset, registration: Registration, reps: int = REPS,
     pairs = []
     for level in registration.levels:
         for x, y, role, judged in named_pairs(registration, level):
-            pairs.append(_pair(scores, label, x, y, [level], "final_task_progress", role, judged, reps))
+            confidence = WHICH_WHEN_CONFIDENCE if role == WHICH_WHEN else CONFIDENCE
+            pairs.append(_pair(scores, label, x, y, [level], "final_task_progress", role, judged, reps, confidence))
             if not floors[level]:  # success is read by the same rule where it is neither floored nor saturated
                 role = f"success rate of the {role.split(' (')[0]} pair"
                 pairs.append(_pair(scores, label, x, y, [level], "final_success_rate", role, judged, reps))
@@ -388,19 +555,30 @@ def analyse(data: dataset.Dataset, registration: Registration, reps: int = REPS,
     pairs += [h3, h4]
     pair_table = pd.DataFrame(pairs)
     h1 = pair_table[(pair_table.role == "H1") & (pair_table.metric == "final_task_progress")].iloc[0].to_dict()
-    # "SAC ahead = H1 holds": any other verdict does not make it hold
-    h1_text = _reading(h1, "H1 holds", "H1 does not hold").replace(NO_DIFFERENCE, "H1 does not hold")
+    # three registered outcomes; "not shown" is never read as equivalence
+    h1_text = _reading(h1, "H1 holds", "H1 reversed").replace(NO_DIFFERENCE, "H1 not shown")
     h3_text = _reading(h3, "CAT improves", "CAT hurts")
     h4_text = _reading(h4, "CAT reduces the overestimation", "CAT increases it")
+    # "reduces" also needs CAT's IQM gap >= 0 on every level; below 0 it has turned into underestimation
+    cat_gap = cells[cells.method == PROPOSED].set_index("level").last_q_gap_iqm
+    under = [level for level in levels if np.isfinite(cat_gap[level]) and cat_gap[level] < 0]
+    if h4_text == "CAT reduces the overestimation" and under:
+        h4_text = "CAT turns overestimation into underestimation there: " + ", ".join(f"`{lv}`" for lv in under)
     rows = [{"id": "H1", "statistic": f"P({label(SAC)} > {label(PROPOSED)}), {H1_LEVEL}", **_interval(h1, "p"),
              "verdict": h1["verdict"], "reading": h1_text}]  # fmt: skip
     for variant, hid in zip(QTOPT_VARIANTS, ("H2a", "H2b"), strict=True):
         for _, s in slopes[slopes.variant == variant].iterrows():
             check = s.x != "one-step"
+            reading = (
+                "reported beside it, no verdict" if s.x.endswith("trench levels only")
+                else "check (its point estimate)" if check
+                else f"{s.verdict}: an association across these four levels, not a causal claim"
+                if s.verdict in ("supported", "contradicted") else s.verdict
+            )  # fmt: skip
             rows.append({"id": hid + (" (check)" if check else ""),
-                         "statistic": f"slope of D_l = IQM({label(variant)}) - IQM({label(SAC)}) on the {s.x} fraction [pp]",
+                         "statistic": f"slope of D_l = IQM({label(variant)}) - IQM({label(SAC)}), {s.x} fraction [pp]",
                          "value": s.b, "low": s.b_low, "high": s.b_high, "verdict": s.verdict,
-                         "reading": "check, no verdict of its own" if check else s.verdict})  # fmt: skip
+                         "reading": reading})  # fmt: skip
     rows.append({"id": "H3", "statistic": f"P({label(PROPOSED)} > {label(MAXMIN)}), the 4 levels as tasks",
                  **_interval(h3, "p"), "verdict": h3["verdict"], "reading": h3_text})  # fmt: skip
     rows.append({"id": "H4", "statistic": f"P(gap of {label(MAXMIN)} > gap of {label(PROPOSED)}), the 4 levels as tasks",
@@ -410,7 +588,10 @@ def analyse(data: dataset.Dataset, registration: Registration, reps: int = REPS,
     if h3_text != TOO_FEW:
         default["method"] = PROPOSED if h3_text == "CAT improves" else MAXMIN
         default["exploration_fraction"] = _exploration_fraction(data, scores, default["method"])
-    return Comparison(registration, scores, cells, pair_table, slopes, hypotheses, differences, floors, default, notes, header)
+    return Comparison(
+        registration, scores, cells, pair_table, slopes, hypotheses, differences, floors, default, notes, header,
+        simulation or {},
+    )  # fmt: skip
 
 
 def _interval(row: dict[str, Any], key: str) -> dict[str, float]:
@@ -526,8 +707,25 @@ def markdown(comparison: Comparison, command: str) -> str:
         if seed not in set(comparison.scores.seed[(comparison.scores.method == name) & (comparison.scores.level == level)])
     ]
     out += ["", f"Missing runs ({len(missing)}): " + (", ".join(missing) if missing else "none") + ".", ""]
+    failed = comparison.scores[comparison.scores.failed.astype(bool)]
+    out += [f"Runs that failed because of the method ({len(failed)}, scored as the random policy on their level): "
+            + (", ".join(f"{r.method}/{r.level}/seed{r.seed}" for r in failed.itertuples()) or "none") + ".", ""]  # fmt: skip
     out += [f'A verdict needs at least {MIN_RUNS} runs in every cell of its statistic (else "{TOO_FEW}").', ""]
-    out += ["## Which algorithm when", "", *which_when(comparison), ""]
+    out += ["## Which algorithm when", "", f"P(QtOpt > SAC) with its {WHICH_WHEN_CONFIDENCE:.1%} interval (95 % "
+            "Bonferroni-corrected over these 8 verdicts); IQMs with 95 % intervals.", ""]  # fmt: skip
+    out += [*which_when(comparison), ""]
+    sim = comparison.simulation
+    if sim:
+        se = max(np.sqrt(sim[k] * (1 - sim[k]) / sim["n_datasets"]) for k in sim if k.startswith(("false", "power")))
+        out += ["## The P rule at 5 vs 5 runs, simulated", "",
+                f"{int(sim['n_datasets'])} seeded datasets (numpy seed {int(sim['seed'])}) of {int(sim['n_runs'])} vs "
+                f"{int(sim['n_runs'])} normal scores, {int(sim['reps'])} bootstrap resamples each "
+                f"(`simulate_rule`); each rate to about +-{2 * se:.2f} (two binomial standard errors):", ""]  # fmt: skip
+        out += _table(["interval", "false-positive rate (no true difference)",
+                       f"power (true difference {sim['effect']:g} seed standard deviation)"],
+                      [[f"{name} %", f"{sim['false_positive_' + name]:.3f}", f"{sim['power_' + name]:.3f}"]
+                       for name in ("95", "99.4")])  # fmt: skip
+        out += [""]
     out += ["## Hypotheses", ""]
     rows = [
         [h.id, h.statistic, _p(h.value, h.low, h.high) if not h.id.startswith("H2") else
@@ -557,11 +755,13 @@ def markdown(comparison: Comparison, command: str) -> str:
             rows.append([
                 comparison.label(name), str(int(c.final_task_progress_n)), _stat(c, "final_task_progress", "iqm"),
                 _stat(c, "final_task_progress", "mean"), _stat(c, "final_success_rate", "mean"),
-                _stat(c, "last_q_gap", "iqm", "", 2), str(int(c.last_q_gap_n)),
+                _stat(c, "last_q_gap", "iqm", "", 2), _stat(c, "last_q_estimate", "iqm", "", 2),
+                _stat(c, "last_q_return", "iqm", "", 2), str(int(c.last_q_gap_n)),
             ])  # fmt: skip
         out += _table(
-            ["method", "runs", "task progress IQM", "task progress mean", "success mean", "Q gap IQM", "runs with a gap"], rows
-        )
+            ["method", "runs", "task progress IQM", "task progress mean", "success mean", "Q gap IQM", "Q estimate IQM",
+             "discounted return IQM", "runs with a gap"], rows
+        )  # fmt: skip
         floor = comparison.floors[level]
         if floor:
             out += ["", f"Success is {floor} on this level ({'0' if floor == 'floored' else '100'} % in every run of "
@@ -571,10 +771,10 @@ def markdown(comparison: Comparison, command: str) -> str:
         pairs = comparison.pairs
         rows = [
             [f"P({comparison.label(p.x)} > {comparison.label(p.y)})", METRICS[p.metric], p.role,
-             _p(p.p, p.p_low, p.p_high), f"{p.n_x}, {p.n_y}", p.verdict or "-"]
+             _p(p.p, p.p_low, p.p_high), f"{p.confidence:.1%}", f"{p.n_x}, {p.n_y}", p.verdict or "-"]
             for p in pairs[pairs.level == level].itertuples()
         ]  # fmt: skip
-        out += [*_table(["pair", "metric", "role", "P [95 % interval]", "runs", "verdict"], rows), ""]
+        out += [*_table(["pair", "metric", "role", "P [interval]", "interval", "runs", "verdict"], rows), ""]
     out += ["## QtOpt minus SAC against the multimodal-state fraction", "", f"![QtOpt minus SAC]({FIGURE})", ""]
     rows = [
         [comparison.label(d.variant), f"`{d.level}`", f"{d.m_one_step:.3f}",
@@ -669,7 +869,21 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--registration", required=True, help="the comparison's registration (registrations/<name>.yml)")
     parser.add_argument("--out", default="docs/results_when_qtopt")
     parser.add_argument("--bootstrap-reps", type=int, default=REPS, help="bootstrap resamples (registered: 10,000)")
-    parser.add_argument("--allow-mixed", action="store_true", help="report runs of several code versions or CPU types")
+    parser.add_argument(
+        "--allow-mixed",
+        action="store_true",
+        help="report (with a loud warning) runs of several code versions or CPU types, or not of the tuning phase's commit",
+    )
+    parser.add_argument(
+        "--tuning-dataset", default=None, help="the tuning phase's dataset, whose code commit the runs must have "
+        "(default results/<name>-tuning)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--method-failure", action="append", default=[], metavar="RUN_ID",
+        help="a failed run that failed because of the method (a NaN or an exception in the algorithm's own code, "
+        f"reproduced on a rerun): it scores the random policy's task progress on its level ({LEVELS_JSON}); "
+        "repeatable. Other failed runs are missing: rerun them",
+    )  # fmt: skip
     parser.add_argument("--write-docs", action="store_true", help="update the generated blocks of --readme and --results-doc")
     parser.add_argument("--readme", default="README.md")
     parser.add_argument("--results-doc", default="docs/results.md")
@@ -678,7 +892,11 @@ def main(argv: list[str] | None = None) -> int:
     data = dataset.load(args.dataset)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", FutureWarning)
-        comparison = analyse(data, registration, args.bootstrap_reps, args.allow_mixed)
+        tuning = args.tuning_dataset or os.path.join("results", f"{registration.name}-tuning")
+        comparison = analyse(
+            data, registration, args.bootstrap_reps, args.allow_mixed, tuning_code_commits(tuning),
+            args.method_failure, simulation=simulate_rule(),
+        )  # fmt: skip
     command = "python -m sb3_qtopt.experiments.comparison " + " ".join(argv if argv is not None else sys.argv[1:])
     written = write(comparison, args.out, command)
     if args.write_docs and comparison.scores.empty:
