@@ -189,9 +189,7 @@ def test_h1_h3_h4_branches(tmp_path: Path, registration_path: str) -> None:
     gap[("qtopt_maxmin_cat", "ExcavationOrder-v1")] = [-0.5, -0.4, -0.3, -0.2, -0.1]
     result = analyse(write_dataset(tmp_path / "under", gap=gap), registration_path)
     assert _hypothesis(result, "H4").value > 0.5
-    assert _hypothesis(result, "H4").reading == (
-        "CAT turns overestimation into underestimation there: `ExcavationOrder-v1`"
-    )
+    assert _hypothesis(result, "H4").reading == ("CAT turns overestimation into underestimation there: `ExcavationOrder-v1`")
     cell = result.cells.set_index(["level", "method"]).loc[("ExcavationOrder-v1", "qtopt_maxmin_cat")]
     # the Q estimate and the return reported separately (q = 5 + gap, return 5)
     assert cell.last_q_estimate_iqm == pytest.approx(4.7) and cell.last_q_return_iqm == pytest.approx(5.0)
@@ -297,7 +295,7 @@ def test_the_command_regenerates_byte_identical_files_and_docs_blocks(
     (tmp_path / "README.md").write_text("# Project\n\n## Where things stand\n\nOld.\n\n## Python\n\nCode.\n")
     (tmp_path / "docs" / "results.md").write_text("# Results\n\n## Summary\n\nText.\n")
     argv = [folder, "--registration", registration_path, "--out", "docs/results_when_qtopt",
-            "--bootstrap-reps", str(REPS), "--write-docs"]  # fmt: skip
+            "--bootstrap-reps", str(REPS), "--write-docs", "--tuning-dataset", folder]  # fmt: skip
     assert comparison.main(argv) == 0
     first = _digests(tmp_path / "docs" / "results_when_qtopt")
     docs = [(tmp_path / "README.md").read_text(), (tmp_path / "docs" / "results.md").read_text()]
@@ -351,8 +349,88 @@ def test_write_docs_needs_runs(tmp_path: Path, registration_path: str) -> None:
     readme = tmp_path / "README.md"
     readme.write_text("# Project\n")
     argv = [folder, "--registration", registration_path, "--out", str(tmp_path / "out"), "--bootstrap-reps", "5",
-            "--write-docs", "--readme", str(readme), "--results-doc", str(readme)]  # fmt: skip
+            "--write-docs", "--readme", str(readme), "--results-doc", str(readme), "--tuning-dataset", folder]  # fmt: skip
     with pytest.raises(ValueError, match="no complete run"):
         comparison.main(argv)
     assert readme.read_text() == "# Project\n"
     assert "Missing runs (70)" in (tmp_path / "out" / "README.md").read_text()
+
+
+def test_which_when_uses_the_bonferroni_interval(tmp_path: Path, registration_path: str) -> None:
+    # the 8 which-when verdicts at 99.375 %, H1 (the same runs, reversed) at 95 % (fails if one size is used
+    # for both)
+    progress = {("qtopt_maxmin_cat", "Excavation-v0"): [55.0, 58.0, 61.0, 64.0, 67.0]}  # overlapping SAC's 58-62
+    result = analyse(write_dataset(tmp_path / "d", progress=progress), registration_path)
+    which = _pair(result, "Excavation-v0", "qtopt_maxmin_cat", "sac")
+    h1 = _pair(result, "Excavation-v0", "sac", "qtopt_maxmin_cat")
+    assert which.confidence == pytest.approx(1 - 0.05 / 8) and h1.confidence == 0.95
+    cells = [
+        comparison._matrix(result.scores, m, ["Excavation-v0"], "final_task_progress")[0] for m in ("sac", "qtopt_maxmin_cat")
+    ]
+    wide = comparison.stats.probability_of_improvement(*cells, reps=REPS, seed=0, confidence=1 - 0.05 / 8)
+    narrow = comparison.stats.probability_of_improvement(*cells, reps=REPS, seed=0)
+    assert (h1.p_low, h1.p_high) == pytest.approx(narrow[1:]) and wide[1] < narrow[1] < narrow[2] < wide[2]
+    wide_which = comparison.stats.probability_of_improvement(*cells[::-1], reps=REPS, seed=0, confidence=1 - 0.05 / 8)
+    assert (which.p_low, which.p_high) == pytest.approx(wide_which[1:])
+
+
+def test_h2_not_robust_when_a_check_disagrees(tmp_path: Path, registration_path: str) -> None:
+    # D_l rises with m_l on three levels, but Trench100cm (m 0.39) is far below: the interval over the within-cell
+    # spread is above 0, yet the slope without Order-v1 is negative (fails if the checks are ignored)
+    m = comparison.ONE_STEP_FRACTION
+    d = {"Excavation-v0": 0.0, "ExcavationTrench80cm-v0": 5.0, "ExcavationTrench100cm-v0": -5.0, "ExcavationOrder-v1": 40.0}
+    progress = {("sac", level): _flat(50.0) for level in LEVELS}
+    progress.update({("qtopt_maxmin_cat", level): _flat(50.0 + d[level]) for level in LEVELS})
+    result = analyse(write_dataset(tmp_path / "d", progress=progress), registration_path)
+    slopes = result.slopes.set_index(["variant", "x"])
+    assert slopes.loc[("qtopt_maxmin_cat", "one-step")].b_low > 0
+    assert slopes.loc[("qtopt_maxmin_cat", "one-step, without ExcavationOrder-v1")].b < 0
+    assert _hypothesis(result, "H2a").verdict == comparison.NOT_ROBUST
+    trench = slopes.loc[("qtopt_maxmin_cat", "one-step, trench levels only")]
+    expected = np.polyfit([m[lv] for lv in comparison.TRENCH_LEVELS], [d[lv] for lv in comparison.TRENCH_LEVELS], 1)[0]
+    assert trench.b == pytest.approx(expected) and trench.verdict == ""
+
+
+def test_method_failures_score_the_random_policy(tmp_path: Path, registration_path: str) -> None:
+    folder = Path(write_dataset(tmp_path / "d"))
+    runs = pd.read_csv(folder / "runs.csv", dtype=str, keep_default_na=False)
+    for run_id in ("Excavation-v0/sac/seed0", "Excavation-v0/sac/seed1"):
+        runs.loc[runs.run_id == run_id, "status"] = "failed"
+    runs.to_csv(folder / "runs.csv", index=False)
+    result = analyse(str(folder), registration_path, method_failures=["Excavation-v0/sac/seed0"])
+    sac = result.scores[(result.scores.method == "sac") & (result.scores.level == "Excavation-v0")].set_index("seed")
+    random = comparison.random_policy_scores()["Excavation-v0"]["final_task_progress"]
+    # seed 0 (the method's failure) scores the random policy; seed 1 (not named: the infrastructure's) is missing
+    assert list(sac.index) == [0, 2, 3, 4] and sac.final_task_progress[0] == pytest.approx(random) and sac.failed[0]
+    assert 0 < random < 10 and any("Excavation-v0/sac/seed0 failed because of the method" in n for n in result.notes)
+    out = tmp_path / "out"
+    comparison.write(result, str(out), "cmd")
+    assert "scored as the random policy on their level): sac/Excavation-v0/seed0." in (out / "README.md").read_text()
+    with pytest.raises(ValueError, match="the run is complete"):
+        analyse(str(folder), registration_path, method_failures=["Excavation-v0/sac/seed2"])
+    with pytest.raises(ValueError, match="not run"):
+        analyse(str(folder), registration_path, method_failures=["nope"])
+
+
+def test_refuses_runs_not_of_the_tuning_commit(tmp_path: Path, registration_path: str) -> None:
+    folder = write_dataset(tmp_path / "d")
+    assert analyse(folder, registration_path, tuning_commits={"c0de"}).notes == []
+    with pytest.raises(ValueError, match="tuning phase's"):
+        analyse(folder, registration_path, tuning_commits={"beef"})
+    with pytest.raises(ValueError, match="tuning phase's"):  # a tuning phase of two commits is no one commit
+        analyse(folder, registration_path, tuning_commits={"c0de", "beef"})
+    notes = analyse(folder, registration_path, tuning_commits={"beef"}, allow_mixed=True).notes
+    assert any(n.startswith("**Warning") and "beef" in n for n in notes)
+    with pytest.raises(ValueError, match=r"runs\.csv not found"):
+        comparison.tuning_code_commits(str(tmp_path / "missing"))
+    assert comparison.tuning_code_commits(folder) == {"c0de"}
+
+
+def test_the_simulated_rule() -> None:
+    sim = comparison.simulate_rule(n_datasets=200, reps=500, seed=0)
+    # the wider interval says "ahead" less often, with or without a true difference; power above the false
+    # positives (fails if the ends or the confidences are swapped, or power counts the wrong direction)
+    assert sim["false_positive_99.4"] < sim["false_positive_95"] < sim["power_95"]
+    assert sim["false_positive_99.4"] < sim["power_99.4"] < sim["power_95"]
+    assert 0.0 < sim["false_positive_95"] < 0.2
+    assert comparison.simulate_rule(n_datasets=200, reps=500, seed=0) == sim

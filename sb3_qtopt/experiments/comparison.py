@@ -446,8 +446,8 @@ def _slopes(scores: pd.DataFrame, registration: Registration, reps: int) -> tupl
             ("one-step, trench levels only", ONE_STEP_FRACTION, TRENCH_LEVELS, True),
         ]  # fmt: skip
         for x_name, fractions, fit_levels, with_interval in fits:
-            index = [levels.index(level) for level in fit_levels]
-            fit = [cells[i] for i in index] + [cells[i + len(levels)] for i in index]
+            positions = [levels.index(level) for level in fit_levels]
+            fit = [cells[i] for i in positions] + [cells[i + len(levels)] for i in positions]
             m = [fractions[level] for level in fit_levels]
             row = {"variant": variant, "x": x_name, "n_min": min(len(c) for c in fit)}
             row.update(b=np.nan, b_low=np.nan, b_high=np.nan, verdict="")
@@ -495,7 +495,7 @@ def check_tuning_commit(used: Sequence[Any], tuning_commits: set[str], allow_mix
     """Refuse (``ValueError``) evaluation runs whose code commit is not the tuning phase's one commit; with
     ``allow_mixed``, a loud warning instead."""
     evaluation = {run.provenance.get("code_commit", "") or "unknown" for run in used}
-    if len(tuning_commits) == 1 and (not evaluation or evaluation == tuning_commits):
+    if not evaluation or (len(tuning_commits) == 1 and evaluation == tuning_commits):
         return []
     message = (
         f"the evaluation runs' code commit(s) {sorted(evaluation)} are not the tuning phase's {sorted(tuning_commits)}: "
