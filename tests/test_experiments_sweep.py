@@ -31,6 +31,7 @@ from test_experiments_registration import committed_registration
 
 from sb3_qtopt.experiments import sweep
 from sb3_qtopt.experiments.protocols import PROTOCOLS
+from sb3_qtopt.experiments.registration import load_registration
 from sb3_qtopt.experiments.trial import (
     RegistrationRef,
     RunLayout,
@@ -699,8 +700,6 @@ def test_a_restarted_sweep_rebuilds_its_queue_from_the_complete_runs_of_its_data
 def test_a_sweep_refuses_to_add_runs_on_another_cpu_type(tmp_path: Path) -> None:
     """One CPU type per comparison: complete runs (in the sweep folder or the dataset) fix it."""
     registration = committed_registration(tmp_path)
-    from sb3_qtopt.experiments.registration import load_registration
-
     specs = load_registration(str(registration)).trials("tuning")
     sweep_dir, results = tmp_path / "s", tmp_path / "results"
     here = cpu_type(machine_info())
@@ -721,3 +720,53 @@ def test_a_sweep_refuses_to_add_runs_on_another_cpu_type(tmp_path: Path) -> None
     # runs of this machine's type: accepted
     (results / "runs.csv").write_text(f"run_id,status,cpu_types\n{specs[2].run_id},complete,{here}\n")
     sweep.check_cpu_type(specs, str(tmp_path / "fresh"), str(results), allow_change=False)
+
+
+def test_the_evaluation_phase_runs_on_the_tuning_commit_only(fake_repo: tuple[Path, str], tmp_path: Path) -> None:
+    """The tuning runs' one code commit (run.json records, or the tuning dataset) must be the code's: the
+    snapshot's commit, or without one the working tree's."""
+    repo, commit = fake_repo
+    (repo / ".gitignore").write_text("__pycache__/\n")  # as the project's: byte code is not an edit
+    specs = load_registration(str(committed_registration(tmp_path / "reg"))).trials("tuning")
+    tuning_dir, results = tmp_path / "tuning", tmp_path / "results"
+    layout = RunLayout(str(tuning_dir), specs[0].run_id)
+    os.makedirs(layout.folder)
+    layout.write_record(RunRecord(spec=specs[0], trial=1, wall_time_s=1.0, final_return=0.0, machine={}, code_commit=commit))
+    assert sweep.tuning_commits(specs, str(tuning_dir), str(results)) == {commit}
+    results.mkdir()
+    (results / "runs.csv").write_text(f"run_id,status,code_commit\n{specs[1].run_id},complete,beef\nother,complete,cafe\n")
+    assert sweep.tuning_commits(specs, str(tuning_dir), str(results)) == {commit, "beef"}  # not cafe: not a tuning run
+    sweep_dir = repo / "logs" / "sweeps" / "eval"
+    sweep.check_evaluation_code(str(sweep_dir), {commit}, "ARGS")  # this checkout is that commit: accepted
+    with pytest.raises(RuntimeError, match="tuning runs have"):  # two commits are not one
+        sweep.check_evaluation_code(str(sweep_dir), {commit, "beef"}, "ARGS")
+    with pytest.raises(
+        RuntimeError, match=r"git worktree add \.\./tuning-code beef && .*experiments\.sweep ARGS --snapshot-code"
+    ):
+        sweep.check_evaluation_code(str(sweep_dir), {"beef"}, "ARGS")
+    (repo / "sb3_qtopt" / "__init__.py").write_text("VERSION = 2\n")  # an uncommitted edit is not the commit
+    with pytest.raises(RuntimeError, match=f"{commit}-dirty"):
+        sweep.check_evaluation_code(str(sweep_dir), {commit}, "ARGS")
+    _git(repo, "checkout", "--", "sb3_qtopt/__init__.py")
+    sweep.snapshot_code(str(sweep_dir))  # a snapshot of the commit: its SOURCE decides
+    sweep.check_evaluation_code(str(sweep_dir), {commit}, "ARGS")
+    with pytest.raises(RuntimeError, match=f"code snapshot .* of commit {commit}, the tuning runs' is beef"):
+        sweep.check_evaluation_code(str(sweep_dir), {"beef"}, "ARGS")
+
+
+def test_the_evaluation_phase_of_a_tuned_registration_checks_the_tuning_runs(tmp_path: Path) -> None:
+    """main's check reads the tuning phase's folders beside the evaluation's (<sweep_dir>-tuning, <results>-tuning)."""
+    import argparse
+
+    registration = str(committed_registration(tmp_path))
+    args = argparse.Namespace(phase="evaluation", registration=registration, n_workers=1)
+    sweep_dir, results = tmp_path / "s", tmp_path / "results"
+    with pytest.raises(RuntimeError, match="tuning runs have none"):
+        sweep._check_tuned_evaluation(args, str(sweep_dir), str(results), enqueueing=True)
+    sweep._check_tuned_evaluation(argparse.Namespace(phase="tuning", registration=registration, n_workers=1),
+                                  str(sweep_dir), str(results), enqueueing=True)  # fmt: skip
+    spec = load_registration(registration).trials("tuning")[0]
+    (tmp_path / "results-tuning").mkdir()
+    (tmp_path / "results-tuning" / "runs.csv").write_text(f"run_id,status,code_commit\n{spec.run_id},complete,beef\n")
+    with pytest.raises(RuntimeError, match=r"the tuning runs' beef.*\n.*--registration .*example\.yml --phase evaluation"):
+        sweep._check_tuned_evaluation(args, str(sweep_dir), str(results), enqueueing=True)

@@ -810,6 +810,63 @@ def check_cpu_type(specs: list[TrialSpec], sweep_dir: str, results: str, allow_c
         )
 
 
+def tuning_commits(specs: list[TrialSpec], sweep_dir: str, results: str) -> set[str]:
+    """The code commits of the complete tuning runs ``specs``: their ``run.json`` records in the tuning sweep
+    folder and the tuning dataset's ``runs.csv``."""
+    import pandas as pd
+
+    run_ids = {spec.run_id for spec in specs}
+    commits = {record.code_commit for record in (RunLayout(sweep_dir, r).read_record() for r in run_ids) if record}
+    runs_csv = os.path.join(results, "runs.csv")
+    if os.path.exists(runs_csv):
+        runs = pd.read_csv(runs_csv, dtype=str, keep_default_na=False, na_values=[])
+        commits.update(runs.code_commit[(runs.status == "complete") & runs.run_id.isin(run_ids)])
+    return commits - {""}
+
+
+def check_evaluation_code(sweep_dir: str, tuned: set[str], restart: str) -> None:
+    """Refuse to run the evaluation phase of a tuned registration on other code than the tuning phase's one
+    commit ``tuned``: the code snapshot's commit (``code/SOURCE``), or without one, the working tree's.
+
+    :param restart: the command line to give, from a checkout of the tuning commit, when there is no
+        snapshot yet.
+    """
+    if len(tuned) != 1:
+        raise RuntimeError(
+            f"The evaluation phase runs on the tuning phase's code commit; the complete tuning runs have "
+            f"{sorted(tuned) or 'none'}: finish (or export) the tuning phase on one commit first"
+        )
+    (commit,) = tuned
+    here, _ = code_provenance(sweep_dir)
+    if here == commit:
+        return
+    if os.path.exists(os.path.join(sweep_dir, "code", "SOURCE")):
+        raise RuntimeError(
+            f"The code snapshot {sweep_dir}/code is of commit {here}, the tuning runs' is {commit}: the evaluation "
+            "phase runs on the tuning phase's code. Start a new sweep folder from that commit"
+        )
+    raise RuntimeError(
+        f"This checkout's code is commit {here}, the tuning runs' {commit}: the evaluation phase runs on the tuning "
+        f"phase's code. Start it from a checkout of that commit (the registration and its selection stay those of "
+        f"this checkout):\n    git worktree add ../tuning-code {commit} && cd ../tuning-code && "
+        f"python -m sb3_qtopt.experiments.sweep {restart} --snapshot-code"
+    )
+
+
+def _check_tuned_evaluation(args: argparse.Namespace, sweep_dir: str, results: str, enqueueing: bool) -> None:
+    """Before the evaluation phase of a tuned registration adds or runs trials: :func:`check_evaluation_code`
+    against the tuning phase's runs (``<sweep_dir>-tuning``, ``<results>-tuning``)."""
+    if args.phase != "evaluation" or args.registration is None or not (enqueueing or args.n_workers > 0):
+        return
+    registration = load_registration(args.registration)
+    if registration.tuning is None:
+        return
+    tuned = tuning_commits(registration.trials("tuning"), f"{sweep_dir}-tuning", f"{results}-tuning")
+    restart = (f"--registration {os.path.abspath(args.registration)} --phase evaluation --sweep-dir {sweep_dir} "
+               f"--results {results} --n-workers {args.n_workers}")  # fmt: skip
+    check_evaluation_code(sweep_dir, tuned, restart)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     optuna.logging.set_verbosity(optuna.logging.WARNING)
@@ -843,12 +900,13 @@ def main(argv: list[str] | None = None) -> int:
     if args.worker:
         work(study, sweep_dir, args.command_template, args.poll_interval, checkpoint_root, heartbeat)
         return 0
+    results = os.path.abspath(args.results or os.path.join("results", f"{name}{suffix}"))
+    _check_tuned_evaluation(args, sweep_dir, results, enqueueing)
     if args.snapshot_code or os.path.exists(os.path.join(sweep_dir, "code", "SHA256SUMS")):
         # a sweep that was snapshotted keeps its snapshot (rebuilt from its commit in a fresh clone)
         print(f"[sweep] trials run on the code snapshot {snapshot_code(sweep_dir)}", flush=True)
     # Trials left running by a previous invocation (a stopped session): fail them now and enqueue their
     # retries, instead of when a worker next looks, hours later (#10)
-    results = os.path.abspath(args.results or os.path.join("results", f"{name}{suffix}"))
     if args.n_workers > 0:
         check_cpu_type(specs, sweep_dir, results, args.allow_cpu_change)
         _fail_left_running(study, heartbeat)
