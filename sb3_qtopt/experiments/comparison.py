@@ -3,24 +3,36 @@
 Usage::
 
     python -m sb3_qtopt.experiments.comparison results/when_qtopt --registration registrations/when_qtopt.yml \\
-        --out docs/results_when_qtopt [--write-docs]
+        --out docs/results_when_qtopt [--tuning-dataset results/when_qtopt-tuning] \\
+        [--method-failure RUN_ID ...] [--write-docs]
 
 From the evaluation phase's dataset (:mod:`~sb3_qtopt.experiments.dataset`) it computes exactly what the
-registration's ``reading_rule`` names, and nothing else:
+registration's ``reading_rule`` (committed in a47b112) names, and nothing else:
 
-- a run's score: ``final_task_progress`` (%, the final evaluation's mean over its 100 episodes), and
+- a run's score: ``final_task_progress`` x 100 (%, the final evaluation's mean over its 100 episodes), and
   ``final_success_rate`` (%) and ``last_q_gap`` (the Q estimate of the fixed initial states minus the
-  discounted return obtained from them, at the periodic evaluation at the last step);
+  discounted return obtained from them, at the periodic evaluation at the last step), with the Q estimate
+  and the return reported separately too. A run the lead names with ``--method-failure`` (it failed
+  because of the method, reproduced on a rerun) scores the random policy's task progress and success on its
+  level (:data:`LEVELS_JSON`) and is listed; other failed runs are missing (rerun them);
 - per (level, method) cell: IQM and mean over runs with 95 % percentile intervals from rliable's stratified
   bootstrap (:func:`~sb3_qtopt.experiments.stats.seed_level_table`);
 - P(X > Y) with its interval (:func:`~sb3_qtopt.experiments.stats.probability_of_improvement`) and the
   three-way verdict of :func:`verdict` for every pair the rule names, per level, and over the levels as
-  rliable's tasks for H3 and H4;
+  rliable's tasks for H3 and H4: 99.4 % intervals (:data:`WHICH_WHEN_CONFIDENCE`, 95 % Bonferroni-corrected
+  over 8) for the 8 "which algorithm when" verdicts, 95 % for everything else;
+- H1's three outcomes ("holds", "reversed", "not shown"); H4's "reduces" only with CAT's IQM gap >= 0 on
+  every level;
 - H2's slope of D_l = IQM(QtOpt X) - IQM(SAC) on the registered multimodal-state fractions, with the interval
   from resampling every (level, method) cell independently (rliable's ``StratifiedIndependentBootstrap``,
-  :func:`~sb3_qtopt.experiments.stats.interval_of`), and the same slope on the value-measure fractions as a
-  check without a verdict;
+  :func:`~sb3_qtopt.experiments.stats.interval_of`); its verdict (:func:`slope_verdict`) also needs the 4
+  leave-one-level-out slopes and the value-measure slope (points) on the interval's side; the slope over
+  the three trench levels is reported beside it, without a verdict;
+- the P rule's false-positive rate and power at 5 vs 5 runs, simulated (:func:`simulate_rule`);
 - the default configuration the rule selects from H3's verdict.
+
+It refuses (unless ``--allow-mixed``, with a loud warning) runs of several code versions or CPU types, and
+runs whose code commit is not the tuning phase's (``--tuning-dataset``'s ``runs.csv``).
 
 Every bootstrap uses numpy seed 0 and is seeded on its own, so a statistic does not depend on which other
 statistics were computed before it, and the same dataset gives a byte-identical report. A verdict needs at
@@ -670,7 +682,8 @@ def paragraph(comparison: Comparison, report_link: str) -> str:
         "",
         f"Final task progress on {run.get('final_n_eval_episodes', '?')} unseen landscapes after "
         f"{int(run['n_timesteps']):,} training steps, {len(reg.seeds)} runs per method and level; IQM over runs "
-        "with 95 % intervals and P(QtOpt > SAC) with its interval (rliable), read by the registered rule "
+        f"with 95 % intervals and P(QtOpt > SAC) with its {WHICH_WHEN_CONFIDENCE:.1%} interval (95 % "
+        "Bonferroni-corrected over the 8 verdicts; rliable), read by the registered rule "
         f"([full report]({report_link})):",
         "",
         *which_when(comparison),
