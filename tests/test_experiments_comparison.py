@@ -384,7 +384,7 @@ def test_h2_not_robust_when_a_check_disagrees(tmp_path: Path, registration_path:
     result = analyse(write_dataset(tmp_path / "d", progress=progress), registration_path)
     slopes = result.slopes.set_index(["variant", "x"])
     assert slopes.loc[("qtopt_maxmin_cat", "one-step")].b_low > 0
-    assert slopes.loc[("qtopt_maxmin_cat", "one-step, without ExcavationOrder-v1")].b < 0
+    assert slopes.loc[("qtopt_maxmin_cat", "one-step, without `ExcavationOrder-v1` (point)")].b < 0
     assert _hypothesis(result, "H2a").verdict == comparison.NOT_ROBUST
     trench = slopes.loc[("qtopt_maxmin_cat", "one-step, trench levels only")]
     expected = np.polyfit([m[lv] for lv in comparison.TRENCH_LEVELS], [d[lv] for lv in comparison.TRENCH_LEVELS], 1)[0]

@@ -453,7 +453,7 @@ def _slopes(scores: pd.DataFrame, registration: Registration, reps: int) -> tupl
         fits: list[tuple[str, dict[str, float], tuple[str, ...], bool]] = [
             ("one-step", ONE_STEP_FRACTION, tuple(levels), True),
             ("value measure", VALUE_FRACTION, tuple(levels), True),
-            *((f"one-step, without {out}", ONE_STEP_FRACTION, tuple(lv for lv in levels if lv != out), False)
+            *((f"one-step, without `{out}` (point)", ONE_STEP_FRACTION, tuple(lv for lv in levels if lv != out), False)
               for out in levels),
             ("one-step, trench levels only", ONE_STEP_FRACTION, TRENCH_LEVELS, True),
         ]  # fmt: skip
@@ -588,7 +588,7 @@ def analyse(
                 if s.verdict in ("supported", "contradicted") else s.verdict
             )  # fmt: skip
             rows.append({"id": hid + (" (check)" if check else ""),
-                         "statistic": f"slope of D_l = IQM({label(variant)}) - IQM({label(SAC)}), {s.x} fraction [pp]",
+                         "statistic": f"slope of D_l = IQM({label(variant)}) - IQM({label(SAC)}) [pp], x: {s.x}",
                          "value": s.b, "low": s.b_low, "high": s.b_high, "verdict": s.verdict,
                          "reading": reading})  # fmt: skip
     rows.append({"id": "H3", "statistic": f"P({label(PROPOSED)} > {label(MAXMIN)}), the 4 levels as tasks",
@@ -682,7 +682,7 @@ def paragraph(comparison: Comparison, report_link: str) -> str:
         "",
         f"Final task progress on {run.get('final_n_eval_episodes', '?')} unseen landscapes after "
         f"{int(run['n_timesteps']):,} training steps, {len(reg.seeds)} runs per method and level; IQM over runs "
-        f"with 95 % intervals and P(QtOpt > SAC) with its {WHICH_WHEN_CONFIDENCE:.1%} interval (95 % "
+        f"with 95 % intervals and P(QtOpt > SAC) with its {100 * WHICH_WHEN_CONFIDENCE:.1f} % interval (95 % "
         "Bonferroni-corrected over the 8 verdicts; rliable), read by the registered rule "
         f"([full report]({report_link})):",
         "",
@@ -724,7 +724,7 @@ def markdown(comparison: Comparison, command: str) -> str:
     out += [f"Runs that failed because of the method ({len(failed)}, scored as the random policy on their level): "
             + (", ".join(f"{r.method}/{r.level}/seed{r.seed}" for r in failed.itertuples()) or "none") + ".", ""]  # fmt: skip
     out += [f'A verdict needs at least {MIN_RUNS} runs in every cell of its statistic (else "{TOO_FEW}").', ""]
-    out += ["## Which algorithm when", "", f"P(QtOpt > SAC) with its {WHICH_WHEN_CONFIDENCE:.1%} interval (95 % "
+    out += ["## Which algorithm when", "", f"P(QtOpt > SAC) with its {100 * WHICH_WHEN_CONFIDENCE:.1f} % interval (95 % "
             "Bonferroni-corrected over these 8 verdicts); IQMs with 95 % intervals.", ""]  # fmt: skip
     out += [*which_when(comparison), ""]
     sim = comparison.simulation
@@ -742,7 +742,8 @@ def markdown(comparison: Comparison, command: str) -> str:
     out += ["## Hypotheses", ""]
     rows = [
         [h.id, h.statistic, _p(h.value, h.low, h.high) if not h.id.startswith("H2") else
-         ("-" if not np.isfinite(h.value) else f"{h.value:.1f} [{h.low:.1f}, {h.high:.1f}]"), h.verdict or "-", h.reading]
+         ("-" if not np.isfinite(h.value) else f"{h.value:.1f}" if not np.isfinite(h.low)
+          else f"{h.value:.1f} [{h.low:.1f}, {h.high:.1f}]"), h.verdict or "-", h.reading]
         for h in comparison.hypotheses.itertuples()
     ]  # fmt: skip
     out += _table(["", "statistic", "value [95 % interval]", "verdict", "reading"], rows)
@@ -784,7 +785,7 @@ def markdown(comparison: Comparison, command: str) -> str:
         pairs = comparison.pairs
         rows = [
             [f"P({comparison.label(p.x)} > {comparison.label(p.y)})", METRICS[p.metric], p.role,
-             _p(p.p, p.p_low, p.p_high), f"{p.confidence:.1%}", f"{p.n_x}, {p.n_y}", p.verdict or "-"]
+             _p(p.p, p.p_low, p.p_high), f"{100 * p.confidence:.1f} %", f"{p.n_x}, {p.n_y}", p.verdict or "-"]
             for p in pairs[pairs.level == level].itertuples()
         ]  # fmt: skip
         out += [*_table(["pair", "metric", "role", "P [interval]", "interval", "runs", "verdict"], rows), ""]
