@@ -31,7 +31,7 @@ from test_experiments_registration import committed_registration
 
 from sb3_qtopt.experiments import sweep
 from sb3_qtopt.experiments.protocols import PROTOCOLS
-from sb3_qtopt.experiments.registration import load_registration
+from sb3_qtopt.experiments.registration import RegistrationError, load_registration
 from sb3_qtopt.experiments.trial import (
     RegistrationRef,
     RunLayout,
@@ -770,3 +770,29 @@ def test_the_evaluation_phase_of_a_tuned_registration_checks_the_tuning_runs(tmp
     (tmp_path / "results-tuning" / "runs.csv").write_text(f"run_id,status,code_commit\n{spec.run_id},complete,beef\n")
     with pytest.raises(RuntimeError, match=r"the tuning runs' beef.*\n.*--registration .*example\.yml --phase evaluation"):
         sweep._check_tuned_evaluation(args, str(sweep_dir), str(results), enqueueing=True)
+
+
+def test_a_yaml_edit_refuses_new_trials_but_not_the_restart_of_an_enqueued_sweep(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from sb3_qtopt import zoo
+
+    registration = committed_registration(tmp_path)
+    repo = registration.parent.parent
+    source = Path(zoo.hyperparams_dir())
+    (repo / "hyperparams").mkdir()
+    for name in ("qtopt.yml", "sac.yml"):
+        shutil.copy(source / name, repo / "hyperparams" / name)
+    subprocess.run(["git", "-C", str(repo), "add", "hyperparams"], check=True)
+    registration.write_text(registration.read_text() + "\n")  # the registration's commit follows the YAML's
+    command = ["git", "-C", str(repo), "-c", "user.name=t", "-c", "user.email=t@e.org", "commit", "-q", "-am", "y"]
+    subprocess.run(command, check=True)
+    monkeypatch.setattr(zoo, "hyperparams_dir", lambda: repo / "hyperparams")
+    sac = repo / "hyperparams" / "sac.yml"
+    edited = sac.read_text().replace("learning_rate: !!float 3e-4", "learning_rate: !!float 1e-3", 1)
+    argv = ["--registration", str(registration), "--phase", "tuning", "--sweep-dir", str(tmp_path / "s"), "--n-workers", "0"]
+    sweep.main([*argv, "--results", str(tmp_path / "r")])  # enqueues every tuning trial
+    sac.write_text(edited)
+    sweep.main([*argv, "--results", str(tmp_path / "r")])  # nothing new to enqueue: the edit cannot reach a trial
+    with pytest.raises(RegistrationError, match="entry for Excavation-v0 differs"):
+        sweep.main([*argv, "--results", str(tmp_path / "r"), "--sweep-dir", str(tmp_path / "fresh")])

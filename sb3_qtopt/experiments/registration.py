@@ -225,10 +225,11 @@ class Registration:
                 path = config_for(algo, level)
                 if path is None:
                     continue
-                relative = os.path.relpath(os.path.realpath(path), root)
+                # the registration's repository keeps the YAML at hyperparams/ (installed, it is inside the package)
+                relative = f"hyperparams/{algo}.yml"
                 old = _git(root, "show", f"{commit}:{relative}")
                 if old.returncode != 0:
-                    continue  # the YAML is not in this repository (an installed package): nothing to compare
+                    continue  # a repository without the package's YAML (the tests' own): nothing to compare
                 with open(path) as file:
                     now = (yaml.safe_load(file) or {}).get(level)
                 then = (yaml.safe_load(old.stdout) or {}).get(level)

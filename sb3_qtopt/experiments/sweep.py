@@ -758,7 +758,6 @@ def registered_trials(path: str, phase: str) -> tuple[str, list[TrialSpec]]:
     """The registration's name and trial set of ``phase``; refuses a registration (or, for the evaluation
     of a tuned one, a selection) that is not committed and unmodified."""
     registration = load_registration(path)
-    registration.check_yaml_unchanged()
     selected = None
     if phase == "evaluation" and registration.tuning is not None:
         selected, selection_commit = load_selection(registration)
@@ -777,6 +776,18 @@ def _fail_left_running(study: optuna.Study, heartbeat: Heartbeat) -> None:
         time.sleep(heartbeat.grace_period + 1)
         failed = heartbeat.fail_stale_trials(study)
         print(f"[sweep] {len(failed or [])} trial(s) left running without a heartbeat failed and retried", flush=True)
+
+
+def _enqueue_registered(study: optuna.Study, specs: list[TrialSpec], registration_path: str | None) -> list[str]:
+    """:func:`enqueue`, after checking the YAML the new trials inherit (:meth:`Registration.check_yaml_unchanged`).
+
+    Only trials enqueued now take their settings from today's YAML, so a restart of a sweep whose trials are all
+    enqueued is not refused for a YAML edit that cannot reach them.
+    """
+    active = {t.user_attrs.get(KEY_ATTR) for t in study.get_trials(deepcopy=False, states=_ACTIVE)}
+    if registration_path is not None and any(spec.run_id not in active for spec in specs):
+        load_registration(registration_path).check_yaml_unchanged()
+    return enqueue(study, specs)
 
 
 def comparison_cpu_types(specs: list[TrialSpec], sweep_dir: str, results: str) -> set[str]:
@@ -805,8 +816,9 @@ def check_cpu_type(specs: list[TrialSpec], sweep_dir: str, results: str, allow_c
     if types and here not in types and not allow_change:
         raise RuntimeError(
             f"This machine's CPU type {here!r} is not that of the comparison's complete runs {sorted(types)}: one "
-            "CPU type per comparison. Run the sweep on such a machine, or pass --allow-cpu-change and rerun every "
-            "run on this one (the report refuses mixed CPU types)"
+            "CPU type per comparison. Run the sweep on such a machine; --allow-cpu-change adds runs here anyway, "
+            "but the complete runs are not rerun by it, so the comparison then mixes CPU types (the report "
+            "refuses that): to rerun everything here, start a new sweep folder and dataset"
         )
 
 
@@ -916,7 +928,7 @@ def main(argv: list[str] | None = None) -> int:
         done = complete_run_ids(results) | {
             s.run_id for s in specs if os.path.exists(RunLayout(sweep_dir, s.run_id).record_path)
         }
-        added = enqueue(study, [spec for spec in specs if spec.run_id not in done])
+        added = _enqueue_registered(study, [spec for spec in specs if spec.run_id not in done], args.registration)
         print(f"[sweep] {study_name}: enqueued {len(added)} new trial(s) {added}", flush=True)
     if args.n_workers == 0:
         return 0
