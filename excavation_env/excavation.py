@@ -113,7 +113,8 @@ class ExcavationEnv(gym.Env[np.ndarray, np.ndarray]):
     - Termination: a scoop fills the bucket less than ``min_fill`` (0.5 on ``Excavation-v0``).
     - Truncation: after 40 steps, by Gymnasium's ``TimeLimit`` (``max_episode_steps``) for an env from
       ``gym.make``, or by the env itself after ``max_steps`` steps for a directly constructed one (see
-      :func:`make_registered_env`). Calling :meth:`step` after the env ended an episode raises.
+      :func:`make_registered_env`). Calling :meth:`step` after a termination, or after the env's own
+      truncation, raises; after a ``TimeLimit`` truncation it does not (the wrapper, not the env, ends those).
     - ``info["is_success"]``: at least 90 % of the soil in the target area at the reset is removed
       (``info["task_progress"] >= 0.9``).
 
