@@ -367,10 +367,13 @@ def test_which_when_uses_the_bonferroni_interval(tmp_path: Path, registration_pa
     cells = [
         comparison._matrix(result.scores, m, ["Excavation-v0"], "final_task_progress")[0] for m in ("sac", "qtopt_maxmin_cat")
     ]
-    wide = comparison.stats.probability_of_improvement(*cells, reps=REPS, seed=0, confidence=1 - 0.05 / 8)
-    narrow = comparison.stats.probability_of_improvement(*cells, reps=REPS, seed=0)
+    sac_scores, cat_scores = cells
+    wide = comparison.stats.probability_of_improvement(sac_scores, cat_scores, reps=REPS, seed=0, confidence=1 - 0.05 / 8)
+    narrow = comparison.stats.probability_of_improvement(sac_scores, cat_scores, reps=REPS, seed=0)
     assert (h1.p_low, h1.p_high) == pytest.approx(narrow[1:]) and wide[1] < narrow[1] < narrow[2] < wide[2]
-    wide_which = comparison.stats.probability_of_improvement(*cells[::-1], reps=REPS, seed=0, confidence=1 - 0.05 / 8)
+    wide_which = comparison.stats.probability_of_improvement(
+        cat_scores, sac_scores, reps=REPS, seed=0, confidence=1 - 0.05 / 8
+    )
     assert (which.p_low, which.p_high) == pytest.approx(wide_which[1:])
 
 
