@@ -167,3 +167,17 @@ def test_stock_policies_keep_sb3s_error():
     for policy_class in (SB3TD3Policy, SB3SACPolicy):
         with pytest.raises(RuntimeError, match="Kernel size"):
             policy_class(SMALL_IMAGE, ACT_SPACE, lr, features_extractor_class=NatureCNN)
+
+
+def test_forward_keeps_sb3s_grad_modes():
+    """As ContinuousCritic.forward: no gradient into extractors shared with the actor, no graph at all under no_grad."""
+    extractors = [nature_cnn(0), nature_cnn(1)]
+    shared = SeparateFeaturesCritic(
+        IMG_SPACE, ACT_SPACE, [8], extractors[0], FEATURES_DIM, extractors[1:], n_critics=2, share_features_extractor=True
+    )
+    obs, actions = batch()
+    sum(q.sum() for q in shared(obs, actions)).backward()
+    assert all(p.grad is None for e in shared.features_extractors for p in e.parameters())
+    assert all(p.grad is not None for q_net in shared.q_networks for p in q_net.parameters())
+    with th.no_grad():  # e.g. TD3's target: the TD loss must not reach the target critic through it
+        assert not any(q.requires_grad for q in separate_critic(2)(obs, actions))

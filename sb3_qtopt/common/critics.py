@@ -14,6 +14,7 @@ an early ``ValueError`` that states the smallest size the CNN accepts.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 from collections.abc import Sequence
 from typing import Any
@@ -94,25 +95,26 @@ class SeparateFeaturesCritic(ContinuousCritic):
         """The features extractor of every q-network, in q-network order."""
         return [self.features_extractor] + [getattr(self, f"features_extractor{idx}") for idx in range(1, self.n_critics)]
 
-    def q_values_of_preprocessed(self, preprocessed_obs: Any, actions: th.Tensor) -> tuple[th.Tensor, ...]:
+    def q_values_of_preprocessed(
+        self, preprocessed_obs: Any, actions: th.Tensor, extractor_grad: bool | None = None
+    ) -> tuple[th.Tensor, ...]:
         """
         ``Q_i(s, a)`` of every q-network on already preprocessed observations.
 
         :param preprocessed_obs: SB3's ``preprocess_obs`` of the observations (possibly perturbed)
         :param actions: Actions scaled to [-1, 1], shape ``(batch, action_dim)``
+        :param extractor_grad: Grad mode of the features extractors (``None``: the current one, as for the
+            q-networks); :meth:`forward` gives ``not share_features_extractor``, as ``ContinuousCritic.forward``
         :return: One ``(batch, 1)`` tensor per q-network
         """
-        return tuple(
-            q_net(th.cat([extractor(preprocessed_obs), actions], dim=1))
-            for extractor, q_net in zip(self.features_extractors, self.q_networks, strict=True)
-        )
+        with contextlib.nullcontext() if extractor_grad is None else th.set_grad_enabled(extractor_grad):
+            features = [extractor(preprocessed_obs) for extractor in self.features_extractors]
+        return tuple(q_net(th.cat([f, actions], dim=1)) for f, q_net in zip(features, self.q_networks, strict=True))
 
     def forward(self, obs: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, ...]:
         # As ContinuousCritic.forward: preprocess once, no gradient into an extractor shared with the actor
         preprocessed = preprocess_obs(obs, self.observation_space, normalize_images=self.normalize_images)
-        with th.set_grad_enabled(not self.share_features_extractor):
-            features = [extractor(preprocessed) for extractor in self.features_extractors]
-        return tuple(q_net(th.cat([f, actions], dim=1)) for f, q_net in zip(features, self.q_networks, strict=True))
+        return self.q_values_of_preprocessed(preprocessed, actions, extractor_grad=not self.share_features_extractor)
 
     def q1_forward(self, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
         # As ContinuousCritic.q1_forward (TD3's actor loss): no gradient into the features extractor
