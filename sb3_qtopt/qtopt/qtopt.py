@@ -405,13 +405,21 @@ class QtOpt(OffPolicyAlgorithm):
         return super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
 
     def _make_replay_buffer(self) -> ReplayBuffer:
-        """The replay buffer, as ``OffPolicyAlgorithm._setup_model`` builds it (SB3 2.x), at the first ``learn()``."""
+        """
+        The replay buffer, as ``OffPolicyAlgorithm._setup_model`` builds it, at the first ``learn()``.
+
+        A copy of SB3's code, as small as it can be: SB3 builds the buffer inline in
+        ``OffPolicyAlgorithm._setup_model`` (the ``if self.replay_buffer is None:`` block, lines 201-216 of
+        stable_baselines3/common/off_policy_algorithm.py in SB3 2.9), which also builds the policy, and has no
+        method or argument that builds only the buffer (``load_replay_buffer`` reads a saved one). The choice of
+        ``replay_buffer_class`` (and the n-step kwargs) is left to SB3's ``_setup_model``, which ran at load.
+        """
         assert self.replay_buffer_class is not None  # set by OffPolicyAlgorithm._setup_model
-        # A local copy, as SB3's: the env must not be pickled with the kwargs when using HerReplayBuffer
-        replay_buffer_kwargs = self.replay_buffer_kwargs.copy()
+        replay_buffer_kwargs = self.replay_buffer_kwargs
         if issubclass(self.replay_buffer_class, HerReplayBuffer):
             assert self.env is not None, "You must pass an environment when using `HerReplayBuffer`"
-            replay_buffer_kwargs["env"] = self.env
+            # A new dict, as SB3's: the env must not be pickled with the saved kwargs
+            replay_buffer_kwargs = {**replay_buffer_kwargs, "env": self.env}
         return self.replay_buffer_class(
             self.buffer_size,
             self.observation_space,
