@@ -293,6 +293,34 @@ def test_separate_critics_learn_save_load_and_values(tmp_path, selection, regula
     loaded.learn(5)  # training resumes with the loaded optimizer state
 
 
+@pytest.mark.parametrize("selection", ["single", "maxmin"])
+def test_online_td_target_runs_only_the_online_extractors_the_cem_reads(selection):
+    """target_policy="online" with separate critic networks: the CEM on the online critics of "single" reads
+    only q-network 0, so only its CNN runs (as when acting); the target is the one of all features."""
+    model = QtOpt(
+        "CnnPolicy",
+        ImageEnv(),
+        target_policy="online",
+        critic_regularizer=None,
+        policy_kwargs=dict(separate_critic_networks=True, action_selection=selection, cem=SMALL_CEM, **CNN_KWARGS),
+        **SMALL,
+    )
+    model.learn(20)  # fills the buffer
+    replay_data = model.replay_buffer.sample(8)
+    calls = [0, 0]
+    for idx, extractor in enumerate(model.critic.features_extractors):
+        extractor.register_forward_hook(lambda *_, idx=idx: calls.__setitem__(idx, calls[idx] + 1))
+    with th.no_grad():
+        th.manual_seed(3)
+        target = model._td_target(replay_data, 0.9)
+        assert calls == ([1, 0] if selection == "single" else [1, 1])
+        th.manual_seed(3)
+        next_obs = preprocess_critic_obs(model.critic, replay_data.next_observations)
+        actions, _ = model.policy.cem_select(model.critic, critic_features(model.critic, next_obs))
+        q_target = th.cat(model.critic_target(replay_data.next_observations, actions), dim=1).min(dim=1, keepdim=True).values
+    th.testing.assert_close(target, replay_data.rewards + 0.9 * (1 - replay_data.dones) * q_target, rtol=1e-6, atol=1e-6)
+
+
 def make_cat_policy(obs_space: spaces.Space):
     th.manual_seed(0)
     if isinstance(obs_space, spaces.Dict):

@@ -492,26 +492,30 @@ class QtOptPolicy(SeparateCriticsMixin):
         # deterministic: CEM with fixed common random numbers (a function of the observation only);
         # otherwise CEM samples from torch's global RNG. Epsilon-greedy exploration is in QtOpt.predict.
         with th.inference_mode():
-            features = self._selection_features(self.critic, preprocess_critic_obs(self.critic, observation))
+            features = self.selection_features(self.critic, preprocess_critic_obs(self.critic, observation))
             actions, _ = self.cem_select(self.critic, features, deterministic=deterministic)
         return actions.clone()
 
-    def _selection_features(self, critic: ContinuousCritic, preprocessed_obs: PyTorchObs) -> th.Tensor:
+    def selection_features(
+        self, critic: ContinuousCritic, preprocessed_obs: PyTorchObs, action_selection: str | None = None
+    ) -> th.Tensor:
         """
-        :func:`critic_features` for :meth:`cem_select` with this policy's action selection: with separate critic
-        networks and ``"single"``, only the extractor of q-network 0 runs (the CEM evaluates no other).
+        :func:`critic_features` for :meth:`cem_select` only (acting, QtOpt's ``target_policy="online"`` TD target):
+        with separate critic networks and ``"single"``, only the extractor of q-network 0 runs (the CEM evaluates
+        no other).
 
         :param critic: The critic
         :param preprocessed_obs: Output of :func:`preprocess_critic_obs`
+        :param action_selection: Override of ``self.action_selection`` (give :meth:`cem_select` the same)
         :return: features as :func:`critic_features` returns them; entries of q-networks outside the selection
-            hold a copy of a selected one's and must not be read (only ``cem_select`` reads them, and it does not)
+            are views of a selected one's and must not be read (``cem_select`` with the same selection does not)
         """
-        indices = self.selection_critic_indices()
+        indices = self.selection_critic_indices(action_selection)
         if not isinstance(critic, SeparateFeaturesCritic) or len(indices) == critic.n_critics:
             return critic_features(critic, preprocessed_obs)
-        extractors = critic.features_extractors
-        selected = {i: extractors[i](preprocessed_obs) for i in indices}
-        return th.stack([selected.get(i, selected[indices[0]]) for i in range(critic.n_critics)])
+        # The selection of "single" is q-network 0 (selection_critic_indices)
+        features = critic.features_extractor(preprocessed_obs)
+        return features.unsqueeze(0).expand(critic.n_critics, *features.shape)
 
     def set_training_mode(self, mode: bool) -> None:
         """

@@ -455,8 +455,10 @@ class QtOpt(OffPolicyAlgorithm):
                 q_others = split_head_q_values(self.critic_target, target_features, next_actions.unsqueeze(1), others)
                 next_q = th.minimum(scores, q_others.min(dim=0).values.squeeze(1))
         else:
-            online_features = critic_features(self.critic, preprocess_critic_obs(self.critic, replay_data.next_observations))
-            next_actions, _ = policy.cem_select(self.critic, online_features)
+            # The online critic's features only where the CEM reads them (one extractor with separate critic
+            # networks and "single"), of the same preprocessed observations (critic and target are built from
+            # the same critic_kwargs: same observation space, same normalize_images)
+            next_actions, _ = policy.cem_select(self.critic, policy.selection_features(self.critic, next_obs))
             next_q = split_head_q_values(self.critic_target, target_features, next_actions.unsqueeze(1)).min(dim=0).values
             next_q = next_q.squeeze(1)
         return replay_data.rewards + (1 - replay_data.dones) * discounts * next_q.view(-1, 1)
