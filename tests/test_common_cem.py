@@ -242,3 +242,33 @@ def test_check_box_false_skips_only_the_box_checks_and_changes_nothing():
 def test_score_shape_checked():
     with pytest.raises(ValueError, match="score_fn"):
         cem_maximize(lambda c: c.sum(), LOW, HIGH, 3)
+
+
+@pytest.mark.parametrize("output", ["best", "mean"])
+def test_output_score_fn_scores_the_returned_actions_once(output):
+    """The search's scores decide the winner; output_score_fn (e.g. exact where score_fn is low precision) alone,
+    once, scores it: for "mean" score_fn is not called on the mean too."""
+    calls = {"search": 0, "output": 0}
+
+    def search_score(c: th.Tensor) -> th.Tensor:
+        calls["search"] += 1
+        return bimodal(c)
+
+    def output_score(c: th.Tensor) -> th.Tensor:
+        calls["output"] += 1
+        assert c.shape == (5, 1, 1)
+        return 10 + bimodal(c)
+
+    plain = cem_maximize(bimodal, LOW, HIGH, 5, 16, 4, 3, output, generator=th.Generator().manual_seed(3))
+    result = cem_maximize(
+        search_score, LOW, HIGH, 5, 16, 4, 3, output, generator=th.Generator().manual_seed(3), output_score_fn=output_score
+    )
+    assert calls == {"search": 3, "output": 1}
+    assert th.equal(result.actions, plain.actions)
+    th.testing.assert_close(result.scores, 10 + plain.scores)
+    # CEMSettings.maximize passes it on
+    settings = CEMSettings(samples=16, elites=4, iterations=3, output=output)
+    again = settings.maximize(
+        search_score, LOW, HIGH, 5, generator=th.Generator().manual_seed(3), output_score_fn=output_score
+    )
+    assert th.equal(again.actions, plain.actions) and th.equal(again.scores, result.scores)

@@ -180,11 +180,13 @@ def test_bfloat16_cem_is_opt_in_and_close():
         # bfloat16 keeps 8 bits of mantissa: close, but not equal
         assert not th.equal(low, ref)
         th.testing.assert_close(low, ref, rtol=0.05, atol=0.05)
-        th.manual_seed(1)
-        actions, scores = fast.cem_select(fast.critic, feats)
-        # the reported score of the chosen action is exact float32
-        exact_scores = split_head_q_values(exact.critic, feats, actions.unsqueeze(1)).min(0).values[:, 0]
-        th.testing.assert_close(scores, exact_scores)
+        for output in ("best", "mean"):
+            fast.cem = CEMSettings(dtype="bfloat16", output=output)
+            th.manual_seed(1)
+            actions, scores = fast.cem_select(fast.critic, feats)
+            # the reported score of the chosen action is exact float32 (the mean's too, not its bfloat16 score)
+            exact_scores = split_head_q_values(exact.critic, feats, actions.unsqueeze(1)).min(0).values[:, 0]
+            th.testing.assert_close(scores, exact_scores)
     with pytest.raises(ValueError, match=r"cem.dtype must be one of \('float32', 'bfloat16'\), got 'float16'"):
         MlpPolicy(VEC_SPACE, ACT_SPACE, lr, cem=dict(dtype="float16"))
 

@@ -65,6 +65,8 @@ def cem_maximize(
     generator: th.Generator | None = None,
     common_noise: bool = False,
     check_box: bool = True,
+    output_score_fn: Callable[[th.Tensor], th.Tensor] | None = None,
+    check_settings: bool = True,
 ) -> CEMResult:
     """
     Maximize ``score_fn`` over the box ``[low, high]`` independently for ``n_states`` states.
@@ -85,7 +87,7 @@ def cem_maximize(
     :param n_iterations: Number of iterations
     :param output: ``"best"``: the highest-scoring candidate seen over all iterations (Osa & Aizawa,
         Section IV-C); ``"mean"``: the mean of the last elites (standard CEM), whose score costs one
-        more call of ``score_fn`` with one candidate per state
+        more call of ``score_fn`` (or ``output_score_fn``) with one candidate per state
     :param init_mean: Initial mean, broadcastable to ``(n_states, action_dim)``; default: box centre
     :param init_std: Initial standard deviation (``>= 0``), same convention; default: half the box width
     :param generator: Optional ``torch.Generator`` for the Gaussian samples (default: torch's global RNG)
@@ -96,9 +98,15 @@ def cem_maximize(
         ``False`` skips those checks (a few small tensor operations per call, and a host-device sync on a
         GPU) for a caller whose box is fixed and known to be valid: :meth:`QtOptPolicy.cem_select
         <sb3_qtopt.qtopt.policies.QtOptPolicy.cem_select>`, on every step, with the constant [-1, 1]
+    :param output_score_fn: Score function of the returned actions (candidates of shape ``(n_states, 1,
+        action_dim)``), called once instead of ``score_fn`` for them, e.g. an exact one where ``score_fn`` is a
+        low-precision one that only has to decide which candidate wins (``None``: the scores of ``score_fn``)
+    :param check_settings: Check ``n_samples``, ``n_elites``, ``n_iterations`` and ``output`` (a ``ValueError``
+        naming the bad one). ``False`` for settings validated once beforehand: :meth:`CEMSettings.maximize`
     :return: the maximizers and their scores
     """
-    validate_cem_arguments(n_samples, n_elites, n_iterations, output)
+    if check_settings:
+        validate_cem_arguments(n_samples, n_elites, n_iterations, output)
     check_int("n_states", n_states, 1)
     low = th.as_tensor(low)
     if not low.is_floating_point():  # integer bounds: the Gaussian samples need a float dtype
@@ -142,9 +150,10 @@ def cem_maximize(
             best_actions = th.where(improved.unsqueeze(1), iter_best_actions, best_actions)
 
     assert best_actions is not None and best_scores is not None
-    if output == "best":
-        return CEMResult(best_actions, best_scores)
-    return CEMResult(mean, score_fn(mean.unsqueeze(1)).squeeze(1))
+    if output == "best" and output_score_fn is None:
+        return CEMResult(best_actions, best_scores)  # scored in the search
+    actions = best_actions if output == "best" else mean
+    return CEMResult(actions, (output_score_fn or score_fn)(actions.unsqueeze(1)).squeeze(1))
 
 
 def _brief(values: th.Tensor) -> str:
@@ -230,9 +239,11 @@ class CEMSettings:
         generator: th.Generator | None = None,
         common_noise: bool = False,
         check_box: bool = True,
+        output_score_fn: Callable[[th.Tensor], th.Tensor] | None = None,
     ) -> CEMResult:
         """
-        Run :func:`cem_maximize` with these settings (:attr:`dtype` is the caller's: it scores the candidates).
+        Run :func:`cem_maximize` with these settings (:attr:`dtype` is the caller's: it scores the candidates),
+        without validating them again: that was done once, at construction.
 
         :param score_fn: Batched score function ``(n_states, n, action_dim) -> (n_states, n)``
         :param low: Lower bounds of the box
@@ -241,6 +252,7 @@ class CEMSettings:
         :param generator: Optional ``torch.Generator``
         :param common_noise: Use the same standard normal samples for every state (see :func:`cem_maximize`)
         :param check_box: Check the box (see :func:`cem_maximize`)
+        :param output_score_fn: Score function of the returned actions (see :func:`cem_maximize`)
         :return: the maximizers and their scores
         """
         return cem_maximize(
@@ -255,4 +267,6 @@ class CEMSettings:
             generator=generator,
             common_noise=common_noise,
             check_box=check_box,
+            output_score_fn=output_score_fn,
+            check_settings=False,  # validated in __post_init__ (frozen)
         )

@@ -459,7 +459,10 @@ class QtOptPolicy(SeparateCriticsMixin):
             q = head(candidates)
             return q[0] if q.shape[0] == 1 else q.min(dim=0).values
 
-        result = self.cem.maximize(
+        def exact_score_fn(candidates: th.Tensor) -> th.Tensor:
+            return split_head_q_values(critic, features, candidates, indices).min(dim=0).values
+
+        return self.cem.maximize(
             score_fn,
             self._action_low,
             self._action_high,
@@ -467,13 +470,9 @@ class QtOptPolicy(SeparateCriticsMixin):
             generator=generator,
             common_noise=deterministic,
             check_box=False,  # the constant [-1, 1] of SB3's scaled actions: nothing to check per call
+            # Low precision only decides which candidate wins: the winner's score is computed once, in float32
+            output_score_fn=None if self.cem.dtype == "float32" else exact_score_fn,
         )
-        if self.cem.dtype == "float32":
-            return result
-        # Low precision only decides which candidate wins: report the winner's exact score
-        return result.actions, split_head_q_values(critic, features, result.actions.unsqueeze(1), indices).min(dim=0).values[
-            :, 0
-        ]
 
     @classmethod
     def deterministic_generator(cls, device: th.device | str = "cpu") -> th.Generator:
