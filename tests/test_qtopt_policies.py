@@ -133,6 +133,12 @@ def test_cem_select_rejects_an_unknown_action_selection():
     features = critic_features(policy.critic, th.zeros(2, *VEC_SPACE.shape))
     with pytest.raises(ValueError, match=r"action_selection must be one of .*got 'minmax'"):
         policy.cem_select(policy.critic, features, action_selection="minmax")
+    # validated when set, not on every use: a typo set on the policy is refused there, not used as "single"
+    with pytest.raises(ValueError, match=r"action_selection must be one of .*got 'minmax'"):
+        policy.action_selection = "minmax"
+    assert policy.action_selection == "maxmin" and policy.selection_critic_indices() == (0, 1)
+    policy.action_selection = "single"
+    assert policy.selection_critic_indices() == (0,)
 
 
 def test_predict_is_cem_maximizer_in_bounds():

@@ -6,7 +6,7 @@ first ``Linear`` layer of every q-network is split into an observation part (com
 and an action part (computed per candidate), see :func:`split_head_q_values`.
 """
 
-from typing import Any, NamedTuple
+from typing import Any, Literal, NamedTuple, cast
 
 import numpy as np
 import torch as th
@@ -32,14 +32,15 @@ from sb3_qtopt.common.critics import (
     check_separate_critic_networks,
 )
 
-ACTION_SELECTIONS = ("maxmin", "single")
+ActionSelection = Literal["maxmin", "single"]
+ACTION_SELECTIONS: tuple[ActionSelection, ...] = ("maxmin", "single")
 
 
-def check_action_selection(action_selection: Any) -> str:
+def check_action_selection(action_selection: Any) -> ActionSelection:
     """``action_selection`` if it is one of :data:`ACTION_SELECTIONS`, else a ``ValueError`` naming it."""
     if action_selection not in ACTION_SELECTIONS:
         raise ValueError(f"action_selection must be one of {ACTION_SELECTIONS}, got {action_selection!r}")
-    return action_selection
+    return cast(ActionSelection, action_selection)
 
 
 def preprocess_critic_obs(critic: ContinuousCritic, obs: PyTorchObs) -> PyTorchObs:
@@ -341,8 +342,10 @@ class QtOptPolicy(SeparateCriticsMixin):
             squash_output=True,
             normalize_images=normalize_images,
         )
+        # Checked here, not on every use: QtOpt.__init__ checks them before it makes the env and hands over the
+        # validated CEMSettings, which from_value passes through
         cem = CEMSettings.from_value(cem)
-        action_selection = check_action_selection(action_selection)
+        self.action_selection = action_selection  # checked by the property's setter
         n_critics = check_int("n_critics", n_critics, 1)
         separate_critic_networks = check_separate_critic_networks(separate_critic_networks)
         check_image_size(self.observation_space, self.features_extractor_class, self.features_extractor_kwargs)
@@ -367,7 +370,6 @@ class QtOptPolicy(SeparateCriticsMixin):
         self.activation_fn = activation_fn
         self.n_critics = n_critics
         self.cem = cem
-        self.action_selection = action_selection
         self.separate_critic_networks = separate_critic_networks
         self.critic_kwargs = {
             "observation_space": self.observation_space,
@@ -416,14 +418,24 @@ class QtOptPolicy(SeparateCriticsMixin):
         )
         return data
 
+    @property
+    def action_selection(self) -> ActionSelection:
+        """What the CEM maximizes (see the class docstring); validated when set, not on every use."""
+        return self._action_selection
+
+    @action_selection.setter
+    def action_selection(self, value: str) -> None:
+        self._action_selection = check_action_selection(value)
+
     def selection_critic_indices(self, action_selection: str | None = None) -> tuple[int, ...]:
         """
         Q-networks whose minimum CEM maximizes: all for ``"maxmin"`` (eq. 22), the first for ``"single"`` (eq. 4).
 
-        :param action_selection: Override of ``self.action_selection``
+        :param action_selection: Override of ``self.action_selection`` (checked; ``self.action_selection`` was
+            checked when it was set)
         :return: the indices
         """
-        selection = check_action_selection(self.action_selection if action_selection is None else action_selection)
+        selection = self.action_selection if action_selection is None else check_action_selection(action_selection)
         return tuple(range(self.n_critics)) if selection == "maxmin" else (0,)
 
     def cem_select(

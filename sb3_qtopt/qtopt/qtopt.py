@@ -78,10 +78,18 @@ def _check_arguments(
 _CHECKED_ARGS = tuple(inspect.signature(_check_arguments).parameters)
 
 
-def _check_policy_settings(policy_kwargs: dict[str, Any]) -> None:
-    """The policy's checks of its ``cem`` and ``action_selection``, before the env is wrapped and the model built."""
-    CEMSettings.from_value(policy_kwargs.get("cem"))
+def _check_policy_settings(policy_kwargs: dict[str, Any]) -> dict[str, Any]:
+    """
+    The policy's checks of its ``cem`` and ``action_selection``, before the env is wrapped and the model built.
+
+    :param policy_kwargs: The policy keyword arguments (not modified)
+    :return: them with ``cem`` as the validated :class:`~sb3_qtopt.common.cem.CEMSettings`, which the policy
+        takes as it is (``CEMSettings.from_value`` passes an instance through), so it is validated only once
+    """
     check_action_selection(policy_kwargs.get("action_selection", "maxmin"))
+    if "cem" not in policy_kwargs:
+        return policy_kwargs
+    return {**policy_kwargs, "cem": CEMSettings.from_value(policy_kwargs["cem"])}
 
 
 def _check_regularizer_kwargs(regularizer_class: type, kwargs: dict[str, Any]) -> None:
@@ -242,7 +250,7 @@ class QtOpt(OffPolicyAlgorithm):
         policy_kwargs = legacy_policy_kwargs(policy_kwargs or {}, legacy_kwargs)
         # Validate everything that does not need the env first, so errors come early and name the argument
         # (the policy's own settings too: the CEM settings and action_selection)
-        _check_policy_settings(policy_kwargs)
+        policy_kwargs = _check_policy_settings(policy_kwargs)
         _check_arguments(
             learning_rate=learning_rate,
             target_policy=target_policy,
@@ -363,12 +371,12 @@ class QtOpt(OffPolicyAlgorithm):
         # A new dict, so the caller's is left alone.
         legacy = {name: self.__dict__.pop(name) for name in LEGACY_POLICY_ARGS if name in self.__dict__}
         self.policy_kwargs = legacy_policy_kwargs(self.policy_kwargs, legacy)
-        if isinstance(self.policy_kwargs.get("cem"), CEMSettings):  # saved as the zip's JSON, not as a pickle
-            self.policy_kwargs["cem"] = self.policy_kwargs["cem"].to_dict()
         # load() sets the attributes without __init__'s checks: checked here too, so that
         # load(path, target_policy="bogus") or the Zoo's `-i model.zip -params ...` fail as __init__ does.
+        # (The policy's settings, ``cem`` and ``action_selection``, are the policy's to check when it is built
+        # below: __init__ has checked those it was given, and a loaded model builds its policy before anything
+        # large, its replay buffer waiting for the first learn().)
         _check_arguments(**{name: getattr(self, name) for name in _CHECKED_ARGS})
-        _check_policy_settings(self.policy_kwargs)
         # A loaded model's replay buffer is allocated at its first learn() (_setup_learn), not here: a model
         # loaded to act (rl_zoo3.enjoy and record_video pass buffer_size=1 only for their own list of
         # algorithms, which has no qtopt) then builds no buffer of its training size. A new model gets its
@@ -380,6 +388,8 @@ class QtOpt(OffPolicyAlgorithm):
         super()._setup_model()
         if deferred:
             self.replay_buffer = None
+        if isinstance(self.policy_kwargs.get("cem"), CEMSettings):  # saved as the zip's JSON, not as a pickle
+            self.policy_kwargs["cem"] = self.policy_kwargs["cem"].to_dict()
         self._create_aliases()
         # Running stats (batch norm) are hard-copied, see SB3 GH issue #996
         self.critic_batch_norm_stats = get_parameters_by_name(self.critic, ["running_"])
@@ -449,7 +459,8 @@ class QtOpt(OffPolicyAlgorithm):
             # eq. (24) (maxmin): the CEM score already is max_a min_i Q'_i(s', a). eq. (3) (single):
             # min_i Q'_i(s', a') with a' = argmax_a Q'_1(s', a) (eq. 4); the score is Q'_1(s', a'), as computed
             # in the search, so only the other target critics are evaluated at a'
-            others = tuple(i for i in range(policy.n_critics) if i not in policy.selection_critic_indices())
+            selected = policy.selection_critic_indices()
+            others = tuple(i for i in range(policy.n_critics) if i not in selected)
             next_q = scores
             if others:
                 q_others = split_head_q_values(self.critic_target, target_features, next_actions.unsqueeze(1), others)
