@@ -133,6 +133,12 @@ def test_cem_select_rejects_an_unknown_action_selection():
     features = critic_features(policy.critic, th.zeros(2, *VEC_SPACE.shape))
     with pytest.raises(ValueError, match=r"action_selection must be one of .*got 'minmax'"):
         policy.cem_select(policy.critic, features, action_selection="minmax")
+    # validated when set, not on every use: a typo set on the policy is refused there, not used as "single"
+    with pytest.raises(ValueError, match=r"action_selection must be one of .*got 'minmax'"):
+        policy.action_selection = "minmax"
+    assert policy.action_selection == "maxmin" and policy.selection_critic_indices() == (0, 1)
+    policy.action_selection = "single"
+    assert policy.selection_critic_indices() == (0,)
 
 
 def test_predict_is_cem_maximizer_in_bounds():
@@ -180,11 +186,13 @@ def test_bfloat16_cem_is_opt_in_and_close():
         # bfloat16 keeps 8 bits of mantissa: close, but not equal
         assert not th.equal(low, ref)
         th.testing.assert_close(low, ref, rtol=0.05, atol=0.05)
-        th.manual_seed(1)
-        actions, scores = fast.cem_select(fast.critic, feats)
-        # the reported score of the chosen action is exact float32
-        exact_scores = split_head_q_values(exact.critic, feats, actions.unsqueeze(1)).min(0).values[:, 0]
-        th.testing.assert_close(scores, exact_scores)
+        for output in ("best", "mean"):
+            fast.cem = CEMSettings(dtype="bfloat16", output=output)
+            th.manual_seed(1)
+            actions, scores = fast.cem_select(fast.critic, feats)
+            # the reported score of the chosen action is exact float32 (the mean's too, not its bfloat16 score)
+            exact_scores = split_head_q_values(exact.critic, feats, actions.unsqueeze(1)).min(0).values[:, 0]
+            th.testing.assert_close(scores, exact_scores)
     with pytest.raises(ValueError, match=r"cem.dtype must be one of \('float32', 'bfloat16'\), got 'float16'"):
         MlpPolicy(VEC_SPACE, ACT_SPACE, lr, cem=dict(dtype="float16"))
 

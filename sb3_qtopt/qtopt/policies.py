@@ -6,7 +6,7 @@ first ``Linear`` layer of every q-network is split into an observation part (com
 and an action part (computed per candidate), see :func:`split_head_q_values`.
 """
 
-from typing import Any, NamedTuple
+from typing import Any, Literal, NamedTuple, cast
 
 import numpy as np
 import torch as th
@@ -32,14 +32,15 @@ from sb3_qtopt.common.critics import (
     check_separate_critic_networks,
 )
 
-ACTION_SELECTIONS = ("maxmin", "single")
+ActionSelection = Literal["maxmin", "single"]
+ACTION_SELECTIONS: tuple[ActionSelection, ...] = ("maxmin", "single")
 
 
-def check_action_selection(action_selection: Any) -> str:
+def check_action_selection(action_selection: Any) -> ActionSelection:
     """``action_selection`` if it is one of :data:`ACTION_SELECTIONS`, else a ``ValueError`` naming it."""
     if action_selection not in ACTION_SELECTIONS:
         raise ValueError(f"action_selection must be one of {ACTION_SELECTIONS}, got {action_selection!r}")
-    return action_selection
+    return cast(ActionSelection, action_selection)
 
 
 def preprocess_critic_obs(critic: ContinuousCritic, obs: PyTorchObs) -> PyTorchObs:
@@ -341,8 +342,10 @@ class QtOptPolicy(SeparateCriticsMixin):
             squash_output=True,
             normalize_images=normalize_images,
         )
+        # Checked here, not on every use: QtOpt.__init__ checks them before it makes the env and hands over the
+        # validated CEMSettings, which from_value passes through
         cem = CEMSettings.from_value(cem)
-        action_selection = check_action_selection(action_selection)
+        self.action_selection = action_selection  # checked by the property's setter
         n_critics = check_int("n_critics", n_critics, 1)
         separate_critic_networks = check_separate_critic_networks(separate_critic_networks)
         check_image_size(self.observation_space, self.features_extractor_class, self.features_extractor_kwargs)
@@ -367,7 +370,6 @@ class QtOptPolicy(SeparateCriticsMixin):
         self.activation_fn = activation_fn
         self.n_critics = n_critics
         self.cem = cem
-        self.action_selection = action_selection
         self.separate_critic_networks = separate_critic_networks
         self.critic_kwargs = {
             "observation_space": self.observation_space,
@@ -416,14 +418,24 @@ class QtOptPolicy(SeparateCriticsMixin):
         )
         return data
 
+    @property
+    def action_selection(self) -> ActionSelection:
+        """What the CEM maximizes (see the class docstring); validated when set, not on every use."""
+        return self._action_selection
+
+    @action_selection.setter
+    def action_selection(self, value: str) -> None:
+        self._action_selection = check_action_selection(value)
+
     def selection_critic_indices(self, action_selection: str | None = None) -> tuple[int, ...]:
         """
         Q-networks whose minimum CEM maximizes: all for ``"maxmin"`` (eq. 22), the first for ``"single"`` (eq. 4).
 
-        :param action_selection: Override of ``self.action_selection``
+        :param action_selection: Override of ``self.action_selection`` (checked; ``self.action_selection`` was
+            checked when it was set)
         :return: the indices
         """
-        selection = check_action_selection(self.action_selection if action_selection is None else action_selection)
+        selection = self.action_selection if action_selection is None else check_action_selection(action_selection)
         return tuple(range(self.n_critics)) if selection == "maxmin" else (0,)
 
     def cem_select(
@@ -459,7 +471,10 @@ class QtOptPolicy(SeparateCriticsMixin):
             q = head(candidates)
             return q[0] if q.shape[0] == 1 else q.min(dim=0).values
 
-        result = self.cem.maximize(
+        def exact_score_fn(candidates: th.Tensor) -> th.Tensor:
+            return split_head_q_values(critic, features, candidates, indices).min(dim=0).values
+
+        return self.cem.maximize(
             score_fn,
             self._action_low,
             self._action_high,
@@ -467,13 +482,9 @@ class QtOptPolicy(SeparateCriticsMixin):
             generator=generator,
             common_noise=deterministic,
             check_box=False,  # the constant [-1, 1] of SB3's scaled actions: nothing to check per call
+            # Low precision only decides which candidate wins: the winner's score is computed once, in float32
+            output_score_fn=None if self.cem.dtype == "float32" else exact_score_fn,
         )
-        if self.cem.dtype == "float32":
-            return result
-        # Low precision only decides which candidate wins: report the winner's exact score
-        return result.actions, split_head_q_values(critic, features, result.actions.unsqueeze(1), indices).min(dim=0).values[
-            :, 0
-        ]
 
     @classmethod
     def deterministic_generator(cls, device: th.device | str = "cpu") -> th.Generator:
@@ -492,26 +503,30 @@ class QtOptPolicy(SeparateCriticsMixin):
         # deterministic: CEM with fixed common random numbers (a function of the observation only);
         # otherwise CEM samples from torch's global RNG. Epsilon-greedy exploration is in QtOpt.predict.
         with th.inference_mode():
-            features = self._selection_features(self.critic, preprocess_critic_obs(self.critic, observation))
+            features = self.selection_features(self.critic, preprocess_critic_obs(self.critic, observation))
             actions, _ = self.cem_select(self.critic, features, deterministic=deterministic)
         return actions.clone()
 
-    def _selection_features(self, critic: ContinuousCritic, preprocessed_obs: PyTorchObs) -> th.Tensor:
+    def selection_features(
+        self, critic: ContinuousCritic, preprocessed_obs: PyTorchObs, action_selection: str | None = None
+    ) -> th.Tensor:
         """
-        :func:`critic_features` for :meth:`cem_select` with this policy's action selection: with separate critic
-        networks and ``"single"``, only the extractor of q-network 0 runs (the CEM evaluates no other).
+        :func:`critic_features` for :meth:`cem_select` only (acting, QtOpt's ``target_policy="online"`` TD target):
+        with separate critic networks and ``"single"``, only the extractor of q-network 0 runs (the CEM evaluates
+        no other).
 
         :param critic: The critic
         :param preprocessed_obs: Output of :func:`preprocess_critic_obs`
+        :param action_selection: Override of ``self.action_selection`` (give :meth:`cem_select` the same)
         :return: features as :func:`critic_features` returns them; entries of q-networks outside the selection
-            hold a copy of a selected one's and must not be read (only ``cem_select`` reads them, and it does not)
+            are views of a selected one's and must not be read (``cem_select`` with the same selection does not)
         """
-        indices = self.selection_critic_indices()
+        indices = self.selection_critic_indices(action_selection)
         if not isinstance(critic, SeparateFeaturesCritic) or len(indices) == critic.n_critics:
             return critic_features(critic, preprocessed_obs)
-        extractors = critic.features_extractors
-        selected = {i: extractors[i](preprocessed_obs) for i in indices}
-        return th.stack([selected.get(i, selected[indices[0]]) for i in range(critic.n_critics)])
+        # The selection of "single" is q-network 0 (selection_critic_indices)
+        features = critic.features_extractor(preprocessed_obs)
+        return features.unsqueeze(0).expand(critic.n_critics, *features.shape)
 
     def set_training_mode(self, mode: bool) -> None:
         """

@@ -78,10 +78,18 @@ def _check_arguments(
 _CHECKED_ARGS = tuple(inspect.signature(_check_arguments).parameters)
 
 
-def _check_policy_settings(policy_kwargs: dict[str, Any]) -> None:
-    """The policy's checks of its ``cem`` and ``action_selection``, before the env is wrapped and the model built."""
-    CEMSettings.from_value(policy_kwargs.get("cem"))
+def _check_policy_settings(policy_kwargs: dict[str, Any]) -> dict[str, Any]:
+    """
+    The policy's checks of its ``cem`` and ``action_selection``, before the env is wrapped and the model built.
+
+    :param policy_kwargs: The policy keyword arguments (not modified)
+    :return: them with ``cem`` as the validated :class:`~sb3_qtopt.common.cem.CEMSettings`, which the policy
+        takes as it is (``CEMSettings.from_value`` passes an instance through), so it is validated only once
+    """
     check_action_selection(policy_kwargs.get("action_selection", "maxmin"))
+    if "cem" not in policy_kwargs:
+        return policy_kwargs
+    return {**policy_kwargs, "cem": CEMSettings.from_value(policy_kwargs["cem"])}
 
 
 def _check_regularizer_kwargs(regularizer_class: type, kwargs: dict[str, Any]) -> None:
@@ -242,7 +250,7 @@ class QtOpt(OffPolicyAlgorithm):
         policy_kwargs = legacy_policy_kwargs(policy_kwargs or {}, legacy_kwargs)
         # Validate everything that does not need the env first, so errors come early and name the argument
         # (the policy's own settings too: the CEM settings and action_selection)
-        _check_policy_settings(policy_kwargs)
+        policy_kwargs = _check_policy_settings(policy_kwargs)
         _check_arguments(
             learning_rate=learning_rate,
             target_policy=target_policy,
@@ -363,12 +371,12 @@ class QtOpt(OffPolicyAlgorithm):
         # A new dict, so the caller's is left alone.
         legacy = {name: self.__dict__.pop(name) for name in LEGACY_POLICY_ARGS if name in self.__dict__}
         self.policy_kwargs = legacy_policy_kwargs(self.policy_kwargs, legacy)
-        if isinstance(self.policy_kwargs.get("cem"), CEMSettings):  # saved as the zip's JSON, not as a pickle
-            self.policy_kwargs["cem"] = self.policy_kwargs["cem"].to_dict()
         # load() sets the attributes without __init__'s checks: checked here too, so that
         # load(path, target_policy="bogus") or the Zoo's `-i model.zip -params ...` fail as __init__ does.
+        # (The policy's settings, ``cem`` and ``action_selection``, are the policy's to check when it is built
+        # below: __init__ has checked those it was given, and a loaded model builds its policy before anything
+        # large, its replay buffer waiting for the first learn().)
         _check_arguments(**{name: getattr(self, name) for name in _CHECKED_ARGS})
-        _check_policy_settings(self.policy_kwargs)
         # A loaded model's replay buffer is allocated at its first learn() (_setup_learn), not here: a model
         # loaded to act (rl_zoo3.enjoy and record_video pass buffer_size=1 only for their own list of
         # algorithms, which has no qtopt) then builds no buffer of its training size. A new model gets its
@@ -380,6 +388,8 @@ class QtOpt(OffPolicyAlgorithm):
         super()._setup_model()
         if deferred:
             self.replay_buffer = None
+        if isinstance(self.policy_kwargs.get("cem"), CEMSettings):  # saved as the zip's JSON, not as a pickle
+            self.policy_kwargs["cem"] = self.policy_kwargs["cem"].to_dict()
         self._create_aliases()
         # Running stats (batch norm) are hard-copied, see SB3 GH issue #996
         self.critic_batch_norm_stats = get_parameters_by_name(self.critic, ["running_"])
@@ -405,13 +415,21 @@ class QtOpt(OffPolicyAlgorithm):
         return super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
 
     def _make_replay_buffer(self) -> ReplayBuffer:
-        """The replay buffer, as ``OffPolicyAlgorithm._setup_model`` builds it (SB3 2.x), at the first ``learn()``."""
+        """
+        The replay buffer, as ``OffPolicyAlgorithm._setup_model`` builds it, at the first ``learn()``.
+
+        A copy of SB3's code, as small as it can be: SB3 builds the buffer inline in
+        ``OffPolicyAlgorithm._setup_model`` (the ``if self.replay_buffer is None:`` block, lines 201-216 of
+        stable_baselines3/common/off_policy_algorithm.py in SB3 2.9), which also builds the policy, and has no
+        method or argument that builds only the buffer (``load_replay_buffer`` reads a saved one). The choice of
+        ``replay_buffer_class`` (and the n-step kwargs) is left to SB3's ``_setup_model``, which ran at load.
+        """
         assert self.replay_buffer_class is not None  # set by OffPolicyAlgorithm._setup_model
-        # A local copy, as SB3's: the env must not be pickled with the kwargs when using HerReplayBuffer
-        replay_buffer_kwargs = self.replay_buffer_kwargs.copy()
+        replay_buffer_kwargs = self.replay_buffer_kwargs
         if issubclass(self.replay_buffer_class, HerReplayBuffer):
             assert self.env is not None, "You must pass an environment when using `HerReplayBuffer`"
-            replay_buffer_kwargs["env"] = self.env
+            # A new dict, as SB3's: the env must not be pickled with the saved kwargs
+            replay_buffer_kwargs = {**replay_buffer_kwargs, "env": self.env}
         return self.replay_buffer_class(
             self.buffer_size,
             self.observation_space,
@@ -441,14 +459,17 @@ class QtOpt(OffPolicyAlgorithm):
             # eq. (24) (maxmin): the CEM score already is max_a min_i Q'_i(s', a). eq. (3) (single):
             # min_i Q'_i(s', a') with a' = argmax_a Q'_1(s', a) (eq. 4); the score is Q'_1(s', a'), as computed
             # in the search, so only the other target critics are evaluated at a'
-            others = tuple(i for i in range(policy.n_critics) if i not in policy.selection_critic_indices())
+            selected = policy.selection_critic_indices()
+            others = tuple(i for i in range(policy.n_critics) if i not in selected)
             next_q = scores
             if others:
                 q_others = split_head_q_values(self.critic_target, target_features, next_actions.unsqueeze(1), others)
                 next_q = th.minimum(scores, q_others.min(dim=0).values.squeeze(1))
         else:
-            online_features = critic_features(self.critic, preprocess_critic_obs(self.critic, replay_data.next_observations))
-            next_actions, _ = policy.cem_select(self.critic, online_features)
+            # The online critic's features only where the CEM reads them (one extractor with separate critic
+            # networks and "single"), of the same preprocessed observations (critic and target are built from
+            # the same critic_kwargs: same observation space, same normalize_images)
+            next_actions, _ = policy.cem_select(self.critic, policy.selection_features(self.critic, next_obs))
             next_q = split_head_q_values(self.critic_target, target_features, next_actions.unsqueeze(1)).min(dim=0).values
             next_q = next_q.squeeze(1)
         return replay_data.rewards + (1 - replay_data.dones) * discounts * next_q.view(-1, 1)
