@@ -139,6 +139,25 @@ def test_nature_cnn_min_image_size_is_what_sb3_accepts():
         check_image_size(spaces.Box(0, 255, shape, np.uint8), FlattenExtractor)  # other extractors: not checked
 
 
+def test_the_image_size_check_leaves_the_global_rng_alone():
+    """The first seeded CnnPolicy of a process gets the same weights as a later one: the cached size check,
+    which builds a NatureCNN the first time it runs, draws nothing from torch's global RNG."""
+    nature_cnn_min_image_size.cache_clear()  # as in a fresh process
+    th.manual_seed(0)
+    check_image_size(IMG_SPACE, NatureCNN)
+    after_check = th.rand(3)
+    th.manual_seed(0)
+    assert th.equal(after_check, th.rand(3))
+
+    def weights() -> list[th.Tensor]:
+        th.manual_seed(0)
+        return [p.detach().clone() for p in CnnPolicy(IMG_SPACE, ACT_SPACE, lr).parameters()]
+
+    nature_cnn_min_image_size.cache_clear()
+    first = weights()
+    assert all(th.equal(a, b) for a, b in zip(first, weights(), strict=True))
+
+
 SMALL_IMAGE = spaces.Box(0, 255, (1, 10, 10), np.uint8)
 SMALL_MESSAGE = r"NatureCNN needs images of at least 36x36 pixels .* shape \(1, 10, 10\) .* image_size=\(36, 36\)"
 

@@ -195,8 +195,14 @@ def _smallest_conv_input(cnn: nn.Module) -> tuple[int, int]:
 
 @functools.cache
 def nature_cnn_min_image_size() -> tuple[int, int]:
-    """Smallest image (height, width) SB3's ``NatureCNN`` accepts: (36, 36), read from its layers."""
-    reference = NatureCNN(spaces.Box(0, 255, (1, 84, 84), np.uint8))
+    """Smallest image (height, width) SB3's ``NatureCNN`` accepts: (36, 36), read from its layers.
+
+    Building the reference CNN initializes its weights from torch's global RNG; ``fork_rng`` gives the RNG
+    its state back, so that a seeded model's initial weights do not depend on whether it is the first
+    model of the process (the cache makes this call happen only once).
+    """
+    with th.random.fork_rng(devices=[]):
+        reference = NatureCNN(spaces.Box(0, 255, (1, 84, 84), np.uint8))
     return _smallest_conv_input(reference.cnn)
 
 
