@@ -4,23 +4,18 @@ from __future__ import annotations
 
 import json
 import shutil
-import subprocess
 from pathlib import Path
 from typing import Any
 
 import pytest
 import yaml
+from test_experiments_git import run_git as git
 
 from sb3_qtopt.experiments import registration, sweep
 from sb3_qtopt.experiments.registration import RegistrationError, load_registration
 from sb3_qtopt.experiments.trial import RunLayout, RunRecord
 
 EXAMPLE = Path(__file__).resolve().parent / "data" / "example.yml"
-
-
-def git(repo: Path, *args: str) -> str:
-    command = ["git", "-C", str(repo), "-c", "user.name=t", "-c", "user.email=t@e.org", "-c", "commit.gpgsign=false"]
-    return subprocess.run([*command, *args], check=True, capture_output=True, text=True).stdout.strip()
 
 
 def committed_registration(tmp_path: Path, content: dict[str, Any] | None = None) -> Path:
@@ -205,6 +200,23 @@ def test_selection_applies_the_registered_rule_to_the_tuning_runs(tmp_path: Path
     _, specs = sweep.registered_trials(str(path), "evaluation")
     assert {s.registration.selection_commit for s in specs if s.registration} == {commit}
     assert [s.hyperparams["learning_rate"] for s in specs if s.method == "sac"] == [0.0003, 0.0003]
+
+
+def test_check_of_a_tuned_registration_before_its_selection_is_one_clear_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """`registration check` of the evaluation phase before the selection exists printed a traceback."""
+    path = committed_registration(tmp_path)
+    assert registration.main(["check", str(path), "--phase", "tuning"]) == 0
+    capsys.readouterr()
+    assert registration.main(["check", str(path)]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    [line] = captured.err.splitlines()  # one line, no traceback
+    assert line.startswith("python -m sb3_qtopt.experiments.registration: error: ")
+    # what is missing, and the command that makes it
+    assert f"{path.parent / 'example.selected.yml'} not found" in line
+    assert f"`python -m sb3_qtopt.experiments.registration select {path} logs/sweeps/example-tuning`" in line
 
 
 def test_sweep_refuses_to_enqueue_without_a_committed_registration(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -27,6 +27,7 @@ import optuna
 import pytest
 import yaml
 from optuna.trial import FrozenTrial, TrialState
+from test_experiments_git import run_git as _git
 from test_experiments_registration import committed_registration
 
 from sb3_qtopt.experiments import sweep
@@ -550,21 +551,6 @@ FAKE_TREE = {
     "hyperparams/qtopt.yml": "Excavation-v0:\n  batch_size: 32\n",
     "README.md": "not part of a snapshot\n",
 }
-
-
-def _git(repo: Path, *args: str) -> str:
-    command = [
-        "git",
-        "-C",
-        str(repo),
-        "-c",
-        "user.name=test",
-        "-c",
-        "user.email=test@example.com",
-        "-c",
-        "commit.gpgsign=false",
-    ]
-    return subprocess.run([*command, *args], check=True, capture_output=True, text=True).stdout.strip()
 
 
 def _sums(files: dict[str, str]) -> str:

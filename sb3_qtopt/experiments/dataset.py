@@ -126,12 +126,13 @@ def export(sweep_dir: str, out: str, name: str | None = None) -> list[str]:
         "evaluations.csv": pd.concat(evaluations, ignore_index=True) if evaluations else pd.DataFrame(columns=TAGS),
         "episodes.csv": pd.concat(episodes, ignore_index=True) if episodes else pd.DataFrame(columns=TAGS),
     }
-    if os.path.exists(os.path.join(out, "runs.csv")):  # keep the committed runs this folder lacks
+    if read_run_table(out) is not None:  # keep the committed runs this folder lacks
         have = {_tags(run)["run_id"] for run in runs}
         for table, frame in list(tables.items()):
-            earlier = pd.read_csv(os.path.join(out, table), dtype=str, keep_default_na=False, na_values=[])
-            kept = earlier[[run_id not in have for run_id in earlier.run_id]]
-            tables[table] = pd.concat([kept, frame], ignore_index=True)
+            earlier = _csv_text(os.path.join(out, table))
+            if earlier is not None:
+                kept = earlier[[run_id not in have for run_id in earlier.run_id]]
+                tables[table] = pd.concat([kept, frame], ignore_index=True)
     os.makedirs(out, exist_ok=True)
     written = []
     for table, frame in tables.items():
@@ -208,13 +209,27 @@ def _run(row: pd.Series) -> Run:
     )
 
 
+def read_run_table(folder: str) -> pd.DataFrame | None:
+    """A dataset's ``runs.csv`` (the columns of :data:`RUN_COLUMNS`, every cell the text it holds, an empty
+    cell ``""``); None where ``folder`` has none (no dataset there yet)."""
+    return _csv_text(os.path.join(folder, "runs.csv"))
+
+
+def complete_runs(folder: str, run_ids: set[str] | None = None) -> pd.DataFrame:
+    """The rows of :func:`read_run_table` of the complete runs (of ``run_ids`` only, if given); no rows
+    where ``folder`` has no ``runs.csv``."""
+    runs = read_run_table(folder)
+    if runs is None:
+        return pd.DataFrame(columns=RUN_COLUMNS, dtype=str)
+    keep = runs.status == "complete"
+    if run_ids is not None:
+        keep &= runs.run_id.isin(run_ids)
+    return runs[keep]
+
+
 def complete_run_ids(folder: str) -> set[str]:
     """The run_ids of the complete runs in a dataset (empty if there is none yet)."""
-    path = os.path.join(folder, "runs.csv")
-    if not os.path.exists(path):
-        return set()
-    runs = pd.read_csv(path, dtype=str, keep_default_na=False, na_values=[])
-    return set(runs.run_id[runs.status == "complete"])
+    return set(complete_runs(folder).run_id)
 
 
 def load(folder: str) -> Dataset:
@@ -222,13 +237,13 @@ def load(folder: str) -> Dataset:
 
     :raises ValueError: ``folder`` is not a dataset (no ``sweep.json`` / ``runs.csv``).
     """
-    meta_path, runs_path = os.path.join(folder, "sweep.json"), os.path.join(folder, "runs.csv")
-    if not (os.path.exists(meta_path) and os.path.exists(runs_path)):
+    meta_path = os.path.join(folder, "sweep.json")
+    run_table = read_run_table(folder)
+    if not os.path.exists(meta_path) or run_table is None:
         raise ValueError(f"{folder!r} is not a dataset (no sweep.json and runs.csv): export a sweep with "
                          "`python -m sb3_qtopt.experiments.dataset export SWEEP_DIR OUT`")  # fmt: skip
     with open(meta_path) as file:
         meta = json.load(file)
-    run_table = pd.read_csv(runs_path, dtype=str, keep_default_na=False, na_values=[])
     runs = [_run(row) for _, row in run_table.iterrows()]
     evaluations = pd.read_csv(os.path.join(folder, "evaluations.csv"))
     episodes = pd.read_csv(os.path.join(folder, "episodes.csv"))

@@ -58,13 +58,13 @@ from __future__ import annotations
 import argparse
 import difflib
 import os
-import subprocess
 import sys
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
+from sb3_qtopt.experiments import git
 from sb3_qtopt.experiments.trial import RegistrationRef, RunLayout, TrialSpec, spec_from_protocol
 
 #: The metrics a registration may name: columns of a run's record (see :func:`run_metrics`)
@@ -227,12 +227,12 @@ class Registration:
                     continue
                 # the registration's repository keeps the YAML at hyperparams/ (installed, it is inside the package)
                 relative = f"hyperparams/{algo}.yml"
-                old = _git(root, "show", f"{commit}:{relative}")
-                if old.returncode != 0:
+                old = git.show(root, commit, relative)
+                if old is None:
                     continue  # a repository without the package's YAML (the tests' own): nothing to compare
                 with open(path) as file:
                     now = (yaml.safe_load(file) or {}).get(level)
-                then = (yaml.safe_load(old.stdout) or {}).get(level)
+                then = (yaml.safe_load(old) or {}).get(level)
                 if now != then:
                     raise RegistrationError(
                         f"{relative}'s entry for {level} differs from the one at the registration's commit {commit[:10]}: "
@@ -472,35 +472,27 @@ def _check_final_landscapes(registration: Registration) -> None:
 
 
 # ----------------------------------------------------------------------------------------------- git
-def _git(folder: str, *args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(["git", "-C", folder, *args], capture_output=True, text=True)
-
-
 def committed_file(path: str) -> tuple[str, str, str]:
     """``(repository root, path relative to it, commit)`` of a file that is committed and unmodified.
 
     :raises RegistrationError: the file is not in a git repository, not tracked, or differs from its last
         commit (in the index or the working tree): a sweep must not start on a plan that is not on record.
     """
-    path = os.path.abspath(path)
-    folder = os.path.dirname(path)
-    top = _git(folder, "rev-parse", "--show-toplevel")
-    if top.returncode != 0:
-        raise RegistrationError(f"{path} is not in a git repository: commit the registration before the sweep")
-    root = os.path.realpath(top.stdout.strip())
-    relative = os.path.relpath(os.path.realpath(path), root)
-    if _git(root, "ls-files", "--error-unmatch", "--", relative).returncode != 0:
+    status = git.file_status(path)
+    if status is None:
+        where = os.path.abspath(path)
+        raise RegistrationError(f"{where} is not in a git repository: commit the registration before the sweep")
+    relative = status.relative
+    if not status.tracked:
         raise RegistrationError(f"{relative} is not committed: `git add {relative} && git commit` before the sweep")
-    changes = _git(root, "status", "--porcelain", "--", relative).stdout.strip()
-    if changes:
+    if status.changes:
         raise RegistrationError(
-            f"{relative} differs from its last commit ({changes}): commit the change (a new registration "
+            f"{relative} differs from its last commit ({status.changes}): commit the change (a new registration "
             "commit) or restore the file before the sweep"
         )
-    commit = _git(root, "log", "-1", "--format=%H", "--", relative).stdout.strip()
-    if not commit:
+    if not status.commit:
         raise RegistrationError(f"{relative} is staged but not committed: commit it before the sweep")
-    return root, relative, commit
+    return status.root, relative, status.commit
 
 
 # ---------------------------------------------------------------------------------------------- selection
@@ -580,8 +572,9 @@ def load_selection(registration: Registration) -> tuple[dict[str, dict[str, Any]
     path = registration.selection_path
     if not os.path.exists(path):
         raise RegistrationError(
-            f"{path} not found: run `python -m sb3_qtopt.experiments.registration select {registration.path} "
-            "SWEEP_DIR` after the tuning phase, and commit its output"
+            f"{path} not found: the evaluation trials of a tuned registration need its selection; after the tuning "
+            f"phase, run `python -m sb3_qtopt.experiments.registration select {registration.path} "
+            f"logs/sweeps/{registration.name}-tuning` (the tuning sweep's folder) and commit its output"
         )
     _, _, commit = committed_file(path)
     with open(path) as file:
@@ -606,6 +599,14 @@ def main(argv: list[str] | None = None) -> int:
     chooser.add_argument("registration")
     chooser.add_argument("sweep_dir", help="the tuning sweep's folder")
     args = parser.parse_args(argv)
+    try:
+        return _command(args)
+    except RegistrationError as error:  # a plan or selection that is not ready: its message says what to do
+        print(f"{parser.prog}: error: {error}", file=sys.stderr)
+        return 2
+
+
+def _command(args: argparse.Namespace) -> int:
     registration = load_registration(args.registration)
     if args.command == "check":
         selected = load_selection(registration)[0] if args.phase == "evaluation" and registration.tuning else None

@@ -49,7 +49,7 @@ import warnings
 import numpy as np
 import pandas as pd
 
-from sb3_qtopt.experiments import dataset, plots, stats
+from sb3_qtopt.experiments import dataset, git, plots, stats
 from sb3_qtopt.experiments.markdown import ReportContent, write_markdown
 from sb3_qtopt.experiments.protocols import FIGURES, METHODS, expand_methods, register_methods
 from sb3_qtopt.experiments.reevaluate import (
@@ -269,7 +269,6 @@ def registration_of(runs: list[Run], folder: str) -> Registration | None:
     :param runs: the runs (their provenance names the registration's path and commit).
     :param folder: a folder inside the repository that holds the registration (the dataset's).
     """
-    import subprocess
     import tempfile
 
     refs = {
@@ -280,17 +279,15 @@ def registration_of(runs: list[Run], folder: str) -> Registration | None:
     if len(refs) != 1:
         return None
     (path, commit), *_ = refs
-    top = subprocess.run(["git", "-C", folder, "rev-parse", "--show-toplevel"], capture_output=True, text=True)
-    shown = subprocess.run(
-        ["git", "-C", top.stdout.strip() or folder, "show", f"{commit}:{path}"], capture_output=True, text=True
-    )
-    if top.returncode != 0 or shown.returncode != 0:
+    top = git.toplevel(folder)
+    shown = git.show(top, commit, path) if top is not None else None
+    if shown is None:
         print(f"[report] the registration {path} at {commit} is not in this repository", file=sys.stderr)
         return None
     with tempfile.TemporaryDirectory() as tmp:
         copy = os.path.join(tmp, os.path.basename(path))
         with open(copy, "w") as file:
-            file.write(shown.stdout)
+            file.write(shown)
         return load_registration(copy)
 
 

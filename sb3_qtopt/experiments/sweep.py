@@ -73,7 +73,8 @@ from optuna.storages import BaseStorage, JournalStorage, RDBStorage, RetryHeartb
 from optuna.storages.journal import JournalFileBackend
 from optuna.trial import FrozenTrial, TrialState
 
-from sb3_qtopt.experiments.dataset import complete_run_ids, export
+from sb3_qtopt.experiments import git
+from sb3_qtopt.experiments.dataset import complete_run_ids, complete_runs, export
 from sb3_qtopt.experiments.registration import RegistrationError, load_registration, load_selection
 from sb3_qtopt.experiments.trial import Attempt, RunLayout, RunRecord, TrialSpec, cpu_type, machine_info
 
@@ -302,10 +303,6 @@ def _fingerprint(root: str) -> str:
     return "\n".join(sums) + "\n"
 
 
-def _git(repo: str, *args: str) -> str:
-    return subprocess.run(["git", "-C", repo, *args], check=True, capture_output=True, text=True).stdout.strip()
-
-
 def _copy_from_working_tree(tmp: str) -> None:
     import excavation_env
     import sb3_qtopt
@@ -322,11 +319,7 @@ def _copy_from_working_tree(tmp: str) -> None:
 
 def _copy_from_commit(repo: str, commit: str, tmp: str) -> None:
     """The snapshot's files as committed in ``commit`` (the YAML files inside the package, as installed)."""
-    archive = subprocess.run(
-        ["git", "-C", repo, "archive", "--format=tar", commit, *SNAPSHOT_PACKAGES, "hyperparams"],
-        check=True,
-        capture_output=True,
-    ).stdout
+    archive = git.archive(repo, commit, *SNAPSHOT_PACKAGES, "hyperparams")
     os.makedirs(tmp)
     subprocess.run(["tar", "-x", "-C", tmp], input=archive, check=True)
     os.replace(os.path.join(tmp, "hyperparams"), os.path.join(tmp, "sb3_qtopt", "hyperparams"))
@@ -356,7 +349,10 @@ def snapshot_code(sweep_dir: str) -> str:
                 f"{target} holds only the fingerprint of a code snapshot made from uncommitted files; "
                 "it cannot be rebuilt: restore the copy, or start a new sweep directory"
             )
-        _copy_from_commit(_git(sweep_dir, "rev-parse", "--show-toplevel"), commit, tmp)
+        repo = git.toplevel(sweep_dir)
+        if repo is None:
+            raise RuntimeError(f"{sweep_dir} is not in a git repository: its code snapshot ({commit}) cannot be rebuilt")
+        _copy_from_commit(repo, commit, tmp)
         expected = Path(sums_path).read_text()
         if _fingerprint(tmp) != expected:
             shutil.rmtree(tmp, ignore_errors=True)
@@ -373,16 +369,15 @@ def snapshot_code(sweep_dir: str) -> str:
     else:
         _copy_from_working_tree(tmp)
         source = "uncommitted"
-        with contextlib.suppress(OSError, subprocess.CalledProcessError):
-            repo = _git(
-                os.path.dirname(os.path.abspath(str(sys.modules["sb3_qtopt"].__file__))), "rev-parse", "--show-toplevel"
-            )
-            commit = _git(repo, "rev-parse", "HEAD")
-            tmp_commit = f"{tmp}.commit"
-            _copy_from_commit(repo, commit, tmp_commit)
-            if _fingerprint(tmp_commit) == _fingerprint(tmp):
-                source = commit
-            shutil.rmtree(tmp_commit, ignore_errors=True)
+        repo = git.toplevel(os.path.dirname(os.path.abspath(str(sys.modules["sb3_qtopt"].__file__))))
+        if repo is not None:
+            with contextlib.suppress(OSError, subprocess.CalledProcessError):
+                commit = git.head_commit(repo)
+                tmp_commit = f"{tmp}.commit"
+                _copy_from_commit(repo, commit, tmp_commit)
+                if _fingerprint(tmp_commit) == _fingerprint(tmp):
+                    source = commit
+                shutil.rmtree(tmp_commit, ignore_errors=True)
         with open(os.path.join(tmp, "SHA256SUMS"), "w") as file:
             file.write(_fingerprint(tmp))
         with open(os.path.join(tmp, "SOURCE"), "w") as file:
@@ -466,11 +461,12 @@ def code_provenance(sweep_dir: str) -> tuple[str, str]:
     else:
         package = os.path.dirname(os.path.abspath(str(sys.modules["excavation_env"].__file__)))
         commit = "uncommitted"
-        with contextlib.suppress(OSError, subprocess.CalledProcessError):
-            repo = _git(package, "rev-parse", "--show-toplevel")
-            commit = _git(repo, "rev-parse", "HEAD")
-            if _git(repo, "status", "--porcelain", "--", *SNAPSHOT_PACKAGES, "hyperparams"):
-                commit += "-dirty"
+        repo = git.toplevel(package)
+        if repo is not None:
+            with contextlib.suppress(OSError, subprocess.CalledProcessError):
+                commit = git.head_commit(repo)
+                if git.changes(repo, *SNAPSHOT_PACKAGES, "hyperparams"):
+                    commit += "-dirty"
     version = "unversioned"
     for name in ("__init__.py", "version.py"):
         with contextlib.suppress(OSError):
@@ -792,19 +788,14 @@ def _enqueue_registered(study: optuna.Study, specs: list[TrialSpec], registratio
 
 def comparison_cpu_types(specs: list[TrialSpec], sweep_dir: str, results: str) -> set[str]:
     """The CPU types of the complete runs of ``specs``, in the sweep folder and in the committed dataset."""
-    import pandas as pd
-
     run_ids = {spec.run_id for spec in specs}
     types: set[str] = set()
     for run_id in run_ids:
         record = RunLayout(sweep_dir, run_id).read_record()
         if record is not None:
             types.update(record.cpu_types)
-    runs_csv = os.path.join(results, "runs.csv")
-    if os.path.exists(runs_csv):
-        runs = pd.read_csv(runs_csv, dtype=str, keep_default_na=False, na_values=[])
-        for value in runs.cpu_types[(runs.status == "complete") & runs.run_id.isin(run_ids)]:
-            types.update(t for t in value.split(" | ") if t)
+    for value in complete_runs(results, run_ids).cpu_types:
+        types.update(t for t in value.split(" | ") if t)
     return types
 
 
@@ -825,14 +816,9 @@ def check_cpu_type(specs: list[TrialSpec], sweep_dir: str, results: str, allow_c
 def tuning_commits(specs: list[TrialSpec], sweep_dir: str, results: str) -> set[str]:
     """The code commits of the complete tuning runs ``specs``: their ``run.json`` records in the tuning sweep
     folder and the tuning dataset's ``runs.csv``."""
-    import pandas as pd
-
     run_ids = {spec.run_id for spec in specs}
     commits = {record.code_commit for record in (RunLayout(sweep_dir, r).read_record() for r in run_ids) if record}
-    runs_csv = os.path.join(results, "runs.csv")
-    if os.path.exists(runs_csv):
-        runs = pd.read_csv(runs_csv, dtype=str, keep_default_na=False, na_values=[])
-        commits.update(runs.code_commit[(runs.status == "complete") & runs.run_id.isin(run_ids)])
+    commits.update(complete_runs(results, run_ids).code_commit)
     return commits - {""}
 
 
