@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -11,7 +12,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from sb3_qtopt.experiments import comparison, dataset
+from sb3_qtopt.experiments import comparison, dataset, stats
 from sb3_qtopt.experiments.callbacks import SUMMARY_COLUMNS
 from sb3_qtopt.experiments.registration import load_registration
 
@@ -427,6 +428,53 @@ def test_refuses_runs_not_of_the_tuning_commit(tmp_path: Path, registration_path
     with pytest.raises(ValueError, match=r"runs\.csv not found"):
         comparison.tuning_code_commits(str(tmp_path / "missing"))
     assert comparison.tuning_code_commits(folder) == {"c0de"}
+
+
+#: small one-task datasets: ties and unequal run counts, no difference, X ahead
+SMALL_DATASETS = [
+    (np.array([1.0, 2.0, 2.0, 3.0]), np.array([1.0, 1.0, 2.0, 2.0, 3.0, 0.0])),
+    tuple(np.random.default_rng(1).normal(0.0, 1.0, (2, 5))),
+    (np.random.default_rng(2).normal(1.5, 1.0, 5), np.random.default_rng(3).normal(0.0, 1.0, 5)),
+]
+
+
+def _rliable_resamples(x: np.ndarray, y: np.ndarray, reps: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """The resamples that rliable's bootstrap draws for ``stats.probability_of_improvement(..., seed=seed)``
+    (it draws from numpy's global RNG, seeded there), as ``(reps, n_x)`` and ``(reps, n_y)`` arrays."""
+    from rliable import library as rly
+
+    state = np.random.get_state()  # noqa: NPY002
+    np.random.seed(seed)  # noqa: NPY002
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", FutureWarning)
+            boot = rly.StratifiedIndependentBootstrap(x[:, None], y[:, None], random_state=np.random.RandomState(seed))
+            pairs = [data for data, _ in boot.bootstrap(reps)]
+    finally:
+        np.random.set_state(state)  # noqa: NPY002
+    return np.stack([a[:, 0] for a, _ in pairs]), np.stack([b[:, 0] for _, b in pairs])
+
+
+@pytest.mark.parametrize(("x", "y"), SMALL_DATASETS)
+def test_the_simulations_hand_rolled_interval_is_rliables(x: np.ndarray, y: np.ndarray) -> None:
+    """simulate_rule's P(X > Y) interval is hand-rolled for speed; each of its steps is rliable's."""
+    from rliable import metrics
+
+    reps = 300
+    bx, by = _rliable_resamples(x, y, reps)
+    # the statistic of each resample: rliable's probability_of_improvement (ties count a half)
+    theirs = np.array([metrics.probability_of_improvement(a[:, None], b[:, None]) for a, b in zip(bx, by, strict=True)])
+    np.testing.assert_allclose(comparison.p_of_resamples(bx, by), theirs, rtol=0.0, atol=1e-12)
+    # the interval of those resamples: rliable's percentile interval, at both of the rule's sizes
+    sizes = (comparison.CONFIDENCE, comparison.WHICH_WHEN_CONFIDENCE)
+    expected = [stats.probability_of_improvement(x[:, None], y[:, None], reps=reps, confidence=c)[1:] for c in sizes]
+    np.testing.assert_allclose(comparison.p_intervals(theirs, sizes), expected, rtol=0.0, atol=1e-12)
+    # the resampling: rliable's distribution of P (each method's runs redrawn independently, with replacement),
+    # to its Monte Carlo error (standard errors at 300 resamples: about 0.01 on the mean, 0.007 on the std);
+    # the same indices for both methods (dataset 2: std 0.25, not 0.20) or pooled runs (mean 0.5) fail
+    ours = comparison.p_of_resamples(*comparison.resample_runs(x, y, np.random.default_rng(0), 20_000))
+    assert ours.mean() == pytest.approx(theirs.mean(), abs=0.03)
+    assert ours.std() == pytest.approx(theirs.std(), abs=0.02)
 
 
 def test_the_simulated_rule() -> None:

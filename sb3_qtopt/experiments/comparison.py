@@ -142,17 +142,44 @@ def slope_verdict(low: float, high: float, checks: Sequence[float] = ()) -> str:
     return NOT_ROBUST
 
 
+# rliable's P(X > Y) interval of one task (stats.probability_of_improvement: rliable's probability_of_improvement
+# with its stratified bootstrap, each method's runs redrawn independently, percentile interval), hand-rolled in
+# three steps and vectorised over the resamples for simulate_rule, because rliable's bootstrap calls the statistic
+# once per resample in Python: 1.6 s per interval at 2,000 resamples against 1.7 ms per simulated dataset (its
+# two intervals) here, so simulate_rule's 4,000 intervals would take about 110 minutes through rliable
+# (benchmarks/speed/rule_simulation_speed.py measures both). tests/test_experiments_comparison.py ties each
+# step to rliable.
+def resample_runs(x: np.ndarray, y: np.ndarray, rng: np.random.Generator, reps: int) -> tuple[np.ndarray, np.ndarray]:
+    """``reps`` bootstrap resamples of one task's runs ``x`` and ``y`` (1-d), each method's runs drawn with
+    replacement independently of the other's: ``(reps, n_x)`` and ``(reps, n_y)``."""
+    return x[rng.integers(0, len(x), (reps, len(x)))], y[rng.integers(0, len(y), (reps, len(y)))]
+
+
+def p_of_resamples(bx: np.ndarray, by: np.ndarray) -> np.ndarray:
+    """rliable's ``probability_of_improvement`` of one task (a Mann-Whitney U over n_x n_y: P(X > Y) +
+    P(X = Y) / 2 over all pairs of runs) of each resample: ``(reps, n_x)`` and ``(reps, n_y)`` runs in,
+    ``(reps,)`` out."""
+    greater = bx[:, :, None] > by[:, None, :]
+    equal = bx[:, :, None] == by[:, None, :]
+    return greater.mean(axis=(1, 2)) + 0.5 * equal.mean(axis=(1, 2))
+
+
+def p_intervals(p: np.ndarray, confidences: Sequence[float]) -> list[tuple[float, float]]:
+    """The percentile interval of each size in ``confidences`` of the resampled statistics ``p``."""
+    ends = [np.percentile(p, [100 * (1 - c) / 2, 100 * (1 + c) / 2]) for c in confidences]
+    return [(float(low), float(high)) for low, high in ends]
+
+
 def simulate_rule(
     n_runs: int = 5, n_datasets: int = 1000, reps: int = 2000, seed: int = 0, effect: float = 1.0
 ) -> dict[str, float]:
     """The P rule at ``n_runs`` vs ``n_runs`` runs of normal scores, simulated: per interval size (95 % and
     99.4 %), the false-positive rate (either "ahead" verdict when there is no true difference) and the power
     (X ahead when X's mean is ``effect`` seed standard deviations higher), over ``n_datasets`` seeded datasets
-    with ``reps`` bootstrap resamples each.
+    with ``reps`` bootstrap resamples each (rliable's interval, hand-rolled for speed: :func:`resample_runs`,
+    :func:`p_of_resamples`, :func:`p_intervals`).
 
-    The bootstrap is rliable's for one task (each method's runs redrawn independently, percentile interval),
-    written here vectorised over the resamples: through rliable it would take minutes for the 2 x n_datasets
-    intervals. Its precision: a rate r has a binomial standard error sqrt(r (1 - r) / n_datasets).
+    Its precision: a rate r has a binomial standard error sqrt(r (1 - r) / n_datasets).
     """
     rng = np.random.default_rng(seed)
     levels = {"95": CONFIDENCE, "99.4": WHICH_WHEN_CONFIDENCE}
@@ -160,15 +187,9 @@ def simulate_rule(
     for _ in range(n_datasets):
         for kind, shift in (("false_positive", 0.0), ("power", effect)):
             x, y = rng.normal(shift, 1.0, n_runs), rng.normal(0.0, 1.0, n_runs)
-            bx = x[rng.integers(0, n_runs, (reps, n_runs))]
-            by = y[rng.integers(0, n_runs, (reps, n_runs))]
-            # rliable's probability_of_improvement: P(X > Y) + P(X = Y) / 2 over all pairs of runs
-            greater = bx[:, :, None] > by[:, None, :]
-            equal = bx[:, :, None] == by[:, None, :]
-            p = greater.mean(axis=(1, 2)) + 0.5 * equal.mean(axis=(1, 2))
-            for name, c in levels.items():
-                low, high = np.percentile(p, [100 * (1 - c) / 2, 100 * (1 + c) / 2])
-                sign = direction(float(low), float(high))
+            intervals = p_intervals(p_of_resamples(*resample_runs(x, y, rng, reps)), list(levels.values()))
+            for name, (low, high) in zip(levels, intervals, strict=True):
+                sign = direction(low, high)
                 hits[f"{kind}_{name}"] += sign != 0 if kind == "false_positive" else sign == 1
     result = {key: value / n_datasets for key, value in hits.items()}
     result.update(n_runs=n_runs, n_datasets=n_datasets, reps=reps, seed=seed, effect=effect)
@@ -496,11 +517,10 @@ def _exploration_fraction(data: dataset.Dataset, scores: pd.DataFrame, method: s
 
 def tuning_code_commits(tuning_dataset: str) -> set[str]:
     """The code commits of the complete runs in the tuning phase's dataset (its ``runs.csv``)."""
-    path = os.path.join(tuning_dataset, "runs.csv")
-    if not os.path.exists(path):
+    if dataset.read_run_table(tuning_dataset) is None:
+        path = os.path.join(tuning_dataset, "runs.csv")
         raise ValueError(f"{path} not found: the evaluation runs are checked against the tuning phase's code commit")
-    runs = pd.read_csv(path, dtype=str, keep_default_na=False)
-    return set(runs.code_commit[runs.status == "complete"]) - {""}
+    return set(dataset.complete_runs(tuning_dataset).code_commit) - {""}
 
 
 def check_tuning_commit(used: Sequence[Any], tuning_commits: set[str], allow_mixed: bool) -> list[str]:
