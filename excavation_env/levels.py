@@ -131,19 +131,14 @@ LEVELS: dict[str, Level] = {
     for level in (EXCAVATION_V0, EXCAVATION_TRENCH80_V0, EXCAVATION_TRENCH100_V0, EXCAVATION_ORDER_V1, EXCAVATION_ORDER_V0)
 }
 
-_ENTRY_POINTS = {
-    "Excavation-v0": "EXCAVATION_V0",
-    "ExcavationOrder-v0": "EXCAVATION_ORDER_V0",
-    "ExcavationOrder-v1": "EXCAVATION_ORDER_V1",
-    "ExcavationTrench80cm-v0": "EXCAVATION_TRENCH80_V0",
-    "ExcavationTrench100cm-v0": "EXCAVATION_TRENCH100_V0",
-}
+# Gymnasium's entry point of each id, "module:name": the module-level name that holds its level
+_ENTRY_POINTS = {value.id: f"{__name__}:{name}" for name, value in list(globals().items()) if isinstance(value, Level)}
 
 
 def register_levels() -> None:
     """Register every level of :data:`LEVELS` with Gymnasium (idempotent)."""
     for level_id, level in LEVELS.items():
-        level.register(f"excavation_env.levels:{_ENTRY_POINTS[level_id]}")
+        level.register(_ENTRY_POINTS[level_id])
 
 
 def level_of(env: gym.Env | str) -> Level:

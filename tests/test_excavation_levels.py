@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import re
 from pathlib import Path
 
 import gymnasium as gym
@@ -24,6 +25,7 @@ def test_every_level_is_registered_with_its_settings_and_the_same_spaces(level_i
     spec = gym.spec(level_id)
     assert spec.kwargs == dict(LEVELS[level_id].settings)
     assert spec.max_episode_steps == MAX_EPISODE_STEPS == 40
+    assert gym.envs.registration.load_env_creator(spec.entry_point) is LEVELS[level_id]  # the level builds the env
     env = gym.make(level_id)
     for key, value in LEVELS[level_id].settings.items():
         assert getattr(env.unwrapped.config, key) == value
@@ -38,27 +40,34 @@ def test_every_level_is_registered_with_its_settings_and_the_same_spaces(level_i
 def test_version_is_the_spec_id():
     assert LEVELS["ExcavationOrder-v1"].version == 1 and LEVELS["ExcavationOrder-v0"].version == 0
     assert level_of(gym.make("ExcavationOrder-v1", image_size=(36, 44))).id == "ExcavationOrder-v1"
-    with pytest.raises(ValueError, match="not a registered excavation level"):
+    with pytest.raises(ValueError, match=r"^None is not a registered excavation level; registered: "):
         level_of(ExcavationEnv())
-    with pytest.raises(ValueError, match="Pendulum-v1"):
+    registered = re.escape(str(list(LEVELS)))
+    with pytest.raises(ValueError, match=f"^'Pendulum-v1' is not a registered excavation level; registered: {registered}"):
         level_of("Pendulum-v1")
 
 
 @pytest.mark.parametrize(
-    "level_id, override",
+    "level_id, override, changed",
     [
-        ("ExcavationOrder-v0", {"pile_shape": "mounds"}),
-        ("ExcavationOrder-v1", {"min_fill": 0.5}),
-        ("ExcavationOrder-v1", {"soil_volume": 13.2}),
-        ("ExcavationTrench80cm-v0", {"trench_width": 1.8}),
-        ("ExcavationOrder-v1", {"domain_randomization": True}),  # would draw soil_volume from U(12, 14.4)
-        ("ExcavationOrder-v1", {"domain_randomization": {"soil_volume": (8.0, 10.0)}}),
+        ("ExcavationOrder-v0", {"pile_shape": "mounds"}, {"pile_shape": "mounds"}),
+        ("ExcavationOrder-v1", {"min_fill": 0.5, "hardness": 1.2}, {"min_fill": 0.5}),  # hardness is free
+        ("ExcavationOrder-v1", {"soil_volume": 13.2}, {"soil_volume": 13.2}),
+        ("ExcavationTrench80cm-v0", {"trench_width": 1.8}, {"trench_width": 1.8}),
+        # would draw soil_volume from U(12, 14.4); hardness and angle_of_repose are free to draw
+        ("ExcavationOrder-v1", {"domain_randomization": True}, {"domain_randomization['soil_volume']": (12.0, 14.4)}),
+        (
+            "ExcavationOrder-v1",
+            {"domain_randomization": {"soil_volume": (8.0, 10.0), "hardness": (0.8, 1.2)}},
+            {"domain_randomization['soil_volume']": (8.0, 10.0)},
+        ),
     ],
 )
-def test_defining_settings_cannot_be_overridden(level_id, override):
+def test_defining_settings_cannot_be_overridden(level_id, override, changed):
     """#23: gym.make("ExcavationOrder-v0", pile_shape="mounds") ran the mounds under the order level's name."""
-    key = "soil_volume" if "domain_randomization" in override else next(iter(override))
-    with pytest.raises(ValueError, match=f"{level_id} is defined by.*{key}"):
+    # the message names exactly the settings that would change (its first part lists all defining settings)
+    message = f"{level_id} is defined by {dict(LEVELS[level_id].settings)}, so {changed} would play another level"
+    with pytest.raises(ValueError, match=f"^{re.escape(message)} under its name"):
         gym.make(level_id, **override)
 
 
