@@ -366,18 +366,25 @@ class ExcavationEnv(gym.Env[np.ndarray, np.ndarray]):
         numbers = {key: check_number(f"state[{key!r}]", state[key]) for key in STATE_NUMBERS}
         if not isinstance(state["last_info"], dict) or "bucket_fill" not in state["last_info"]:
             raise ValueError(f"`state['last_info']` must be the info dict of get_state(), got {state['last_info']!r}")
-        last_info = dict(state["last_info"])
-        check_number("state['last_info']['bucket_fill']", last_info["bucket_fill"])
-        self._heights = heights
-        self._soil = soil_params
-        self._steps = steps
-        self._initial_total = numbers["initial_total"]
-        self._initial_target = numbers["initial_target"]
-        self._initial_retention = numbers["initial_retention"]
-        self._total_excavated = numbers["total_excavated"]
+        check_number("state['last_info']['bucket_fill']", state["last_info"]["bucket_fill"])
+        self._restore({**state, "heights": heights, "soil": soil_params, "steps": steps, **numbers})
+
+    def _restore(self, state: dict[str, Any]) -> None:
+        """:meth:`set_state` without its checks, for states that :meth:`get_state` of this env returned: the
+        planners' path (:class:`~excavation_env.planning.RolloutPlanner` restores a snapshot before every
+        candidate and rollout). The height map and the dicts are copied, so the state can be restored again.
+        """
+        self._heights = state["heights"].copy()  # step() digs the height map in place
+        self._soil = dict(state["soil"])
+        self._steps = state["steps"]
+        self._initial_total = state["initial_total"]
+        self._initial_target = state["initial_target"]
+        self._initial_retention = state["initial_retention"]
+        self._total_excavated = state["total_excavated"]
         self._last_scoop = state["last_scoop"]
-        self._last_info = last_info
-        self.np_random.bit_generator.state = copy.deepcopy(state["rng"])
+        self._last_info = dict(state["last_info"])
+        # the setter reads the dict into the generator (it keeps no reference to it), as for a copy
+        self.np_random.bit_generator.state = state["rng"]
 
     # ------------------------------------------------------------------ read-only views
     @property

@@ -9,7 +9,7 @@ episode on a snapshot of the simulator:
    that lie at least ``min_separation`` apart in the (swing, reach) plane are kept, and each is refined
    by one cross-entropy step (``n_refine`` Gaussian samples around it, the best one kept). The base
    policy's own action for the node is always a candidate too;
-2. each candidate is executed on a snapshot (``get_state``/``step``/``set_state``); with ``depth`` > 1
+2. each candidate is executed on a snapshot (``get_state``/``step``, and ``set_state`` without its checks); with ``depth`` > 1
    the ``beam_width`` best children by fill are expanded again;
 3. every leaf is valued by the fills the base policy collects from it until the episode would end; a
    candidate's value is the best over its subtree of (fills on the path + leaf value). The planner
@@ -143,7 +143,7 @@ class RolloutPlanner:
         try:
             action, _value = self._search(root, self.depth)
         finally:
-            self.env.set_state(root)
+            self.env._restore(root)
         self.stats["seconds"] += time.perf_counter() - start
         self.stats["decisions"] += 1
         return action, None
@@ -153,7 +153,7 @@ class RolloutPlanner:
         """Candidate actions at the simulator state ``node``: the base policy's action first, then
         separated high-fill samples, each refined by one cross-entropy step."""
         env = self.env
-        env.set_state(node)
+        env._restore(node)
         out = [np.clip(_action_of(self.base.predict(env._observation())), -1.0, 1.0)]
         samples = self.rng.uniform(-1.0, 1.0, (self.n_samples, 3)).astype(np.float32)
         fills = np.array([env.predict_fill(a) for a in samples])
@@ -193,7 +193,7 @@ class RolloutPlanner:
         limit = self._limit
         children = []
         for action in self.candidates(node):
-            env.set_state(node)
+            env._restore(node)
             _, fill, terminated, truncated, _ = env.step(action)
             self.stats["steps_simulated"] += 1
             child = env.get_state()
@@ -220,7 +220,7 @@ class RolloutPlanner:
     def _rollout(self, node: dict[str, Any]) -> float:
         """Sum of the fills the base policy collects from ``node`` until the episode would end."""
         env = self.env
-        env.set_state(node)
+        env._restore(node)
         obs = env._observation()
         total = 0.0
         for _ in range(min(self.max_rollout_steps, self._limit - int(node["steps"]))):

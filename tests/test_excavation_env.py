@@ -200,21 +200,25 @@ def test_same_env_reset_same_seed_repeats():
     assert not np.array_equal(a, c)
 
 
-def test_state_snapshot_restores_exactly():
+@pytest.mark.parametrize("restore", ["set_state", "_restore"])  # _restore: the planners' unchecked path
+def test_state_snapshot_restores_exactly(restore):
     env = ExcavationEnv()
     env.reset(seed=2)
     action = np.array([0.1, 0.2, 0.9], np.float32)
     state = env.get_state()
     first = env.step(action)
     env.step(np.array([-0.5, 0.0, 0.5], np.float32))
-    env.set_state(state)
+    getattr(env, restore)(state)
     second = env.step(action)
     assert first[0].tobytes() == second[0].tobytes()
     assert first[1:] == second[1:]
     # The snapshot is a copy: stepping did not change it.
-    env.set_state(state)
+    getattr(env, restore)(state)
     assert np.array_equal(env.heights, state["heights"])
     assert not env.heights.flags.writeable
+    restored = env.get_state()
+    assert restored.keys() == state.keys() and restored["rng"] == state["rng"]
+    assert all(restored[k] == state[k] for k in state if k not in ("heights", "rng"))
 
 
 def test_pickle_roundtrip_continues_identically():
