@@ -23,7 +23,12 @@ from excavation_env.config import ExcavationConfig
 SETTLE_MARGIN = 6
 
 RESET_OPTIONS = ("heights",)  # the keys ``reset(options=...)`` understands
-# Least soil (m^3) in the target area of a height map that ``reset(options={"heights": ...})`` accepts.
+# Least soil (m^3) in the target area of a height map that ``reset(options={"heights": ...})`` accepts (#23:
+# without soil there, the episode would start complete). Any positive amount gives a well-defined progress,
+# so this is not physics but a tolerance for "no soil": 1 cm^3 is under 2e-6 of a bucket (0.6 m^3) and under
+# a twentieth of one cell covered 1 mm deep (0.15^2 m^2 x 1 mm = 2.25e-5 m^3), so no map meant to hold soil is
+# refused, while float dust in a computed map (1e-16 m on each of the area's 1,204 cells: ~3e-15 m^3) counts
+# as none (the env's own episodes leave the cells they clear at exactly 0: measured on scripted episodes).
 MIN_TARGET_VOLUME = 1e-6
 STATE_KEYS = (
     "heights",

@@ -146,12 +146,22 @@ def test_info_keys_every_step():
 
 def test_reward_and_termination():
     env = ExcavationEnv()
-    heights = np.zeros((geo.N_ROWS, geo.N_COLS))
-    heights[geo.target_mask(*geo.cell_centres())] = 0.001  # (a map without soil in the target area raises)
+    x, y = geo.cell_centres()
+    target = geo.target_mask(x, y)
+    # Nothing to dig where the bucket goes (soil only on the far left of the target area: a map without soil
+    # there raises; the scoop goes straight ahead): fill 0 < 0.5 terminates.
+    heights = np.where(target & (x < -2.0), 0.3, 0.0)
     env.reset(seed=0, options={"heights": heights})
-    # Next to nothing to dig: a fill below 0.5 terminates.
+    _, reward, terminated, truncated, info = env.step(np.zeros(3, np.float32))
+    assert reward == 0.0 and info["excavated"] == 0.0 and terminated and not truncated
+    # A 1 mm layer: a small fill, the volume the scoop took from the height map over the bucket's capacity,
+    # below 0.5: terminates.
+    heights = np.where(target, 0.001, 0.0)
+    env.reset(seed=0, options={"heights": heights})
     _, reward, terminated, truncated, _ = env.step(np.zeros(3, np.float32))
-    assert reward < 0.01 and terminated and not truncated
+    removed = float(heights.sum() - env.heights.sum()) * geo.CELL**2
+    assert 0.0 < reward < env.config.min_fill and terminated and not truncated
+    assert reward == pytest.approx(removed / env.config.bucket_capacity, rel=1e-9)
     # A thick layer: a deep scoop fills the bucket exactly (reward capped at 1).
     heights[:, :] = 1.0
     env.reset(seed=0, options={"heights": heights})
@@ -730,6 +740,17 @@ def test_reset_refuses_heights_without_soil_in_the_target_area():
     # soil in the target area starts at zero progress, not at success
     _, info = env.reset(seed=0, options={"heights": only_retention + 0.3 * geo.target_mask(x, y)})
     assert info["task_progress"] == 0.0 and not info["is_success"]
+    # the limit is a volume (m^3) of soil in the target area: on one of its cells, 0.9 cm^3 is none, 1.1 cm^3 is soil
+    row, col = np.argwhere(geo.target_mask(x, y))[0]
+    for volume, refused in ((0.9e-6, True), (1.1e-6, False)):
+        one_cell = only_retention.copy()
+        one_cell[row, col] = volume / geo.CELL**2
+        if refused:
+            with pytest.raises(ValueError, match=r"at most 1e-06 m\^3"):
+                env.reset(seed=0, options={"heights": one_cell})
+        else:
+            _, info = env.reset(seed=0, options={"heights": one_cell})
+            assert info["task_progress"] == 0.0
 
 
 def test_step_after_termination_raises_until_reset():
