@@ -18,9 +18,7 @@ from sb3_qtopt.experiments import comparison, stats
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument(
-        "--reps", type=int, default=2000, help="resamples per interval (the simulation: 2000)"
-    )
+    parser.add_argument("--reps", type=int, default=2000, help="resamples per interval (the simulation: 2000)")
     parser.add_argument("--repeats", type=int, default=5, help="rliable intervals timed")
     args = parser.parse_args()
     rng = np.random.default_rng(0)
