@@ -145,10 +145,10 @@ def slope_verdict(low: float, high: float, checks: Sequence[float] = ()) -> str:
 # rliable's P(X > Y) interval of one task (stats.probability_of_improvement: rliable's probability_of_improvement
 # with its stratified bootstrap, each method's runs redrawn independently, percentile interval), hand-rolled in
 # three steps and vectorised over the resamples for simulate_rule, because rliable's bootstrap calls the statistic
-# once per resample in Python: 1.6 s per interval at 2,000 resamples against 1.7 ms per simulated dataset (its
-# two intervals) here, so simulate_rule's 4,000 intervals would take about 110 minutes through rliable
-# (benchmarks/speed/rule_simulation_speed.py measures both). tests/test_experiments_comparison.py ties each
-# step to rliable.
+# once per resample in Python: 1.6-1.8 s per interval at 2,000 resamples against 1.7 ms per simulated dataset
+# (its four intervals) here, so simulate_rule's 4,000 intervals would take about two hours through rliable
+# (benchmarks/speed/rule_simulation_speed.py measures both, on a loaded 2-core machine).
+# tests/test_experiments_comparison.py ties each step to rliable.
 def resample_runs(x: np.ndarray, y: np.ndarray, rng: np.random.Generator, reps: int) -> tuple[np.ndarray, np.ndarray]:
     """``reps`` bootstrap resamples of one task's runs ``x`` and ``y`` (1-d), each method's runs drawn with
     replacement independently of the other's: ``(reps, n_x)`` and ``(reps, n_y)``."""
