@@ -550,7 +550,9 @@ def _episode_digest(env: gym.Env, seed: int, kind: str) -> tuple[str, int, bool,
             action = actions[step % 40]
         obs, reward, terminated, truncated, info = env.step(action)
         digest.update(obs.tobytes())
-        items = sorted((k, _fmt(v)) for k, v in info.items())
+        # rl_zoo3, once imported (by another test module of the same process), replaces Gymnasium's TimeLimit
+        # with its PatchedTimeLimit, which adds this key on the 40th step; the env's own output is pinned here
+        items = sorted((k, _fmt(v)) for k, v in info.items() if k != "TimeLimit.truncated")
         digest.update(repr((step, _fmt(reward), bool(terminated), bool(truncated), items)).encode())
         if terminated or truncated:
             break
