@@ -437,6 +437,17 @@ def test_cem_settings_are_saved_as_plain_data(tmp_path):
     assert QtOpt.load(tmp_path / "new.zip").policy.cem == CEM
 
 
+def test_load_takes_the_policy_kwargs_the_model_was_made_with(tmp_path):
+    """A partial ``cem`` dict is saved as given, so SB3's ``load(path, policy_kwargs=same)`` accepts it (SB3
+    refuses policy_kwargs that differ from the saved ones; a dict completed with defaults would)."""
+    policy_kwargs = dict(net_arch=[8], cem=dict(samples=16, elites=4, iterations=2))
+    model = QtOpt("MlpPolicy", "Pendulum-v1", learning_starts=10, batch_size=8, buffer_size=100, policy_kwargs=policy_kwargs)
+    assert policy_kwargs["cem"] == dict(samples=16, elites=4, iterations=2)  # the caller's dict is not modified
+    model.save(tmp_path / "model.zip")
+    loaded = QtOpt.load(tmp_path / "model.zip", policy_kwargs=policy_kwargs)
+    assert loaded.policy.cem == model.policy.cem == CEMSettings(samples=16, elites=4, iterations=2)
+
+
 @pytest.mark.parametrize("indices", [None, (1,), (0,)])
 def test_split_head_reads_each_critics_own_features(indices):
     """With independently initialized extractors, the CEM head equals SB3-style forward of every critic."""

@@ -80,3 +80,12 @@ def test_show_and_archive_give_the_files_as_a_commit_holds_them(repo: Path) -> N
         assert names == ["pkg/b.txt"] and member is not None and member.read() == b"b\n"
     with pytest.raises(subprocess.CalledProcessError):
         git.archive(str(repo), first, "no-such-folder")
+
+
+def test_without_a_git_program_provenance_is_uncommitted(repo: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A machine without git records "uncommitted" code instead of failing (sweep.code_provenance)."""
+    from sb3_qtopt.experiments import sweep
+
+    monkeypatch.setenv("PATH", str(tmp_path / "no-programs-here"))
+    assert git.toplevel(str(repo)) is None
+    assert sweep.code_provenance(str(tmp_path))[0] == "uncommitted"

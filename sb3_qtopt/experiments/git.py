@@ -29,10 +29,13 @@ def output(folder: str, *args: str) -> str:
 
 def toplevel(folder: str) -> str | None:
     """The root of the work tree that ``folder`` is in (symbolic links resolved), None outside one (or where
-    ``folder`` does not exist)."""
+    ``folder`` does not exist, or where no ``git`` program can be run: provenance is then "uncommitted")."""
     if not os.path.isdir(folder):
         return None
-    top = git(folder, "rev-parse", "--show-toplevel")
+    try:
+        top = git(folder, "rev-parse", "--show-toplevel")
+    except OSError:  # no git on PATH
+        return None
     return os.path.realpath(top.stdout.strip()) if top.returncode == 0 else None
 
 

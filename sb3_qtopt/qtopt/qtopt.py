@@ -78,18 +78,19 @@ def _check_arguments(
 _CHECKED_ARGS = tuple(inspect.signature(_check_arguments).parameters)
 
 
-def _check_policy_settings(policy_kwargs: dict[str, Any]) -> dict[str, Any]:
+def _check_policy_settings(policy_kwargs: dict[str, Any]) -> None:
     """
     The policy's checks of its ``cem`` and ``action_selection``, before the env is wrapped and the model built.
 
+    The policy checks them again when it is built (once per construction). ``policy_kwargs`` stay as the
+    caller gave them: SB3's ``load(path, policy_kwargs=...)`` refuses keyword arguments that differ from the
+    saved ones, so the saved ``cem`` must be the caller's dict, not the settings completed with defaults.
+
     :param policy_kwargs: The policy keyword arguments (not modified)
-    :return: them with ``cem`` as the validated :class:`~sb3_qtopt.common.cem.CEMSettings`, which the policy
-        takes as it is (``CEMSettings.from_value`` passes an instance through), so it is validated only once
     """
     check_action_selection(policy_kwargs.get("action_selection", "maxmin"))
-    if "cem" not in policy_kwargs:
-        return policy_kwargs
-    return {**policy_kwargs, "cem": CEMSettings.from_value(policy_kwargs["cem"])}
+    if "cem" in policy_kwargs:
+        CEMSettings.from_value(policy_kwargs["cem"])
 
 
 def _check_regularizer_kwargs(regularizer_class: type, kwargs: dict[str, Any]) -> None:
@@ -250,7 +251,7 @@ class QtOpt(OffPolicyAlgorithm):
         policy_kwargs = legacy_policy_kwargs(policy_kwargs or {}, legacy_kwargs)
         # Validate everything that does not need the env first, so errors come early and name the argument
         # (the policy's own settings too: the CEM settings and action_selection)
-        policy_kwargs = _check_policy_settings(policy_kwargs)
+        _check_policy_settings(policy_kwargs)
         _check_arguments(
             learning_rate=learning_rate,
             target_policy=target_policy,
