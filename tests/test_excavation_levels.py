@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import importlib
 import json
 import re
 from pathlib import Path
@@ -25,7 +26,8 @@ def test_every_level_is_registered_with_its_settings_and_the_same_spaces(level_i
     spec = gym.spec(level_id)
     assert spec.kwargs == dict(LEVELS[level_id].settings)
     assert spec.max_episode_steps == MAX_EPISODE_STEPS == 40
-    assert gym.envs.registration.load_env_creator(spec.entry_point) is LEVELS[level_id]  # the level builds the env
+    module, name = str(spec.entry_point).split(":")  # the level builds the env
+    assert getattr(importlib.import_module(module), name) is LEVELS[level_id]
     env = gym.make(level_id)
     for key, value in LEVELS[level_id].settings.items():
         assert getattr(env.unwrapped.config, key) == value

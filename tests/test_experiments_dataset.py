@@ -44,3 +44,14 @@ def test_load_refuses_a_folder_that_is_not_a_dataset(tmp_path: Path) -> None:
     (tmp_path / "runs.csv").write_text(RUNS_CSV)
     with pytest.raises(ValueError, match=r"is not a dataset \(no sweep\.json and runs\.csv\)"):
         dataset.load(str(tmp_path))
+
+
+def test_export_refuses_a_damaged_dataset(tmp_path: Path) -> None:
+    """A committed dataset with runs.csv but without one of its other tables is not silently rewritten."""
+    out = tmp_path / "dataset"
+    out.mkdir()
+    (out / "runs.csv").write_text(RUNS_CSV)
+    (out / "episodes.csv").write_text("run_id\na\n")
+    (tmp_path / "sweep").mkdir()
+    with pytest.raises(FileNotFoundError, match=r"has runs.csv but no evaluations.csv"):
+        dataset.export(str(tmp_path / "sweep"), str(out))

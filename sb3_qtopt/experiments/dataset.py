@@ -130,9 +130,10 @@ def export(sweep_dir: str, out: str, name: str | None = None) -> list[str]:
         have = {_tags(run)["run_id"] for run in runs}
         for table, frame in list(tables.items()):
             earlier = _csv_text(os.path.join(out, table))
-            if earlier is not None:
-                kept = earlier[[run_id not in have for run_id in earlier.run_id]]
-                tables[table] = pd.concat([kept, frame], ignore_index=True)
+            if earlier is None:  # a committed dataset always has all three tables
+                raise FileNotFoundError(f"{out} has runs.csv but no {table}: the dataset is damaged, restore it first")
+            kept = earlier[[run_id not in have for run_id in earlier.run_id]]
+            tables[table] = pd.concat([kept, frame], ignore_index=True)
     os.makedirs(out, exist_ok=True)
     written = []
     for table, frame in tables.items():

@@ -524,8 +524,8 @@ class QtOptPolicy(SeparateCriticsMixin):
         indices = self.selection_critic_indices(action_selection)
         if not isinstance(critic, SeparateFeaturesCritic) or len(indices) == critic.n_critics:
             return critic_features(critic, preprocessed_obs)
-        # The selection of "single" is q-network 0 (selection_critic_indices)
-        features = critic.features_extractor(preprocessed_obs)
+        (index,) = indices  # a selection of one q-network ("single": 0, selection_critic_indices)
+        features = critic.features_extractors[index](preprocessed_obs)
         return features.unsqueeze(0).expand(critic.n_critics, *features.shape)
 
     def set_training_mode(self, mode: bool) -> None:
