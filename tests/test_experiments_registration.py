@@ -33,6 +33,24 @@ def committed_registration(tmp_path: Path, content: dict[str, Any] | None = None
     return path
 
 
+def registration_with_yaml(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """The example registration committed after a copy of the package's ``qtopt.yml`` and ``sac.yml`` (the
+    registration's commit is the one that last changed it), with the package reading that copy; its path."""
+    from sb3_qtopt import zoo
+
+    path = committed_registration(tmp_path)
+    repo = path.parent.parent
+    source = Path(zoo.hyperparams_dir())
+    (repo / "hyperparams").mkdir()
+    for name in ("qtopt.yml", "sac.yml"):
+        shutil.copy(source / name, repo / "hyperparams" / name)
+    git(repo, "add", "hyperparams")
+    path.write_text(path.read_text() + "\n")
+    git(repo, "commit", "-q", "-am", "yaml, registered again")
+    monkeypatch.setattr(zoo, "hyperparams_dir", lambda: repo / "hyperparams")
+    return path
+
+
 def example(**changes: Any) -> dict[str, Any]:
     data = yaml.safe_load(EXAMPLE.read_text())
     for dotted, value in changes.items():
@@ -259,20 +277,8 @@ def test_run_metrics_give_the_last_evaluations_q_gap(tmp_path: Path) -> None:
 
 def test_trials_refuse_yaml_entries_changed_since_the_registration(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """A method inherits the RL Zoo YAML entry of its level: an edit of it after registering is refused."""
-    from sb3_qtopt import zoo
-
-    path = committed_registration(tmp_path)
+    path = registration_with_yaml(tmp_path, monkeypatch)
     repo = path.parent.parent
-    source = Path(zoo.hyperparams_dir())
-    (repo / "hyperparams").mkdir()
-    for name in ("qtopt.yml", "sac.yml"):
-        shutil.copy(source / name, repo / "hyperparams" / name)
-    git(repo, "add", "hyperparams")
-    git(repo, "commit", "-q", "-m", "yaml")
-    # the registration's commit is the one that last changed it: re-commit it after the YAML
-    path.write_text(path.read_text() + "\n")
-    git(repo, "commit", "-q", "-am", "register again")
-    monkeypatch.setattr(zoo, "hyperparams_dir", lambda: repo / "hyperparams")
     reg = load_registration(str(path))
     reg.check_yaml_unchanged()
     sac = repo / "hyperparams" / "sac.yml"

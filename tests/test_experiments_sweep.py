@@ -28,7 +28,7 @@ import pytest
 import yaml
 from optuna.trial import FrozenTrial, TrialState
 from test_experiments_git import run_git as _git
-from test_experiments_registration import committed_registration
+from test_experiments_registration import committed_registration, registration_with_yaml
 
 from sb3_qtopt.experiments import sweep
 from sb3_qtopt.experiments.protocols import PROTOCOLS
@@ -761,19 +761,8 @@ def test_the_evaluation_phase_of_a_tuned_registration_checks_the_tuning_runs(tmp
 def test_a_yaml_edit_refuses_new_trials_but_not_the_restart_of_an_enqueued_sweep(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from sb3_qtopt import zoo
-
-    registration = committed_registration(tmp_path)
+    registration = registration_with_yaml(tmp_path, monkeypatch)
     repo = registration.parent.parent
-    source = Path(zoo.hyperparams_dir())
-    (repo / "hyperparams").mkdir()
-    for name in ("qtopt.yml", "sac.yml"):
-        shutil.copy(source / name, repo / "hyperparams" / name)
-    subprocess.run(["git", "-C", str(repo), "add", "hyperparams"], check=True)
-    registration.write_text(registration.read_text() + "\n")  # the registration's commit follows the YAML's
-    command = ["git", "-C", str(repo), "-c", "user.name=t", "-c", "user.email=t@e.org", "commit", "-q", "-am", "y"]
-    subprocess.run(command, check=True)
-    monkeypatch.setattr(zoo, "hyperparams_dir", lambda: repo / "hyperparams")
     sac = repo / "hyperparams" / "sac.yml"
     edited = sac.read_text().replace("learning_rate: !!float 3e-4", "learning_rate: !!float 1e-3", 1)
     argv = ["--registration", str(registration), "--phase", "tuning", "--sweep-dir", str(tmp_path / "s"), "--n-workers", "0"]
