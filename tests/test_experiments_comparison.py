@@ -427,6 +427,10 @@ def test_refuses_runs_not_of_the_tuning_commit(tmp_path: Path, registration_path
     assert any(n.startswith("**Warning") and "beef" in n for n in notes)
     with pytest.raises(ValueError, match=r"runs\.csv not found"):
         comparison.tuning_code_commits(str(tmp_path / "missing"))
+    (tmp_path / "empty").mkdir()
+    (tmp_path / "empty" / "runs.csv").write_text("")
+    with pytest.raises(ValueError, match=r"runs\.csv is empty"):
+        comparison.tuning_code_commits(str(tmp_path / "empty"))
     assert comparison.tuning_code_commits(folder) == {"c0de"}
 
 

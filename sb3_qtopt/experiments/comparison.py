@@ -517,10 +517,12 @@ def _exploration_fraction(data: dataset.Dataset, scores: pd.DataFrame, method: s
 
 def tuning_code_commits(tuning_dataset: str) -> set[str]:
     """The code commits of the complete runs in the tuning phase's dataset (its ``runs.csv``)."""
-    if dataset.read_run_table(tuning_dataset) is None:
+    runs = dataset.read_run_table(tuning_dataset)
+    if runs is None:
         path = os.path.join(tuning_dataset, "runs.csv")
-        raise ValueError(f"{path} not found: the evaluation runs are checked against the tuning phase's code commit")
-    return set(dataset.complete_runs(tuning_dataset).code_commit) - {""}
+        state = "is empty" if os.path.exists(path) else "not found"
+        raise ValueError(f"{path} {state}: the evaluation runs are checked against the tuning phase's code commit")
+    return set(runs.code_commit[runs.status == "complete"]) - {""}
 
 
 def check_tuning_commit(used: Sequence[Any], tuning_commits: set[str], allow_mixed: bool) -> list[str]:

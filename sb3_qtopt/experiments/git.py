@@ -12,6 +12,7 @@ from __future__ import annotations
 import os
 import subprocess
 from dataclasses import dataclass
+from typing import Any
 
 
 def git(folder: str, *args: str) -> subprocess.CompletedProcess[str]:
@@ -19,12 +20,17 @@ def git(folder: str, *args: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run(["git", "-C", folder, *args], capture_output=True, text=True)
 
 
+def _checked(done: subprocess.CompletedProcess[Any]) -> subprocess.CompletedProcess[Any]:
+    done.check_returncode()  # raises subprocess.CalledProcessError, with git's stderr
+    return done
+
+
 def output(folder: str, *args: str) -> str:
     """The stripped standard output of ``git -C folder ARGS``.
 
     :raises subprocess.CalledProcessError: git failed (e.g. ``folder`` is not in a repository).
     """
-    return subprocess.run(["git", "-C", folder, *args], check=True, capture_output=True, text=True).stdout.strip()
+    return _checked(git(folder, *args)).stdout.strip()
 
 
 def toplevel(folder: str) -> str | None:
@@ -100,5 +106,5 @@ def archive(repo: str, commit: str, *paths: str) -> bytes:
 
     :raises subprocess.CalledProcessError: no such commit or path.
     """
-    command = ["git", "-C", repo, "archive", "--format=tar", commit, *paths]
-    return subprocess.run(command, check=True, capture_output=True).stdout
+    # bytes, not text: the one call that does not go through git()
+    return _checked(subprocess.run(["git", "-C", repo, "archive", "--format=tar", commit, *paths], capture_output=True)).stdout
