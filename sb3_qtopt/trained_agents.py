@@ -26,6 +26,16 @@ SB3's own :func:`~stable_baselines3.common.save_util.load_from_zip_file` and
   (2.73 GB of address space). To train the exported agent further, pass
   ``QtOpt.load(path, buffer_size=N)``. The run's own ``config.yml`` keeps the buffer size it trained with.
 
+- for TD3 and SAC, whose acting reads only the actor, the critics are stored in float16
+  (:data:`UNREAD_BY_ACTING`; ``--full-precision`` keeps them in float32): the actions are exactly those of
+  the run, the file is a third smaller, and SB3's ``load`` copies them back into its float32 parameters
+  (rounded to float16's 11 significant bits, which matters only to a run trained further from the file).
+  QtOpt acts by a CEM search on its critics, so its weights stay as trained.
+
+The agents of a registered comparison are chosen by a stated rule, not by hand (:func:`choose_runs`)::
+
+    python -m sb3_qtopt.trained_agents --comparison results/when_qtopt --registration registrations/when_qtopt.yml
+
 Hand-rolled because neither SB3 nor the Zoo has an export step: the Zoo's agents are uploaded whole
 (``rl_zoo3.push_to_hub``), replay-buffer size and optimizer state included.
 """
@@ -39,7 +49,12 @@ import json
 import shutil
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    import pandas as pd
+
+    from sb3_qtopt.experiments.comparison import Comparison
 
 #: Files of the run folder's ``<env>/`` sub-folder that enjoy / record_video read.
 ZOO_FILES = ("config.yml", "args.yml", "vecnormalize.pkl")
@@ -48,6 +63,12 @@ EVAL_TABLES = ("task_eval_final.csv", "task_eval.csv")
 RECORD = "record.json"
 #: Columns of a TaskEvalCallback summary that the record keeps.
 FIGURES = ("timesteps", "n_episodes", "mean_return", "std_return", "mean_task_progress", "success_rate")
+#: Prefixes of the ``policy`` parameters that acting does not read, by algorithm (SB3's TD3 and SAC act with
+#: ``policy.actor`` alone): the export stores them in float16 (see the module docstring).
+UNREAD_BY_ACTING: dict[str, tuple[str, ...]] = {"sac": ("critic.", "critic_target."), "td3": ("critic.", "critic_target.")}
+#: The algorithms whose agents a comparison's export ships (:func:`choose_runs`): QtOpt in the configuration the
+#: registered rule selects, and SAC, the comparison's baseline with the same critics.
+COMPARISON_ALGOS = ("qtopt", "sac")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -68,6 +89,12 @@ class AgentRecord:
     evaluation: dict[str, float] | None
     source_bytes: int
     exported_bytes: int
+    #: the comparison method, seed and the rule that chose the run (:func:`choose_runs`); None when exported by hand
+    method: str | None = None
+    seed: int | None = None
+    choice: str | None = None
+    #: prefixes of the parameters stored in float16 (:data:`UNREAD_BY_ACTING`)
+    float16: tuple[str, ...] = ()
 
     def to_json(self) -> str:
         return json.dumps(dataclasses.asdict(self), indent=2) + "\n"
@@ -76,16 +103,133 @@ class AgentRecord:
     def from_json(cls, text: str) -> AgentRecord:
         fields = json.loads(text)
         fields["commands"] = tuple(fields["commands"])
+        fields["float16"] = tuple(fields.get("float16", ()))
         return cls(**fields)
+
+
+@dataclasses.dataclass(frozen=True)
+class Choice:
+    """A run of a registered comparison chosen for export (:func:`choose_runs`)."""
+
+    algo: str
+    method: str
+    level: str
+    seed: int
+    #: the Zoo run folder (the dataset's ``folder`` column)
+    folder: str
+    #: its final task progress on the registered evaluation landscapes [%]
+    final_task_progress: float
+    #: the rule, in words, with the numbers it compared
+    reason: str
+
+
+def choose_runs(comparison: Comparison, run_table: pd.DataFrame, algos: Sequence[str] = COMPARISON_ALGOS) -> list[Choice]:
+    """The comparison's runs to ship as trained agents: for each algorithm and level, the *median run*.
+
+    - The method: for ``qtopt`` the configuration the registered rule selects as QtOpt's default
+      (``comparison.default``, from H3); for ``sac`` and ``td3`` the comparison's arm of that algorithm with
+      the paper's critics (``sac``, ``td3``; not ``sac_shared_cnn``).
+    - The run: among the method's complete runs on the level (runs that failed because of the method have no
+      model), the one whose final task progress is the median; the lower of the two middle runs for an even
+      count, ties broken by the lower seed. A typical run of the method, not its best: what one training run
+      of it gives.
+
+    :param comparison: :func:`sb3_qtopt.experiments.comparison.analyse`'s result.
+    :param run_table: the dataset's ``runs.csv`` (:attr:`sb3_qtopt.experiments.dataset.Dataset.run_table`),
+        for the run folders.
+    :raises ValueError: QtOpt's default is not decided yet, an algorithm has no arm in the comparison, or a
+        chosen run has no single complete row in ``run_table``.
+    """
+    from sb3_qtopt.experiments.comparison import SAC, TD3
+
+    arms = {"sac": SAC, "td3": TD3}
+    choices = []
+    for algo in algos:
+        if algo == "qtopt":
+            method = comparison.default["method"]
+            if method is None:
+                raise ValueError(f"QtOpt's default configuration is not decided yet (H3: {comparison.default['because']})")
+            why = f"QtOpt's default configuration, {comparison.label(method)} (H3: {comparison.default['because']})"
+        elif algo in arms:
+            method, why = arms[algo], f"the comparison's {comparison.label(arms[algo])}"
+        else:
+            raise ValueError(f"no comparison arm for algo {algo!r}; choose from {['qtopt', *arms]}")
+        for level in comparison.levels_of(method):
+            scores = comparison.scores
+            cell = scores[(scores.method == method) & (scores.level == level) & ~scores.failed.astype(bool)]
+            if cell.empty:
+                continue
+            ordered = cell.sort_values(["final_task_progress", "seed"], kind="stable")
+            median = ordered.iloc[(len(ordered) - 1) // 2]
+            seed = int(median.seed)
+            rows = run_table[
+                (run_table.method == method) & (run_table.env_id == level) & (run_table.seed.astype(str) == str(seed))
+                & (run_table.status == "complete")
+            ]  # fmt: skip
+            if len(rows) != 1:
+                raise ValueError(f"{method} seed {seed} on {level}: {len(rows)} complete rows in runs.csv, expected 1")
+            progress = ", ".join(f"seed {int(r.seed)}: {r.final_task_progress:.1f}" for r in cell.itertuples())
+            choices.append(
+                Choice(
+                    algo=algo,
+                    method=method,
+                    level=level,
+                    seed=seed,
+                    folder=str(rows.iloc[0].folder),
+                    final_task_progress=float(median.final_task_progress),
+                    reason=f"{why}; the median of its {len(cell)} runs by final task progress [%] ({progress})",
+                )
+            )
+    return choices
+
+
+def export_comparison(
+    dataset_folder: str,
+    registration_path: str,
+    folder: Path | str,
+    algos: Sequence[str] = COMPARISON_ALGOS,
+    reps: int | None = None,
+    force: bool = False,
+    full_precision: bool = False,
+) -> list[AgentRecord]:
+    """Export the agents :func:`choose_runs` chooses from a comparison's evaluation dataset (its run folders must
+    be on this machine); the rule is applied as the report applies it (:func:`~sb3_qtopt.experiments.comparison.analyse`).
+
+    :param reps: bootstrap resamples of the rule (None: the registered number).
+    """
+    import warnings
+
+    from sb3_qtopt.experiments import comparison, dataset
+    from sb3_qtopt.experiments.registration import load_registration
+
+    registration = load_registration(registration_path)
+    data = dataset.load(dataset_folder)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FutureWarning)
+        result = comparison.analyse(data, registration, comparison.REPS if reps is None else reps)
+    command = f"python -m sb3_qtopt.trained_agents --comparison {dataset_folder} --registration {registration_path}"
+    records = []
+    for choice in choose_runs(result, data.run_table, algos):
+        if not Path(choice.folder).is_dir():
+            raise FileNotFoundError(
+                f"{choice.method} seed {choice.seed} on {choice.level}: its run folder {choice.folder} (runs.csv) is not "
+                "here; run this from the repository root of the machine whose sweep wrote the dataset"
+            )
+        records.append(export_agent(choice.folder, folder, [command], force, full_precision, choice))
+    return records
 
 
 def _is_optimizer_state(state: Any) -> bool:
     return isinstance(state, dict) and set(state) == {"state", "param_groups"}
 
 
-def slim_model(source: Path, target: Path) -> int:
+def slim_model(source: Path, target: Path, float16: Sequence[str] = ()) -> int:
     """Write ``source`` (an SB3 zip) to ``target`` without what acting does not use (see the module
-    docstring); returns the model's ``num_timesteps``."""
+    docstring); returns the model's ``num_timesteps``.
+
+    :param float16: prefixes of ``policy`` parameters to store in float16 (those acting does not read).
+    """
+    import torch as th
     from stable_baselines3.common.save_util import load_from_zip_file, save_to_zip_file
 
     data, loaded, pytorch_variables = load_from_zip_file(source, device="cpu")
@@ -98,6 +242,10 @@ def slim_model(source: Path, target: Path) -> int:
             slim[name] = {"state": {}, "param_groups": state["param_groups"]}
             continue
         state = dict(state)
+        if name == "policy":
+            for key, tensor in state.items():
+                if key.startswith(tuple(float16)) and tensor.is_floating_point():
+                    state[key] = tensor.to(th.float16)
         for key in list(state):
             head, _, rest = key.partition(".")
             online = f"{head.removesuffix('_target')}.{rest}"
@@ -130,13 +278,22 @@ def _run_parts(run_dir: Path) -> tuple[str, str]:
     return run_dir.parent.name, env_id
 
 
-def export_agent(run_dir: Path | str, folder: Path | str, commands: Sequence[str] = (), force: bool = False) -> AgentRecord:
+def export_agent(
+    run_dir: Path | str,
+    folder: Path | str,
+    commands: Sequence[str] = (),
+    force: bool = False,
+    full_precision: bool = False,
+    choice: Choice | None = None,
+) -> AgentRecord:
     """Export the final model of the Zoo run ``run_dir`` to ``folder/<algo>/<env>_1/`` (see the module docstring).
 
     :param run_dir: ``<log folder>/<algo>/<env>_<n>``, with ``<env>.zip`` and the Zoo's ``<env>/config.yml``.
     :param folder: the trained-agents folder (the Zoo's ``-f`` for enjoy / record_video).
     :param commands: command lines to record besides the run's own ``<env>/command.txt``.
     :param force: replace an agent already exported for the same algorithm and env.
+    :param full_precision: keep the parameters acting does not read in float32 (default: float16).
+    :param choice: why this run was chosen (:func:`choose_runs`), recorded.
     :return: the record, also written to ``record.json`` next to the zip.
     """
     run_dir, folder = Path(run_dir), Path(folder)
@@ -149,7 +306,8 @@ def export_agent(run_dir: Path | str, folder: Path | str, commands: Sequence[str
         if not force:
             raise FileExistsError(f"{target} exists; pass force=True (--force) to replace it")
         shutil.rmtree(target)
-    num_timesteps = slim_model(model, target / f"{env_id}.zip")
+    float16 = () if full_precision else UNREAD_BY_ACTING.get(algo, ())
+    num_timesteps = slim_model(model, target / f"{env_id}.zip", float16)
     (target / env_id).mkdir()
     for name in ZOO_FILES:
         if (zoo_dir / name).is_file():
@@ -166,6 +324,10 @@ def export_agent(run_dir: Path | str, folder: Path | str, commands: Sequence[str
         evaluation=evaluation,
         source_bytes=model.stat().st_size,
         exported_bytes=(target / f"{env_id}.zip").stat().st_size,
+        method=choice.method if choice else None,
+        seed=choice.seed if choice else None,
+        choice=choice.reason if choice else None,
+        float16=tuple(float16),
     )
     (target / RECORD).write_text(record.to_json())
     write_index(folder)
@@ -184,20 +346,29 @@ def write_index(folder: Path | str) -> Path:
         f"`python -m rl_zoo3.record_video --algo ALGO --env ENV -f {folder.name}/ -n 200` (the `video` extra).",
         "Each agent's `record.json` holds the commands that trained it.",
         "",
-        "| algo | env | steps | evaluation | episodes | return | task progress | success | size |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| algo | method | seed | env | steps | evaluation | episodes | return | task progress | success | size |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     total = 0
     for record in records:
         total += record.exported_bytes
         figures = record.evaluation or {}
         lines.append(
-            f"| {record.algo} | {record.env_id} | {record.num_timesteps:,} | {record.evaluation_file or '-'} | "
+            f"| {record.algo} | {record.method or '-'} | {'-' if record.seed is None else record.seed} | "
+            f"{record.env_id} | {record.num_timesteps:,} | {record.evaluation_file or '-'} | "
             f"{figures.get('n_episodes', float('nan')):.0f} | {figures.get('mean_return', float('nan')):.2f} | "
             f"{100 * figures.get('mean_task_progress', float('nan')):.1f} % | "
             f"{100 * figures.get('success_rate', float('nan')):.0f} % | {record.exported_bytes / 1e6:.2f} MB |"
         )
-    lines += ["", f"{len(records)} agents, {total / 1e6:.2f} MB in all.", ""]
+    lines += ["", f"{len(records)} agents, {total / 1e6:.2f} MB in all."]
+    chosen = [record for record in records if record.choice]
+    if chosen:
+        lines += ["", "Why each run was chosen (`python -m sb3_qtopt.trained_agents --comparison ...`):", ""]
+        lines += [f"- {record.algo} on {record.env_id}: {record.choice}." for record in chosen]
+    halved = sorted({prefix for record in records for prefix in record.float16})
+    if halved:
+        lines += ["", f"Parameters that acting does not read ({', '.join(f'`{p}`' for p in halved)}) are stored in float16."]
+    lines.append("")
     path = folder / "README.md"
     path.write_text("\n".join(lines))
     return path
@@ -205,13 +376,36 @@ def write_index(folder: Path | str) -> Path:
 
 def main(argv: Sequence[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("runs", nargs="+", type=Path, help="Zoo run folders <log folder>/<algo>/<env>_<n>")
+    parser.add_argument("runs", nargs="*", type=Path, help="Zoo run folders <log folder>/<algo>/<env>_<n>")
     parser.add_argument("-o", "--folder", type=Path, default=Path("rl-trained-agents"), help="default: rl-trained-agents")
     parser.add_argument("--command", action="append", default=[], help="a command line to record (repeatable)")
     parser.add_argument("--force", action="store_true", help="replace agents already exported")
+    parser.add_argument("--full-precision", action="store_true", help="keep the parameters acting does not read in float32")
+    parser.add_argument(
+        "--comparison", metavar="DATASET", help="instead of RUNS: the runs choose_runs picks from this evaluation "
+        "dataset (results/<name>) of a registered comparison",
+    )  # fmt: skip
+    parser.add_argument("--registration", help="with --comparison: the comparison's registration (registrations/<name>.yml)")
+    parser.add_argument(
+        "--algo", action="append", choices=("qtopt", "sac", "td3"), help=f"with --comparison (default {COMPARISON_ALGOS})"
+    )
+    parser.add_argument(
+        "--bootstrap-reps", type=int, default=None, help="with --comparison: the rule's resamples (default: registered)"
+    )
     args = parser.parse_args(argv)
-    for run in args.runs:
-        record = export_agent(run, args.folder, commands=args.command, force=args.force)
+    if bool(args.runs) == bool(args.comparison):
+        parser.error("give either run folders or --comparison DATASET (with --registration)")
+    if args.comparison and not args.registration:
+        parser.error("--comparison needs --registration")
+    if args.comparison:
+        records = export_comparison(
+            args.comparison, args.registration, args.folder, args.algo or COMPARISON_ALGOS, args.bootstrap_reps,
+            args.force, args.full_precision,
+        )  # fmt: skip
+    else:
+        records = [export_agent(run, args.folder, args.command, args.force, args.full_precision) for run in args.runs]
+    for record in records:
+        run = record.source
         print(
             f"{run} -> {args.folder / record.algo / (record.env_id + '_1')}: "
             f"{record.source_bytes / 1e6:.2f} MB -> {record.exported_bytes / 1e6:.2f} MB"

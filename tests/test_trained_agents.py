@@ -15,9 +15,12 @@ import numpy as np
 import pytest
 import torch as th
 from PIL import Image
+from test_experiments_comparison import LEVELS, REGISTRATION, write_dataset  # tests/ is on sys.path
+from test_experiments_comparison import analyse as analyse_synthetic
 
 from sb3_qtopt import QtOpt
-from sb3_qtopt.trained_agents import AgentRecord, export_agent, main
+from sb3_qtopt.experiments import dataset
+from sb3_qtopt.trained_agents import AgentRecord, choose_runs, export_agent, export_comparison, main
 
 pytestmark = pytest.mark.zoo
 
@@ -67,7 +70,7 @@ def test_layout_record_and_index(run_dir: Path, exported: tuple[Path, AgentRecor
     assert record.evaluation is not None and record.evaluation["timesteps"] == 300 and record.evaluation["n_episodes"] == 2
     # the optimizer's moments and the separate target weights are gone: well under half the size
     assert record.exported_bytes < 0.4 * record.source_bytes
-    assert f"| qtopt | {ENV} | 300 |" in (folder / "README.md").read_text()
+    assert f"| qtopt | - | - | {ENV} | 300 |" in (folder / "README.md").read_text()  # no method, seed: by hand
     with pytest.raises(FileExistsError, match="force"):
         export_agent(run_dir, folder)
 
@@ -127,3 +130,95 @@ def test_a_gif_of_the_exported_agent_on_its_own_image_size(exported: tuple[Path,
     animation.main(["--algo", "qtopt", "-f", str(folder), "-o", str(tmp_path / "agent.gif"), "--seed", "2"])
     with Image.open(tmp_path / "agent.gif") as image:
         assert image.n_frames >= 2
+
+
+@pytest.fixture
+def registration_path(tmp_path: Path) -> str:
+    path = tmp_path / "when_qtopt.yml"
+    path.write_text(REGISTRATION)
+    return str(path)
+
+
+def test_choose_runs_takes_the_median_run_of_the_rule_s_configuration(tmp_path: Path, registration_path: str) -> None:
+    # CAT ahead of maxmin on every level (the synthetic default), so QtOpt's default is QtOpt + maxmin + CAT
+    progress = {
+        ("qtopt_maxmin_cat", "Excavation-v0"): [62.0, 90.0, 70.0, 55.0, 66.0],  # median 66 (seed 4); best: seed 1
+        ("sac", "ExcavationOrder-v1"): [60.0, 61.0, 62.0, 63.0, 64.0],  # seed 4 dropped: the lower middle, seed 1
+        ("sac", "ExcavationTrench80cm-v0"): [50.0] * 5,  # all tied: seed 2, the middle one in seed order
+    }
+    folder = write_dataset(tmp_path / "d", progress=progress, drop={("sac", "ExcavationOrder-v1", 4)})
+    result = analyse_synthetic(folder, registration_path)
+    assert result.default["method"] == "qtopt_maxmin_cat"
+    choices = choose_runs(result, dataset.load(folder).run_table)
+    assert [(c.algo, c.level) for c in choices] == [("qtopt", level) for level in LEVELS] + [("sac", lv) for lv in LEVELS]
+    by = {(c.algo, c.level): c for c in choices}
+    first = by["qtopt", "Excavation-v0"]
+    assert (first.method, first.seed, first.final_task_progress) == ("qtopt_maxmin_cat", 4, 66.0)
+    assert first.folder == "Excavation-v0/qtopt_maxmin_cat/seed4"  # the dataset's folder column
+    assert "CAT improves" in first.reason and "seed 1: 90.0" in first.reason and "median of its 5 runs" in first.reason
+    assert by["sac", "ExcavationOrder-v1"].seed == 1 and "median of its 4 runs" in by["sac", "ExcavationOrder-v1"].reason
+    assert by["sac", "ExcavationTrench80cm-v0"].seed == 2
+    assert all(c.method == "sac" for c in choices if c.algo == "sac")  # the comparison's SAC, not the shared-CNN arm
+    assert [(c.method, c.level) for c in choose_runs(result, dataset.load(folder).run_table, ["td3"])] == [
+        ("td3", "Excavation-v0")
+    ]
+    with pytest.raises(ValueError, match="no comparison arm for algo 'dqn'"):
+        choose_runs(result, dataset.load(folder).run_table, ["dqn"])
+
+
+def test_choose_runs_follows_the_rule_s_default_and_refuses_an_undecided_one(tmp_path: Path, registration_path: str) -> None:
+    worse = {("qtopt_maxmin_cat", level): [30.0, 31.0, 32.0, 33.0, 34.0] for level in LEVELS}  # CAT hurts
+    folder = write_dataset(tmp_path / "hurts", progress=worse)
+    choices = choose_runs(analyse_synthetic(folder, registration_path), dataset.load(folder).run_table, ["qtopt"])
+    assert {c.method for c in choices} == {"qtopt_maxmin"} and all("CAT hurts" in c.reason for c in choices)
+    few = {("qtopt_maxmin", level, seed) for level in LEVELS for seed in (0, 1, 2)}  # 2 runs per cell: H3 too few
+    folder = write_dataset(tmp_path / "few", drop=few)
+    with pytest.raises(ValueError, match="not decided yet"):
+        choose_runs(analyse_synthetic(folder, registration_path), dataset.load(folder).run_table, ["qtopt"])
+
+
+def test_export_comparison_names_a_run_folder_that_is_not_here(tmp_path: Path, registration_path: str) -> None:
+    folder = write_dataset(tmp_path / "d")
+    with pytest.raises(FileNotFoundError, match=re.escape("Excavation-v0/qtopt_maxmin_cat/seed2 (runs.csv) is not here")):
+        export_comparison(folder, registration_path, tmp_path / "agents", reps=50)
+    with pytest.raises(SystemExit):
+        main(["--comparison", folder])  # without --registration
+    with pytest.raises(SystemExit):
+        main([str(tmp_path), "--comparison", folder, "--registration", registration_path])  # both sources
+
+
+def test_sac_critics_are_stored_in_float16_and_its_actions_are_unchanged(tmp_path: Path) -> None:
+    from stable_baselines3 import SAC
+
+    env = gym.make(ENV, image_size=(36, 44))
+    model = SAC("CnnPolicy", env, buffer_size=10, seed=3, device="cpu")
+    with th.no_grad():  # weights of a trained model's scale, and a target network that differs from the online one
+        for parameter in model.policy.critic.parameters():
+            parameter.add_(0.01 * th.randn_like(parameter))
+    run_dir = tmp_path / "logs" / "sac" / f"{ENV}_1"
+    (run_dir / ENV).mkdir(parents=True)
+    (run_dir / ENV / "config.yml").write_text("!!python/object/apply:collections.OrderedDict\n- []\n")
+    model.save(run_dir / f"{ENV}.zip")
+    half = export_agent(run_dir, tmp_path / "half")
+    full = export_agent(run_dir, tmp_path / "full", full_precision=True)
+    assert half.float16 == ("critic.", "critic_target.") and full.float16 == ()
+    # half the critics' float32 bytes saved (their target shares storage with them in both files)
+    critic_bytes = 4 * sum(p.numel() for p in model.policy.critic.parameters())
+    assert abs(full.exported_bytes - half.exported_bytes - critic_bytes / 2) < 0.02 * full.exported_bytes
+    assert "stored in float16" in (tmp_path / "half" / "README.md").read_text()
+    source = model.policy.state_dict()
+    for record, folder in ((half, "half"), (full, "full")):
+        agent = SAC.load(tmp_path / folder / "sac" / f"{ENV}_1" / f"{ENV}.zip", device="cpu")
+        state = agent.policy.state_dict()
+        assert all(state[key].dtype == th.float32 for key in state if state[key].is_floating_point())
+        for key in state:
+            if key.startswith("actor."):
+                assert th.equal(state[key], source[key]), key
+            elif key.startswith("critic.") and record.float16 and state[key].is_floating_point():
+                th.testing.assert_close(state[key], source[key].half().float(), rtol=0, atol=0)
+            elif key.startswith("critic."):
+                assert th.equal(state[key], source[key]), key
+        assert not record.float16 or not all(th.equal(state[k], source[k]) for k in state if k.startswith("critic."))
+        for seed in range(3):
+            obs, _ = env.reset(seed=seed)
+            np.testing.assert_array_equal(agent.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
