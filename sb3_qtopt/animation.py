@@ -4,11 +4,14 @@
     python -m sb3_qtopt.animation --policy scripted -o scripted.gif         # the scripted policy
     python -m sb3_qtopt.animation --algo qtopt -f rl-trained-agents/ -o qtopt.gif   # a trained agent, as enjoy finds it
     python -m sb3_qtopt.animation --algo sac --agent logs/sac/Excavation-v0_1/Excavation-v0.zip -o sac.gif
+    python -m sb3_qtopt.animation --algo qtopt -f rl-trained-agents/ --beside planner -o qtopt_planner.gif
 
 Every frame is the env's own ``render()`` (:mod:`excavation_env.render`), one per step from the reset to
 the end of the episode (the last one held longer); ``--seed`` picks the landscape, so runs with the same
-seed dig the same landscape. A trained agent acts deterministically on the env kwargs it was trained
-with (the Zoo's ``args.yml`` next to the model, e.g. its image size). Needs Pillow (the ``video`` extra).
+seed dig the same landscape; ``--beside`` puts a reference policy's episode on the same landscape next to
+it, each panel titled, the shorter episode's last frame held. A trained agent acts deterministically on the
+env kwargs it was trained with (the Zoo's ``args.yml`` next to the model, e.g. its image size). Needs Pillow
+(the ``video`` extra).
 
 rl_zoo3.record_video writes MP4s of a Zoo agent but neither GIFs nor the reference policies, hence this.
 """
@@ -29,9 +32,26 @@ import yaml
 POLICIES = ("planner", "scripted", "greedy", "random")
 
 
+#: height of the title strip above each panel of a side-by-side GIF, and the gap between the panels (pixels)
+TITLE, GAP = 22, 6
+TITLE_RGB, TITLE_TEXT_RGB = (30, 30, 30), (255, 255, 255)  # colours of write_gif's fixed palette
+
+
+@dataclass(frozen=True)
+class Episode:
+    """One policy's episode in a GIF: its panel's title and its figures."""
+
+    label: str
+    steps: int
+    episode_return: float
+    task_progress: float
+    is_success: bool
+
+
 @dataclass(frozen=True)
 class Animation:
-    """What :func:`animate` wrote: the file, its frame count and the episode's figures."""
+    """What :func:`animate` wrote: the file, its frame count and the episode's figures (of ``beside``'s episode
+    too, if any)."""
 
     path: Path
     frames: int
@@ -39,6 +59,7 @@ class Animation:
     task_progress: float
     is_success: bool
     bytes: int
+    beside: Episode | None = None
 
 
 def _reference_policy(name: str, env: gym.Env, seed: int) -> Any:
@@ -121,27 +142,17 @@ def write_gif(frames: Sequence[np.ndarray], path: Path, durations: Sequence[int]
     )
 
 
-def animate(
-    policy: str | Any,
-    out: Path | str,
-    env_id: str = "Excavation-v0",
-    seed: int = 0,
-    env_kwargs: dict[str, Any] | None = None,
-    fps: float = 2.0,
-    hold: int = 4,
-) -> Animation:
-    """Run one deterministic episode of ``policy`` from ``reset(seed=seed)`` and write its frames as a GIF.
-
-    :param policy: one of :data:`POLICIES` or an object with SB3's ``predict`` (a trained model).
-    :param out: the GIF's path.
-    :param env_kwargs: keyword arguments of the env (a trained agent's, e.g. its ``image_size``).
-    :param fps: frames per second.
-    :param hold: how many frame durations the last frame stays.
-    """
-    if fps <= 0 or not np.isfinite(fps):
-        raise ValueError(f"`fps` must be a positive number, got {fps!r}")
+def _check_policy(policy: str | Any) -> None:
     if isinstance(policy, str) and policy not in POLICIES:
         raise ValueError(f"unknown policy {policy!r}; choose one of {POLICIES} or pass a model")
+
+
+def episode(
+    policy: str | Any, env_id: str, seed: int, env_kwargs: dict[str, Any] | None = None, label: str | None = None
+) -> tuple[list[np.ndarray], Episode]:
+    """The rendered frames (reset, then one per step) and the figures of one deterministic episode of
+    ``policy`` (see :func:`animate`) from ``reset(seed=seed)``; ``label`` defaults to the policy's name."""
+    _check_policy(policy)
     env = gym.make(env_id, render_mode="rgb_array", **(env_kwargs or {}))
     actor = _reference_policy(policy, env, seed) if isinstance(policy, str) else policy
     obs, info = env.reset(seed=seed)
@@ -154,6 +165,67 @@ def animate(
         frames.append(env.render())
         done = terminated or truncated
     env.close()
+    name = label or (policy if isinstance(policy, str) else type(policy).__name__)
+    figures = Episode(name, len(frames) - 1, total, float(info.get("task_progress", 0.0)), bool(info.get("is_success", False)))
+    return frames, figures
+
+
+def side_by_side(panels: Sequence[tuple[Sequence[np.ndarray], str]]) -> list[np.ndarray]:
+    """Frames of several episodes next to each other, each under a title strip with its label; a shorter
+    episode's last frame is held until the longest one ends."""
+    from excavation_env.render import draw_text
+
+    length = max(len(frames) for frames, _ in panels)
+    columns = []
+    for frames, label in panels:
+        width = frames[0].shape[1]
+        title = np.empty((TITLE, width, 3), dtype=np.uint8)
+        title[:] = TITLE_RGB
+        draw_text(title, label, 6, (TITLE - 10) // 2, TITLE_TEXT_RGB)
+        held = [*frames, *[frames[-1]] * (length - len(frames))]
+        columns.append([np.concatenate([title, frame]) for frame in held])
+    gap = np.empty((columns[0][0].shape[0], GAP, 3), dtype=np.uint8)
+    gap[:] = TITLE_RGB
+    out = []
+    for step in range(length):
+        parts = [part for column in columns for part in (column[step], gap)][:-1]
+        out.append(np.concatenate(parts, axis=1))
+    return out
+
+
+def animate(
+    policy: str | Any,
+    out: Path | str,
+    env_id: str = "Excavation-v0",
+    seed: int = 0,
+    env_kwargs: dict[str, Any] | None = None,
+    fps: float = 2.0,
+    hold: int = 4,
+    beside: str | None = None,
+    labels: tuple[str, str] | None = None,
+) -> Animation:
+    """Run one deterministic episode of ``policy`` from ``reset(seed=seed)`` and write its frames as a GIF.
+
+    :param policy: one of :data:`POLICIES` or an object with SB3's ``predict`` (a trained model).
+    :param out: the GIF's path.
+    :param env_kwargs: keyword arguments of the env (a trained agent's, e.g. its ``image_size``); ``beside``'s
+        episode runs on the same env.
+    :param fps: frames per second.
+    :param hold: how many frame durations the last frame stays.
+    :param beside: one of :data:`POLICIES`, whose episode on the same landscape is shown to the right.
+    :param labels: the panels' titles with ``beside`` (default: the policies' names).
+    """
+    if fps <= 0 or not np.isfinite(fps):
+        raise ValueError(f"`fps` must be a positive number, got {fps!r}")
+    _check_policy(policy)
+    if beside is not None and beside not in POLICIES:
+        raise ValueError(f"unknown policy beside {beside!r}; choose one of {POLICIES}")
+    first, second = labels or (None, None)
+    frames, figures = episode(policy, env_id, seed, env_kwargs, first)
+    other = None
+    if beside is not None:
+        other_frames, other = episode(beside, env_id, seed, env_kwargs, second)
+        frames = side_by_side([(frames, figures.label), (other_frames, other.label)])
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     durations = [round(1000 / fps)] * (len(frames) - 1) + [round(hold * 1000 / fps)]
@@ -161,10 +233,11 @@ def animate(
     return Animation(
         path=out,
         frames=len(frames),
-        episode_return=total,
-        task_progress=float(info.get("task_progress", 0.0)),
-        is_success=bool(info.get("is_success", False)),
+        episode_return=figures.episode_return,
+        task_progress=figures.task_progress,
+        is_success=figures.is_success,
         bytes=out.stat().st_size,
+        beside=other,
     )
 
 
@@ -177,6 +250,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--env", default="Excavation-v0", help="env id (default: Excavation-v0)")
     parser.add_argument("--seed", type=int, default=0, help="the landscape: reset(seed=SEED) (default: 0)")
     parser.add_argument("--fps", type=float, default=2.0, help="frames per second (default: 2)")
+    parser.add_argument("--beside", choices=POLICIES, help="a reference policy on the same landscape, to the right")
     parser.add_argument("-o", "--out", type=Path, required=True, help="the GIF to write")
     args = parser.parse_args(argv)
     if (args.policy is None) == (args.algo is None):
@@ -186,12 +260,24 @@ def main(argv: Sequence[str] | None = None) -> None:
         env_kwargs: dict[str, Any] = {}
     else:
         policy, env_kwargs = trained_agent(args.algo, args.agent, args.folder, args.env)
-    result = animate(policy, args.out, env_id=args.env, seed=args.seed, env_kwargs=env_kwargs, fps=args.fps)
+    labels = None
+    if args.beside is not None:
+        labels = (args.policy or f"{args.algo} agent", args.beside + (" (the ceiling)" if args.beside == "planner" else ""))
+    result = animate(
+        policy, args.out, env_id=args.env, seed=args.seed, env_kwargs=env_kwargs, fps=args.fps, beside=args.beside,
+        labels=labels,
+    )  # fmt: skip
     print(
         f"Wrote {result.path} ({result.frames} frames, {result.bytes / 1e3:.0f} kB): return {result.episode_return:.2f},"
         f" task progress {100 * result.task_progress:.0f} %, success {'yes' if result.is_success else 'no'}"
         f" ({args.env}, reset(seed={args.seed}))"
     )
+    if result.beside is not None:
+        b = result.beside
+        print(
+            f"Beside it, {b.label}: return {b.episode_return:.2f}, task progress {100 * b.task_progress:.0f} %,"
+            f" success {'yes' if b.is_success else 'no'}"
+        )
 
 
 if __name__ == "__main__":

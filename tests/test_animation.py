@@ -12,7 +12,8 @@ import pytest
 from PIL import Image, ImageSequence
 
 from excavation_env.policies import ScriptedPolicy
-from sb3_qtopt.animation import animate, main
+from excavation_env.render import draw_text
+from sb3_qtopt.animation import GAP, TITLE, TITLE_RGB, animate, episode, main
 
 
 def decoded(path: Path) -> list[np.ndarray]:
@@ -47,6 +48,32 @@ def test_the_gif_holds_the_rendered_frames_of_the_episode(tmp_path: Path) -> Non
         assert image.info["loop"] == 0 and image.info["duration"] == 250
 
 
+def test_beside_shows_both_episodes_on_the_same_landscape_under_their_titles(tmp_path: Path) -> None:
+    result = animate("scripted", tmp_path / "two.gif", seed=3, beside="greedy", labels=("scripted", "greedy (2)"))
+    left, scripted = episode("scripted", "Excavation-v0", 3)
+    right, greedy = episode("greedy", "Excavation-v0", 3)
+    assert left[0].tobytes() == right[0].tobytes()  # the same landscape at the reset
+    assert result.beside is not None and result.beside.label == "greedy (2)"
+    assert (result.beside.task_progress, result.beside.steps) == (greedy.task_progress, greedy.steps)
+    assert result.task_progress == scripted.task_progress
+    frames = decoded(result.path)
+    height, width, _ = left[0].shape
+    assert result.frames == len(frames) == max(len(left), len(right))
+    assert frames[0].shape == (TITLE + height, 2 * width + GAP, 3)
+    for step, frame in enumerate(frames):
+        for panel, (episode_frames, label) in enumerate(((left, "scripted"), (right, "greedy (2)"))):
+            x = panel * (width + GAP)
+            title = np.empty((TITLE, width, 3), dtype=np.uint8)
+            title[:] = TITLE_RGB
+            draw_text(title, label, 6, 6)
+            assert np.array_equal(frame[:TITLE, x : x + width], title)  # the title strip exactly
+            # the panel's own frame, the shorter episode's last one held (bars and status line exact)
+            rendered = episode_frames[min(step, len(episode_frames) - 1)].astype(int)
+            error = np.abs(frame[TITLE:, x : x + width] - rendered)
+            assert error.mean() < 4.0 and error[300:344].max() == 0 and error[:300, 384 : 384 + 110].max() == 0
+        assert (frame[:, width : width + GAP] == TITLE_RGB).all()
+
+
 def test_bad_arguments_are_refused(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="unknown policy 'planer'"):
         animate("planer", tmp_path / "x.gif")
@@ -54,3 +81,5 @@ def test_bad_arguments_are_refused(tmp_path: Path) -> None:
         animate("random", tmp_path / "x.gif", fps=0)
     with pytest.raises(SystemExit):
         main(["--policy", "random", "--algo", "qtopt", "-o", str(tmp_path / "x.gif")])
+    with pytest.raises(ValueError, match="unknown policy beside 'planer'"):
+        animate("random", tmp_path / "x.gif", beside="planer")
