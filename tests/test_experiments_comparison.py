@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import warnings
@@ -414,6 +415,18 @@ def test_method_failures_score_the_random_policy(tmp_path: Path, registration_pa
         analyse(str(folder), registration_path, method_failures=["Excavation-v0/sac/seed2"])
     with pytest.raises(ValueError, match="not run"):
         analyse(str(folder), registration_path, method_failures=["nope"])
+
+
+def test_the_committed_registration_is_the_rule_this_module_applies(tmp_path: Path) -> None:
+    # the report reads registrations/when_qtopt.yml itself: its methods, levels and the fractions its rule
+    # writes out must pass check_registration (a check written against the test's text alone once refused it)
+    committed = load_registration(str(Path(__file__).parents[1] / "registrations" / "when_qtopt.yml"))
+    comparison.check_registration(committed)
+    result = comparison.analyse(dataset.load(write_dataset(tmp_path / "d")), committed, reps=REPS)
+    assert len(result.scores) == 70 and result.default["method"] == "qtopt_maxmin_cat"
+    changed = committed.reading_rule.replace("0.10, 0.36, 0.26, 0.56", "0.10, 0.36, 0.26, 0.57")
+    with pytest.raises(ValueError, match="value-measure fractions"):
+        comparison.check_registration(dataclasses.replace(committed, reading_rule=changed))
 
 
 def test_refuses_runs_not_of_the_tuning_commit(tmp_path: Path, registration_path: str) -> None:

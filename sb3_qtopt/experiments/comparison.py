@@ -650,7 +650,8 @@ def check_registration(registration: Registration) -> None:
         if f"{level} {value:.3f}" not in rule:
             raise ValueError(f"{registration.path}: its reading rule does not register {level} {value:.3f}")
     values = ", ".join(f"{VALUE_FRACTION[level]:.2f}" for level in ONE_STEP_FRACTION)
-    if f"({values})" not in rule:
+    # the registered rule writes "the value-measure fraction (0.10, ...; point estimate)"
+    if f"value-measure fraction ({values}" not in rule:
         raise ValueError(f"{registration.path}: its reading rule does not register the value-measure fractions ({values})")
 
 
