@@ -29,7 +29,9 @@ SB3's own :func:`~stable_baselines3.common.save_util.load_from_zip_file` and
 - for TD3 and SAC, whose acting reads only the actor, the critics are stored in float16
   (:data:`UNREAD_BY_ACTING`; ``--full-precision`` keeps them in float32): the actions are exactly those of
   the run, the file is a third smaller, and SB3's ``load`` copies them back into its float32 parameters
-  (rounded to float16's 11 significant bits, which matters only to a run trained further from the file).
+  (rounded to float16's 11 significant bits, which matters to what reads the critics: a run trained further
+  from the file, or :mod:`sb3_qtopt.experiments.qmap`'s Q maps). Tensors that the actor shares with a critic
+  (``share_features_extractor=True``) stay in float32.
   QtOpt acts by a CEM search on its critics, so its weights stay as trained.
 
 The agents of a registered comparison are chosen by a stated rule, not by hand (:func:`choose_runs`)::
@@ -46,7 +48,9 @@ import argparse
 import csv
 import dataclasses
 import json
+import shlex
 import shutil
+import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -129,18 +133,25 @@ def choose_runs(comparison: Comparison, run_table: pd.DataFrame, algos: Sequence
     - The method: for ``qtopt`` the configuration the registered rule selects as QtOpt's default
       (``comparison.default``, from H3); for ``sac`` and ``td3`` the comparison's arm of that algorithm with
       the paper's critics (``sac``, ``td3``; not ``sac_shared_cnn``).
-    - The run: among the method's complete runs on the level (runs that failed because of the method have no
-      model), the one whose final task progress is the median; the lower of the two middle runs for an even
-      count, ties broken by the lower seed. A typical run of the method, not its best: what one training run
-      of it gives.
+    - The run: the method's complete runs on the level (runs that failed because of the method have no
+      model) ordered by final task progress, then by seed; the one at position ``(n - 1) // 2`` (the median,
+      the lower of the two middle runs for an even count). A typical run of the method, not its best: what
+      one training run of it gives. The reason names the number of runs, so a cell with fewer than the
+      registered seeds says so.
 
     :param comparison: :func:`sb3_qtopt.experiments.comparison.analyse`'s result.
     :param run_table: the dataset's ``runs.csv`` (:attr:`sb3_qtopt.experiments.dataset.Dataset.run_table`),
         for the run folders.
-    :raises ValueError: QtOpt's default is not decided yet, an algorithm has no arm in the comparison, or a
-        chosen run has no single complete row in ``run_table``.
+    :raises ValueError: QtOpt's default is not decided yet, an algorithm has no arm in the comparison, a level
+        of the method has no complete run, or a chosen run has no single complete evaluation-phase row of the
+        registration in ``run_table``.
     """
+    import json
+
     from sb3_qtopt.experiments.comparison import SAC, TD3
+
+    phase = run_table.spec.map(lambda spec: json.loads(spec).get("phase", "evaluation") if spec else "evaluation")
+    runs = run_table[(run_table.registration == comparison.registration.name) & (phase == "evaluation")]
 
     arms = {"sac": SAC, "td3": TD3}
     choices = []
@@ -157,17 +168,21 @@ def choose_runs(comparison: Comparison, run_table: pd.DataFrame, algos: Sequence
         for level in comparison.levels_of(method):
             scores = comparison.scores
             cell = scores[(scores.method == method) & (scores.level == level) & ~scores.failed.astype(bool)]
+            cell = cell.dropna(subset=["final_task_progress"])
             if cell.empty:
-                continue
+                raise ValueError(f"{method} has no complete run on {level}: no agent to export there")
             ordered = cell.sort_values(["final_task_progress", "seed"], kind="stable")
             median = ordered.iloc[(len(ordered) - 1) // 2]
             seed = int(median.seed)
-            rows = run_table[
-                (run_table.method == method) & (run_table.env_id == level) & (run_table.seed.astype(str) == str(seed))
-                & (run_table.status == "complete")
+            rows = runs[
+                (runs.method == method) & (runs.env_id == level) & (runs.seed.astype(str) == str(seed))
+                & (runs.status == "complete")
             ]  # fmt: skip
             if len(rows) != 1:
-                raise ValueError(f"{method} seed {seed} on {level}: {len(rows)} complete rows in runs.csv, expected 1")
+                raise ValueError(
+                    f"{method} seed {seed} on {level}: {len(rows)} complete evaluation rows of "
+                    f"{comparison.registration.name} in runs.csv, expected 1"
+                )
             progress = ", ".join(f"seed {int(r.seed)}: {r.final_task_progress:.1f}" for r in cell.itertuples())
             choices.append(
                 Choice(
@@ -191,12 +206,22 @@ def export_comparison(
     reps: int | None = None,
     force: bool = False,
     full_precision: bool = False,
+    method_failures: Sequence[str] = (),
+    allow_mixed: bool = False,
+    tuning_dataset: str | None = None,
+    command: str = "",
 ) -> list[AgentRecord]:
     """Export the agents :func:`choose_runs` chooses from a comparison's evaluation dataset (its run folders must
-    be on this machine); the rule is applied as the report applies it (:func:`~sb3_qtopt.experiments.comparison.analyse`).
+    be on this machine). The rule is applied as the report applies it
+    (:func:`~sb3_qtopt.experiments.comparison.analyse`): give the report's ``--method-failure`` runs and
+    ``--allow-mixed`` here too, or QtOpt's default may differ from the report's.
 
     :param reps: bootstrap resamples of the rule (None: the registered number).
+    :param tuning_dataset: the tuning phase's dataset whose code commit the runs must have (default
+        ``results/<name>-tuning``, as the report).
+    :param command: the command line to record in each agent's record.
     """
+    import os
     import warnings
 
     from sb3_qtopt.experiments import comparison, dataset
@@ -204,19 +229,23 @@ def export_comparison(
 
     registration = load_registration(registration_path)
     data = dataset.load(dataset_folder)
+    tuning = tuning_dataset or os.path.join("results", f"{registration.name}-tuning")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", FutureWarning)
-        result = comparison.analyse(data, registration, comparison.REPS if reps is None else reps)
-    command = f"python -m sb3_qtopt.trained_agents --comparison {dataset_folder} --registration {registration_path}"
-    records = []
-    for choice in choose_runs(result, data.run_table, algos):
-        if not Path(choice.folder).is_dir():
-            raise FileNotFoundError(
-                f"{choice.method} seed {choice.seed} on {choice.level}: its run folder {choice.folder} (runs.csv) is not "
-                "here; run this from the repository root of the machine whose sweep wrote the dataset"
-            )
-        records.append(export_agent(choice.folder, folder, [command], force, full_precision, choice))
-    return records
+        result = comparison.analyse(
+            data, registration, comparison.REPS if reps is None else reps, allow_mixed,
+            comparison.tuning_code_commits(tuning), method_failures,
+        )  # fmt: skip
+    choices = choose_runs(result, data.run_table, algos)
+    absent = [choice for choice in choices if not Path(choice.folder).is_dir()]
+    if absent:  # before any export, so that nothing is half done
+        first = absent[0]
+        raise FileNotFoundError(
+            f"{len(absent)} chosen run folder(s) are not here, e.g. {first.method} seed {first.seed} on {first.level}: "
+            f"{first.folder} (runs.csv); run this from the repository root of the machine whose sweep wrote the dataset"
+        )
+    command = command or f"python -m sb3_qtopt.trained_agents --comparison {dataset_folder} --registration {registration_path}"
+    return [export_agent(choice.folder, folder, [command], force, full_precision, choice) for choice in choices]
 
 
 def _is_optimizer_state(state: Any) -> bool:
@@ -242,9 +271,13 @@ def slim_model(source: Path, target: Path, float16: Sequence[str] = ()) -> int:
             slim[name] = {"state": {}, "param_groups": state["param_groups"]}
             continue
         state = dict(state)
-        if name == "policy":
+        if name == "policy" and float16:
+            # a tensor that acting reads may also sit under a prefix (SB3's share_features_extractor=True puts
+            # the actor's CNN into the critic): only tensors whose storage no other key holds are cast
+            read = {t.untyped_storage().data_ptr() for k, t in state.items() if not k.startswith(tuple(float16))}
             for key, tensor in state.items():
-                if key.startswith(tuple(float16)) and tensor.is_floating_point():
+                unread = key.startswith(tuple(float16)) and tensor.untyped_storage().data_ptr() not in read
+                if unread and tensor.is_floating_point():
                     state[key] = tensor.to(th.float16)
         for key in list(state):
             head, _, rest = key.partition(".")
@@ -392,15 +425,22 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument(
         "--bootstrap-reps", type=int, default=None, help="with --comparison: the rule's resamples (default: registered)"
     )
+    parser.add_argument(
+        "--method-failure", action="append", default=[], metavar="RUN_ID",
+        help="with --comparison: as the report's --method-failure (repeatable)",
+    )  # fmt: skip
+    parser.add_argument("--allow-mixed", action="store_true", help="with --comparison: as the report's --allow-mixed")
+    parser.add_argument("--tuning-dataset", help="with --comparison: as the report's (default results/<name>-tuning)")
     args = parser.parse_args(argv)
     if bool(args.runs) == bool(args.comparison):
         parser.error("give either run folders or --comparison DATASET (with --registration)")
     if args.comparison and not args.registration:
         parser.error("--comparison needs --registration")
     if args.comparison:
+        command = "python -m sb3_qtopt.trained_agents " + shlex.join(sys.argv[1:] if argv is None else argv)
         records = export_comparison(
             args.comparison, args.registration, args.folder, args.algo or COMPARISON_ALGOS, args.bootstrap_reps,
-            args.force, args.full_precision,
+            args.force, args.full_precision, args.method_failure, args.allow_mixed, args.tuning_dataset, command,
         )  # fmt: skip
     else:
         records = [export_agent(run, args.folder, args.command, args.force, args.full_precision) for run in args.runs]

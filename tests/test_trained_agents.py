@@ -12,6 +12,7 @@ from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
+import pandas as pd
 import pytest
 import torch as th
 from PIL import Image
@@ -149,7 +150,10 @@ def test_choose_runs_takes_the_median_run_of_the_rule_s_configuration(tmp_path: 
     folder = write_dataset(tmp_path / "d", progress=progress, drop={("sac", "ExcavationOrder-v1", 4)})
     result = analyse_synthetic(folder, registration_path)
     assert result.default["method"] == "qtopt_maxmin_cat"
-    choices = choose_runs(result, dataset.load(folder).run_table)
+    table = dataset.load(folder).run_table
+    # a row of the same method, level and seed from the tuning phase is not the comparison's run
+    tuning = table[table.run_id == "Excavation-v0/qtopt_maxmin_cat/seed4"].assign(spec='{"phase": "tuning"}')
+    choices = choose_runs(result, pd.concat([table, tuning.assign(folder="tuning-run")]))
     assert [(c.algo, c.level) for c in choices] == [("qtopt", level) for level in LEVELS] + [("sac", lv) for lv in LEVELS]
     by = {(c.algo, c.level): c for c in choices}
     first = by["qtopt", "Excavation-v0"]
@@ -177,10 +181,23 @@ def test_choose_runs_follows_the_rule_s_default_and_refuses_an_undecided_one(tmp
         choose_runs(analyse_synthetic(folder, registration_path), dataset.load(folder).run_table, ["qtopt"])
 
 
-def test_export_comparison_names_a_run_folder_that_is_not_here(tmp_path: Path, registration_path: str) -> None:
-    folder = write_dataset(tmp_path / "d")
-    with pytest.raises(FileNotFoundError, match=re.escape("Excavation-v0/qtopt_maxmin_cat/seed2 (runs.csv) is not here")):
-        export_comparison(folder, registration_path, tmp_path / "agents", reps=50)
+def test_export_comparison_applies_the_report_s_options_and_names_a_run_folder_that_is_not_here(
+    tmp_path: Path, registration_path: str
+) -> None:
+    folder = write_dataset(tmp_path / "d")  # default cells: the median run of every cell is seed 2
+    kwargs: dict = dict(reps=50, tuning_dataset=folder)  # the synthetic runs' code commit as the tuning phase's
+    with pytest.raises(FileNotFoundError, match=re.escape("e.g. qtopt_maxmin_cat seed 2 on Excavation-v0: Excavation-v0/")):
+        export_comparison(folder, registration_path, tmp_path / "agents", **kwargs)
+    # a run that failed because of the method (the report's --method-failure) has no model: the median of the rest
+    runs = pd.read_csv(Path(folder) / "runs.csv", dtype=str, keep_default_na=False)
+    runs.loc[runs.run_id == "Excavation-v0/qtopt_maxmin_cat/seed2", "status"] = "failed"
+    runs.to_csv(Path(folder) / "runs.csv", index=False)
+    failure = ["Excavation-v0/qtopt_maxmin_cat/seed2"]
+    with pytest.raises(FileNotFoundError, match=re.escape("e.g. qtopt_maxmin_cat seed 1 on Excavation-v0")):
+        export_comparison(folder, registration_path, tmp_path / "agents", method_failures=failure, **kwargs)
+    with pytest.raises(ValueError, match="tuning phase's"):  # results/when_qtopt-tuning is of another code commit
+        export_comparison(folder, registration_path, tmp_path / "agents", method_failures=failure, reps=50)
+    assert not (tmp_path / "agents").exists()  # nothing half exported
     with pytest.raises(SystemExit):
         main(["--comparison", folder])  # without --registration
     with pytest.raises(SystemExit):
@@ -208,9 +225,18 @@ def test_sac_critics_are_stored_in_float16_and_its_actions_are_unchanged(tmp_pat
     assert "stored in float16" in (tmp_path / "half" / "README.md").read_text()
     source = model.policy.state_dict()
     for record, folder in ((half, "half"), (full, "full")):
-        agent = SAC.load(tmp_path / folder / "sac" / f"{ENV}_1" / f"{ENV}.zip", device="cpu")
+        path = tmp_path / folder / "sac" / f"{ENV}_1" / f"{ENV}.zip"
+        with zipfile.ZipFile(path) as archive:  # what the file holds: float16 critics, the target sharing them
+            stored = th.load(archive.open("policy.pth"), weights_only=True)
+        dtype = th.float16 if record.float16 else th.float32
+        assert {stored[k].dtype for k in stored if k.startswith(("critic.", "critic_target.")) and k.endswith("weight")} == {
+            dtype
+        }
+        assert {stored[k].dtype for k in stored if k.startswith("actor.") and k.endswith("weight")} == {th.float32}
+        online = {k: v for k, v in stored.items() if k.startswith("critic.")}
+        assert all(stored["critic_target." + k.partition(".")[2]].data_ptr() == v.data_ptr() for k, v in online.items())
+        agent = SAC.load(path, device="cpu")
         state = agent.policy.state_dict()
-        assert all(state[key].dtype == th.float32 for key in state if state[key].is_floating_point())
         for key in state:
             if key.startswith("actor."):
                 assert th.equal(state[key], source[key]), key
@@ -218,7 +244,31 @@ def test_sac_critics_are_stored_in_float16_and_its_actions_are_unchanged(tmp_pat
                 th.testing.assert_close(state[key], source[key].half().float(), rtol=0, atol=0)
             elif key.startswith("critic."):
                 assert th.equal(state[key], source[key]), key
-        assert not record.float16 or not all(th.equal(state[k], source[k]) for k in state if k.startswith("critic."))
         for seed in range(3):
             obs, _ = env.reset(seed=seed)
             np.testing.assert_array_equal(agent.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
+
+
+def test_a_cnn_the_actor_shares_with_the_critic_stays_in_float32(tmp_path: Path) -> None:
+    from stable_baselines3 import TD3
+
+    env = gym.make(ENV, image_size=(36, 44))
+    model = TD3("CnnPolicy", env, buffer_size=10, seed=4, device="cpu", policy_kwargs=dict(share_features_extractor=True))
+    with th.no_grad():  # values that float16 rounds
+        for parameter in model.policy.parameters():
+            parameter.add_(0.01 * th.randn_like(parameter))
+    run_dir = tmp_path / "logs" / "td3" / f"{ENV}_1"
+    (run_dir / ENV).mkdir(parents=True)
+    (run_dir / ENV / "config.yml").write_text("!!python/object/apply:collections.OrderedDict\n- []\n")
+    model.save(run_dir / f"{ENV}.zip")
+    record = export_agent(run_dir, tmp_path / "agents")
+    assert record.float16 == ("critic.", "critic_target.")
+    agent = TD3.load(tmp_path / "agents" / "td3" / f"{ENV}_1" / f"{ENV}.zip", device="cpu")
+    source, state = model.policy.state_dict(), agent.policy.state_dict()
+    shared = [k for k in state if k.startswith("actor.features_extractor.")]
+    assert shared and all(th.equal(state[k], source[k]) for k in shared)  # the actor's CNN, read by acting
+    head = [k for k in state if k.startswith("critic.qf0.")]
+    assert head and not all(th.equal(state[k], source[k]) for k in head)  # the critic's own head is rounded
+    for seed in range(3):
+        obs, _ = env.reset(seed=seed)
+        np.testing.assert_array_equal(agent.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
