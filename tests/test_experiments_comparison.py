@@ -312,6 +312,15 @@ def test_the_command_regenerates_byte_identical_files_and_docs_blocks(
     report = (tmp_path / "docs" / "results_when_qtopt" / "README.md").read_text()
     assert "Registration: `registrations/when_qtopt.yml` at commit `4e9`. Code: commit `c0de`. CPU type: Test CPU." in report
     assert {"README.md", "cells.csv", "pairs.csv", "slopes.csv", "hypotheses.csv", comparison.FIGURE} <= set(first)
+    assert "These are the registered rule's verdicts." in readme and "Warning" not in readme
+    # runs of another code commit than the tuning phase's, reported with --allow-mixed: the docs say so
+    (tmp_path / "tuning").mkdir()
+    runs = pd.read_csv(Path(folder) / "runs.csv", dtype=str, keep_default_na=False).assign(code_commit="beef")
+    runs.to_csv(tmp_path / "tuning" / "runs.csv", index=False)
+    assert comparison.main([*argv[:-1], str(tmp_path / "tuning"), "--allow-mixed"]) == 0
+    readme = (tmp_path / "README.md").read_text()
+    assert "**Warning: the evaluation runs' code commit(s) ['c0de'] are not the tuning phase's ['beef']" in readme
+    assert "Not the registered comparison" in readme and "These are the registered rule's verdicts." not in readme
 
 
 def test_refuses_mixed_cpu_types_and_another_rule(tmp_path: Path, registration_path: str) -> None:

@@ -713,6 +713,10 @@ def paragraph(comparison: Comparison, report_link: str) -> str:
         "",
         "These are the registered rule's verdicts. Any other reading of these runs is exploratory.",
     ]
+    warnings_ = [note for note in comparison.notes if note.startswith("**Warning")]
+    if warnings_:  # --allow-mixed: the docs must not present it as the registered comparison
+        text[-1] = "Not the registered comparison (the warning above): these verdicts are exploratory."
+        text[2:2] = [*warnings_, ""]
     return "\n".join(text)
 
 
