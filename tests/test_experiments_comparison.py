@@ -229,28 +229,57 @@ def test_the_slope_of_a_constructed_case(tmp_path: Path, registration_path: str)
     assert h2a.verdict == "not shown"
 
 
-def test_a_partial_dataset_counts_runs_and_withholds_verdicts(tmp_path: Path, registration_path: str) -> None:
-    drop = {("sac", "ExcavationOrder-v1", s) for s in (0, 1, 2)} | {("qtopt_maxmin_cat", "Excavation-v0", 4)}
-    folder = write_dataset(tmp_path / "d", drop=drop)
+def test_the_stopping_rule_reads_the_seeds_complete_everywhere(tmp_path: Path, registration_path: str) -> None:
+    # seeds 0-2 complete in every cell; seed 3 only for SAC and CAT on Excavation-v0; seed 4 nowhere. SAC far
+    # ahead in seeds 0-2, behind in seed 3: read with seed 3, H1 would not be shown
+    progress = {("sac", "Excavation-v0"): [80.0, 81.0, 82.0, 10.0, 0.0],
+                ("qtopt_maxmin_cat", "Excavation-v0"): [50.0, 51.0, 52.0, 90.0, 0.0]}  # fmt: skip
+    drop = {(m, lv, s) for m in ("qtopt_maxmin_cat", "qtopt_maxmin", "sac") for lv in LEVELS for s in (3, 4)}
+    drop |= {(m, "Excavation-v0", s) for m in ("td3", "sac_shared_cnn") for s in (3, 4)}
+    drop -= {("sac", "Excavation-v0", 3), ("qtopt_maxmin_cat", "Excavation-v0", 3)}
+    folder = write_dataset(tmp_path / "d", progress=progress, drop=drop)
     result = analyse(folder, registration_path)
-    assert _pair(result, "ExcavationOrder-v1", "qtopt_maxmin_cat", "sac").verdict == comparison.TOO_FEW
-    assert _pair(result, "ExcavationOrder-v1", "qtopt_maxmin_cat", "sac").n_y == 2
-    for hid in ("H2a", "H2b"):  # the slope uses SAC's Order-v1 cell
-        assert _hypothesis(result, hid).verdict == comparison.TOO_FEW
-    # 4 runs are enough; H3 spans the levels with CAT's 4 common seeds
-    assert _pair(result, "Excavation-v0", "qtopt_maxmin_cat", "sac").verdict == "SAC ahead of QtOpt + maxmin + CAT"
-    assert _hypothesis(result, "H1").reading == "H1 holds"
-    assert _hypothesis(result, "H3").reading == "CAT improves"
+    assert result.seeds_read == [0, 1, 2]
+    assert result.left_out == ["qtopt_maxmin_cat/Excavation-v0/seed3", "sac/Excavation-v0/seed3"]
+    assert set(result.scores.seed) == {0, 1, 2}
+    assert _hypothesis(result, "H1").reading == "H1 holds"  # 3 vs 3 runs, SAC above every CAT run
+    assert _pair(result, "Excavation-v0", "sac", "qtopt_maxmin_cat").n_x == 3
     out = tmp_path / "out"
     comparison.write(result, str(out), "cmd")
     text = (out / "README.md").read_text()
-    assert "| SAC | 5 / 5 | 5 / 5 | 5 / 5 | 2 / 5 |" in text
-    assert "| QtOpt + maxmin + CAT | 4 / 5 | 5 / 5 | 5 / 5 | 5 / 5 |" in text
-    assert "Missing runs (4):" in text and "sac/ExcavationOrder-v1/seed0" in text
-    # H3 with too few runs: no default configuration yet
-    drop = {("qtopt_maxmin", "ExcavationTrench80cm-v0", s) for s in (0, 1, 2, 3)}
-    result = analyse(write_dataset(tmp_path / "e", drop=drop), registration_path)
-    assert _hypothesis(result, "H3").reading == comparison.TOO_FEW and result.default["method"] is None
+    assert "the seeds complete for every method and level: [0, 1, 2] (k = 3)" in text
+    assert "| SAC | 3 / 5 | 3 / 5 | 3 / 5 | 3 / 5 |" in text
+    assert "left out by the stopping rule (2): qtopt_maxmin_cat/Excavation-v0/seed3, sac/Excavation-v0/seed3." in text
+    assert "Missing runs (26):" in text and "sac/Excavation-v0/seed3" not in text.split("Missing runs")[1].split("\n")[0]
+    assert "k = 3 of the 5 registered seeds" in comparison.paragraph(result, "r.md")
+
+
+def test_a_partial_dataset_withholds_verdicts_below_three_seeds(tmp_path: Path, registration_path: str) -> None:
+    # seed 2 missing in one cell: only seeds 0 and 1 are complete everywhere, too few for any verdict
+    folder = write_dataset(tmp_path / "d", drop={("sac", "ExcavationOrder-v1", 2)})
+    result = analyse(folder, registration_path)
+    assert result.seeds_read == [0, 1] and len(result.left_out) == 70 - 2 * 14 - 1
+    assert _pair(result, "Excavation-v0", "qtopt_maxmin_cat", "sac").verdict == comparison.TOO_FEW
+    assert _pair(result, "Excavation-v0", "qtopt_maxmin_cat", "sac").n_y == 2
+    for hid in ("H1", "H2a", "H2b", "H3", "H4"):
+        assert _hypothesis(result, hid).verdict == comparison.TOO_FEW
+    assert result.default["method"] is None
+    out = tmp_path / "out"
+    comparison.write(result, str(out), "cmd")
+    text = (out / "README.md").read_text()
+    assert "Missing runs (1): sac/ExcavationOrder-v1/seed2." in text
+    assert "a display rule of this report, not of the registration" in text
+    # seed 0 missing somewhere: nothing is read yet
+    assert analyse(write_dataset(tmp_path / "e", drop={("td3", "Excavation-v0", 0)}), registration_path).seeds_read == []
+
+
+def test_a_final_evaluation_at_another_step_count_is_refused(tmp_path: Path, registration_path: str) -> None:
+    folder = write_dataset(tmp_path / "d")
+    evaluations = pd.read_csv(Path(folder) / "evaluations.csv")
+    evaluations.loc[(evaluations.kind == "final") & (evaluations.run_id == "Excavation-v0/sac/seed1"), "timesteps"] = 5000
+    evaluations.to_csv(Path(folder) / "evaluations.csv", index=False)
+    with pytest.raises(ValueError, match="Excavation-v0/sac/seed1: its final evaluation is at 5000 steps"):
+        analyse(folder, registration_path)
 
 
 def test_success_is_marked_floored_or_saturated_only_when_every_run_is(tmp_path: Path, registration_path: str) -> None:
@@ -408,14 +437,16 @@ def test_h2_not_robust_when_a_check_disagrees(tmp_path: Path, registration_path:
 def test_method_failures_score_the_random_policy(tmp_path: Path, registration_path: str) -> None:
     folder = Path(write_dataset(tmp_path / "d"))
     runs = pd.read_csv(folder / "runs.csv", dtype=str, keep_default_na=False)
-    for run_id in ("Excavation-v0/sac/seed0", "Excavation-v0/sac/seed1"):
+    for run_id in ("Excavation-v0/sac/seed0", "Excavation-v0/sac/seed4"):
         runs.loc[runs.run_id == run_id, "status"] = "failed"
     runs.to_csv(folder / "runs.csv", index=False)
     result = analyse(str(folder), registration_path, method_failures=["Excavation-v0/sac/seed0"])
     sac = result.scores[(result.scores.method == "sac") & (result.scores.level == "Excavation-v0")].set_index("seed")
     random = comparison.random_policy_scores()["Excavation-v0"]["final_task_progress"]
-    # seed 0 (the method's failure) scores the random policy; seed 1 (not named: the infrastructure's) is missing
-    assert list(sac.index) == [0, 2, 3, 4] and sac.final_task_progress[0] == pytest.approx(random) and sac.failed[0]
+    # seed 0 (the method's failure) scores the random policy and counts as run; seed 4 (not named: the
+    # infrastructure's) is missing, so by the stopping rule seeds 0-3 are read
+    assert result.seeds_read == [0, 1, 2, 3]
+    assert list(sac.index) == [0, 1, 2, 3] and sac.final_task_progress[0] == pytest.approx(random) and sac.failed[0]
     assert 0 < random < 10 and any("Excavation-v0/sac/seed0 failed because of the method" in n for n in result.notes)
     out = tmp_path / "out"
     comparison.write(result, str(out), "cmd")

@@ -144,10 +144,9 @@ def test_choose_runs_takes_the_median_run_of_the_rule_s_configuration(tmp_path: 
     # CAT ahead of maxmin on every level (the synthetic default), so QtOpt's default is QtOpt + maxmin + CAT
     progress = {
         ("qtopt_maxmin_cat", "Excavation-v0"): [62.0, 90.0, 70.0, 55.0, 66.0],  # median 66 (seed 4); best: seed 1
-        ("sac", "ExcavationOrder-v1"): [60.0, 61.0, 62.0, 63.0, 64.0],  # seed 4 dropped: the lower middle, seed 1
         ("sac", "ExcavationTrench80cm-v0"): [50.0] * 5,  # all tied: seed 2, the middle one in seed order
     }
-    folder = write_dataset(tmp_path / "d", progress=progress, drop={("sac", "ExcavationOrder-v1", 4)})
+    folder = write_dataset(tmp_path / "d", progress=progress)
     result = analyse_synthetic(folder, registration_path)
     assert result.default["method"] == "qtopt_maxmin_cat"
     table = dataset.load(folder).run_table
@@ -160,7 +159,6 @@ def test_choose_runs_takes_the_median_run_of_the_rule_s_configuration(tmp_path: 
     assert (first.method, first.seed, first.final_task_progress) == ("qtopt_maxmin_cat", 4, 66.0)
     assert first.folder == "Excavation-v0/qtopt_maxmin_cat/seed4"  # the dataset's folder column
     assert "CAT improves" in first.reason and "seed 1: 90.0" in first.reason and "median of its 5 runs" in first.reason
-    assert by["sac", "ExcavationOrder-v1"].seed == 1 and "median of its 4 runs" in by["sac", "ExcavationOrder-v1"].reason
     assert by["sac", "ExcavationTrench80cm-v0"].seed == 2
     assert all(c.method == "sac" for c in choices if c.algo == "sac")  # the comparison's SAC, not the shared-CNN arm
     assert [(c.method, c.level) for c in choose_runs(result, dataset.load(folder).run_table, ["td3"])] == [
@@ -168,6 +166,12 @@ def test_choose_runs_takes_the_median_run_of_the_rule_s_configuration(tmp_path: 
     ]
     with pytest.raises(ValueError, match="no comparison arm for algo 'dqn'"):
         choose_runs(result, dataset.load(folder).run_table, ["dqn"])
+    # an even count (seed 4 missing in one cell: the stopping rule reads seeds 0-3 everywhere): the lower middle
+    progress = {("sac", "ExcavationOrder-v1"): [63.0, 60.0, 62.0, 61.0, 99.0]}  # seeds 1, 3 | 2, 0: seed 3
+    folder = write_dataset(tmp_path / "even", progress=progress, drop={("td3", "Excavation-v0", 4)})
+    even = choose_runs(analyse_synthetic(folder, registration_path), dataset.load(folder).run_table, ["sac"])
+    order = next(c for c in even if c.level == "ExcavationOrder-v1")
+    assert order.seed == 3 and "median of its 4 runs" in order.reason and "seed 4" not in order.reason
 
 
 def test_choose_runs_follows_the_rule_s_default_and_refuses_an_undecided_one(tmp_path: Path, registration_path: str) -> None:

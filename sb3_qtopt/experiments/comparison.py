@@ -35,8 +35,11 @@ It refuses (unless ``--allow-mixed``, with a loud warning) runs of several code 
 runs whose code commit is not the tuning phase's (``--tuning-dataset``'s ``runs.csv``).
 
 Every bootstrap uses numpy seed 0 and is seeded on its own, so a statistic does not depend on which other
-statistics were computed before it, and the same dataset gives a byte-identical report. A verdict needs at
-least :data:`MIN_RUNS` runs in every cell of its statistic; until then it reads :data:`TOO_FEW`.
+statistics were computed before it, and the same dataset gives a byte-identical report. By the registered
+stopping rule (:func:`stopping_rule`) the report reads only the seeds complete for every method and level,
+saying k. A verdict needs at least :data:`MIN_RUNS` runs in every cell of its statistic, else it reads
+:data:`TOO_FEW`: a display rule that the registration does not state (added after it, before any
+evaluation run), which binds only where k < 3.
 
 Writes ``README.md`` (the report), ``cells.csv``, ``pairs.csv``, ``slopes.csv``, ``hypotheses.csv`` and the
 figure ``qtopt_minus_sac.png`` under ``--out``; with ``--write-docs`` it also replaces (or adds) the
@@ -307,6 +310,11 @@ def run_scores(
             raise ValueError(
                 f"Run {row.run_id}: its final evaluation has {int(final_row.n_episodes)} episodes, the registration {n_final}"
             )
+        if int(float(final_row.timesteps)) != n_timesteps:
+            raise ValueError(
+                f"Run {row.run_id}: its final evaluation is at {int(float(final_row.timesteps))} steps, the registration's "
+                f"run length is {n_timesteps}"
+            )
         if row.run_id in landscapes.index and landscapes[row.run_id] != list(range(first, first + n_final)):
             raise ValueError(
                 f"Run {row.run_id}: its final evaluation is not on the registered landscapes {first}..{first + n_final - 1}"
@@ -333,6 +341,24 @@ def run_scores(
     columns = ["method", "level", "seed", "failed", *METRICS]
     frame = pd.DataFrame(rows, columns=columns).sort_values(["level", "method", "seed"], kind="stable")
     return frame.reset_index(drop=True), used, notes
+
+
+def stopping_rule(scores: pd.DataFrame, registration: Registration) -> tuple[list[int], pd.DataFrame]:
+    """The registered stopping rule: "the sweep is seed-major, so it stops at the last seed complete for every
+    method and level, and the report reads the k < 5 seeds by the same rules, saying k".
+
+    :return: the seeds read (the longest prefix of the registered seeds, in their order, each of which has a
+        scored run, complete or failed because of the method, in every (method, level) cell) and the scored
+        runs of the other seeds, which the report leaves out until their seed is complete everywhere.
+    """
+    read = []
+    for seed in registration.seeds:
+        present = set(zip(scores.method[scores.seed == seed], scores.level[scores.seed == seed], strict=True))
+        if any((name, level) not in present for name in registration.methods for level in _levels_of(registration, name)):
+            break
+        read.append(int(seed))
+    keep = scores.seed.isin(read)
+    return read, scores[~keep]
 
 
 def _cell(scores: pd.DataFrame, method: str, level: str, metric: str) -> pd.Series:
@@ -367,6 +393,9 @@ class Comparison:
     notes: list[str] = field(default_factory=list)
     header: list[str] = field(default_factory=list)
     simulation: dict[str, float] = field(default_factory=dict)
+    #: the seeds the report reads (:func:`stopping_rule`), and the scored runs of the other seeds it leaves out
+    seeds_read: list[int] = field(default_factory=list)
+    left_out: list[str] = field(default_factory=list)
 
     def label(self, method: str) -> str:
         return self.registration.methods[method].label
@@ -445,7 +474,9 @@ def named_pairs(registration: Registration, level: str) -> list[tuple[str, str, 
         pairs.append((SAC, PROPOSED, "H1", True))
         pairs.append((SAC, SAC_SHARED, "linking arm: separate critics for SAC", True))
         # "TD3's scores, reported with the same verdict rule": against each other method of the main ladder
-        pairs += [(TD3, other, "linking arm: TD3", True) for other in (PROPOSED, MAXMIN, SAC)]
+        # (the rule names "TD3's scores"; these verdicts, at 95 %, are the report's reading of that line)
+        role = "linking arm: TD3 (the rule names TD3's scores; verdict: the report's reading)"
+        pairs += [(TD3, other, role, True) for other in (PROPOSED, MAXMIN, SAC)]
     methods = registration.methods
     present = [name for name, m in methods.items() if m.levels is None or level in m.levels]
     return [p for p in pairs if p[0] in present and p[1] in present]
@@ -567,6 +598,15 @@ def analyse(
     if reps < 1:
         raise ValueError(f"reps must be >= 1, got {reps}")
     scores, used, notes = run_scores(data, registration, method_failures, random_scores)
+    seeds_read, later = stopping_rule(scores, registration)
+    scores = scores[scores.seed.isin(seeds_read)].reset_index(drop=True)
+    left_out = [f"{r.method}/{r.level}/seed{r.seed}" for r in later.itertuples()]
+    if left_out:
+        notes.append(
+            f"Stopping rule: the report reads seeds {seeds_read} (k = {len(seeds_read)} of {len(registration.seeds)}), "
+            f"the seeds complete for every method and level; {len(left_out)} complete run(s) of later seeds are left "
+            f"out until their seed is complete everywhere: {', '.join(left_out)}."
+        )
     header, warnings_ = comparison_provenance(used, allow_mixed)
     if tuning_commits is not None:
         warnings_ += check_tuning_commit(used, tuning_commits, allow_mixed)
@@ -624,7 +664,7 @@ def analyse(
         default["exploration_fraction"] = _exploration_fraction(data, scores, default["method"])
     return Comparison(
         registration, scores, cells, pair_table, slopes, hypotheses, differences, floors, default, notes, header,
-        simulation or {},
+        simulation or {}, seeds_read, left_out,
     )  # fmt: skip
 
 
@@ -700,11 +740,17 @@ def paragraph(comparison: Comparison, report_link: str) -> str:
     """The generated block's text for the README and docs/results.md."""
     reg = comparison.registration
     run = reg.run
+    k = len(comparison.seeds_read)
+    seeds = (
+        f"{k} runs"
+        if k == len(reg.seeds)
+        else f"{k} runs (k = {k} of the {len(reg.seeds)} registered seeds: the stopping rule)"
+    )
     text = [
         f"### Which algorithm when: the registered comparison `{reg.name}`",
         "",
         f"Final task progress on {run.get('final_n_eval_episodes', '?')} unseen landscapes after "
-        f"{int(run['n_timesteps']):,} training steps, {len(reg.seeds)} runs per method and level; IQM over runs "
+        f"{int(run['n_timesteps']):,} training steps, {seeds} per method and level; IQM over runs "
         f"with 95 % intervals and P(QtOpt > SAC) with its {100 * WHICH_WHEN_CONFIDENCE:.1f} % interval (95 % "
         "Bonferroni-corrected over the 8 verdicts; rliable), read by the registered rule "
         f"([full report]({report_link})):",
@@ -731,7 +777,10 @@ def markdown(comparison: Comparison, command: str) -> str:
     out += [f"Generated by `{command}`; do not edit by hand.", ""]
     out += comparison.header or ["No registered runs yet.", ""]
     out += [line for note in comparison.notes if note.startswith("**Warning") for line in (note, "")]
-    out += ["## Runs", "", "Complete runs per cell (of the registered seeds); statistics use the runs present.", ""]
+    n_read, n_seeds = len(comparison.seeds_read), len(reg.seeds)
+    out += ["## Runs", "", f"Runs read per cell (of the {n_seeds} registered seeds). By the registered stopping "
+            f"rule the report reads the seeds complete for every method and level: {comparison.seeds_read} "
+            f"(k = {n_read}).", ""]  # fmt: skip
     rows = []
     for name in reg.methods:
         rows.append([comparison.label(name)] + [
@@ -745,14 +794,20 @@ def markdown(comparison: Comparison, command: str) -> str:
         for level in comparison.levels_of(name)
         for seed in reg.seeds
         if seed not in set(comparison.scores.seed[(comparison.scores.method == name) & (comparison.scores.level == level)])
+        and f"{name}/{level}/seed{seed}" not in comparison.left_out
     ]
     out += ["", f"Missing runs ({len(missing)}): " + (", ".join(missing) if missing else "none") + ".", ""]
     failed = comparison.scores[comparison.scores.failed.astype(bool)]
     out += [f"Runs that failed because of the method ({len(failed)}, scored as the random policy on their level): "
             + (", ".join(f"{r.method}/{r.level}/seed{r.seed}" for r in failed.itertuples()) or "none") + ".", ""]  # fmt: skip
-    out += [f'A verdict needs at least {MIN_RUNS} runs in every cell of its statistic (else "{TOO_FEW}").', ""]
-    out += ["## Which algorithm when", "", f"P(QtOpt > SAC) with its {100 * WHICH_WHEN_CONFIDENCE:.1f} % interval (95 % "
-            "Bonferroni-corrected over these 8 verdicts); IQMs with 95 % intervals.", ""]  # fmt: skip
+    if comparison.left_out:
+        out += [f"Complete runs of later seeds, left out by the stopping rule ({len(comparison.left_out)}): "
+                + ", ".join(comparison.left_out) + ".", ""]  # fmt: skip
+    out += [f'A verdict needs at least {MIN_RUNS} runs in every cell of its statistic (else "{TOO_FEW}"): a display '
+            "rule of this report, not of the registration (added after it, before any evaluation run), which reads "
+            "k < 5 seeds by the same rules; it binds only where k < 3.", ""]  # fmt: skip
+    out += ["## Which algorithm when", "", f"P(QtOpt > SAC) with its {100 * WHICH_WHEN_CONFIDENCE:.3f} % interval "
+            "(the rule's 99.4 %: 95 % Bonferroni-corrected over these 8 verdicts); IQMs with 95 % intervals.", ""]  # fmt: skip
     out += [*which_when(comparison), ""]
     sim = comparison.simulation
     if sim:
@@ -808,7 +863,8 @@ def markdown(comparison: Comparison, command: str) -> str:
             out += ["", f"Success is {floor} on this level ({'0' if floor == 'floored' else '100'} % in every run of "
                     "every method): no verdict on it.", ""]  # fmt: skip
         else:
-            out += ["", 'Success is read by the same P rule on this level (rows "success rate" below).', ""]
+            out += ["", 'Success is read by the same P rule on this level (rows "success rate" below), at 95 %: the '
+                    "rule does not name the interval for success, so the level is the report's reading.", ""]  # fmt: skip
         pairs = comparison.pairs
         rows = [
             [f"P({comparison.label(p.x)} > {comparison.label(p.y)})", METRICS[p.metric], p.role,
