@@ -249,7 +249,8 @@ def test_the_stopping_rule_reads_the_seeds_complete_everywhere(tmp_path: Path, r
     text = (out / "README.md").read_text()
     assert "the seeds complete for every method and level: [0, 1, 2] (k = 3)" in text
     assert "| SAC | 3 / 5 | 3 / 5 | 3 / 5 | 3 / 5 |" in text
-    assert "left out by the stopping rule (2): qtopt_maxmin_cat/Excavation-v0/seed3, sac/Excavation-v0/seed3." in text
+    left = "left out by the stopping rule until their seed is complete everywhere (2): "
+    assert left + "qtopt_maxmin_cat/Excavation-v0/seed3, sac/Excavation-v0/seed3." in text
     assert "Missing runs (26):" in text and "sac/Excavation-v0/seed3" not in text.split("Missing runs")[1].split("\n")[0]
     assert "k = 3 of the 5 registered seeds" in comparison.paragraph(result, "r.md")
 
@@ -268,7 +269,7 @@ def test_a_partial_dataset_withholds_verdicts_below_three_seeds(tmp_path: Path, 
     comparison.write(result, str(out), "cmd")
     text = (out / "README.md").read_text()
     assert "Missing runs (1): sac/ExcavationOrder-v1/seed2." in text
-    assert "a display rule of this report, not of the registration" in text
+    assert "a departure from the registered rule, which reads any k" in text
     # seed 0 missing somewhere: nothing is read yet
     assert analyse(write_dataset(tmp_path / "e", drop={("td3", "Excavation-v0", 0)}), registration_path).seeds_read == []
 
@@ -390,10 +391,20 @@ def test_write_docs_needs_runs(tmp_path: Path, registration_path: str) -> None:
     readme.write_text("# Project\n")
     argv = [folder, "--registration", registration_path, "--out", str(tmp_path / "out"), "--bootstrap-reps", "5",
             "--write-docs", "--readme", str(readme), "--results-doc", str(readme), "--tuning-dataset", folder]  # fmt: skip
-    with pytest.raises(ValueError, match="no complete run"):
+    with pytest.raises(ValueError, match=r"no seed of when_qtopt complete for every method and level yet \(k = 0\)"):
         comparison.main(argv)
     assert readme.read_text() == "# Project\n"
     assert "Missing runs (70)" in (tmp_path / "out" / "README.md").read_text()
+    # seeds 0-3 complete everywhere, seed 4 not: an interim report, until the sweep is declared stopped
+    folder = write_dataset(tmp_path / "e", drop={("td3", "Excavation-v0", 4)})
+    argv[0], argv[-1] = folder, folder
+    with pytest.raises(ValueError, match=r"an interim report \(k = 4 of 5"):
+        comparison.main(argv)
+    assert readme.read_text() == "# Project\n"
+    assert "**Interim report: the sweep has not finished (k = 4 of 5" in (tmp_path / "out" / "README.md").read_text()
+    assert comparison.main([*argv, "--stopped"]) == 0
+    assert "k = 4 of the 5 registered seeds: the stopping rule" in readme.read_text()
+    assert "Interim report" not in (tmp_path / "out" / "README.md").read_text()
 
 
 def test_which_when_uses_the_bonferroni_interval(tmp_path: Path, registration_path: str) -> None:
@@ -437,15 +448,17 @@ def test_h2_not_robust_when_a_check_disagrees(tmp_path: Path, registration_path:
 def test_method_failures_score_the_random_policy(tmp_path: Path, registration_path: str) -> None:
     folder = Path(write_dataset(tmp_path / "d"))
     runs = pd.read_csv(folder / "runs.csv", dtype=str, keep_default_na=False)
-    for run_id in ("Excavation-v0/sac/seed0", "Excavation-v0/sac/seed4"):
+    for run_id in ("Excavation-v0/sac/seed0", "Excavation-v0/sac/seed4", "Excavation-v0/td3/seed4"):
         runs.loc[runs.run_id == run_id, "status"] = "failed"
     runs.to_csv(folder / "runs.csv", index=False)
-    result = analyse(str(folder), registration_path, method_failures=["Excavation-v0/sac/seed0"])
+    failures = ["Excavation-v0/sac/seed0", "Excavation-v0/td3/seed4"]
+    result = analyse(str(folder), registration_path, method_failures=failures)
     sac = result.scores[(result.scores.method == "sac") & (result.scores.level == "Excavation-v0")].set_index("seed")
     random = comparison.random_policy_scores()["Excavation-v0"]["final_task_progress"]
     # seed 0 (the method's failure) scores the random policy and counts as run; seed 4 (not named: the
     # infrastructure's) is missing, so by the stopping rule seeds 0-3 are read
     assert result.seeds_read == [0, 1, 2, 3]
+    assert "td3/Excavation-v0/seed4 (method failure)" in result.left_out  # a later seed's, not a complete run
     assert list(sac.index) == [0, 1, 2, 3] and sac.final_task_progress[0] == pytest.approx(random) and sac.failed[0]
     assert 0 < random < 10 and any("Excavation-v0/sac/seed0 failed because of the method" in n for n in result.notes)
     out = tmp_path / "out"

@@ -37,9 +37,11 @@ runs whose code commit is not the tuning phase's (``--tuning-dataset``'s ``runs.
 Every bootstrap uses numpy seed 0 and is seeded on its own, so a statistic does not depend on which other
 statistics were computed before it, and the same dataset gives a byte-identical report. By the registered
 stopping rule (:func:`stopping_rule`) the report reads only the seeds complete for every method and level,
-saying k. A verdict needs at least :data:`MIN_RUNS` runs in every cell of its statistic, else it reads
-:data:`TOO_FEW`: a display rule that the registration does not state (added after it, before any
-evaluation run), which binds only where k < 3.
+saying k; until the sweep is declared stopped (``--stopped``: the compute is spent) a report with k < 5 is
+an interim one, and ``--write-docs`` refuses it. A verdict needs at least :data:`MIN_RUNS` runs in every
+cell of its statistic, else it reads :data:`TOO_FEW`: a departure from the registered rule (which reads
+any k), merged after the registration and before any evaluation run; it withholds verdicts where k < 3,
+or where method failures, which have no Q values, leave H4's cells with fewer runs.
 
 Writes ``README.md`` (the report), ``cells.csv``, ``pairs.csv``, ``slopes.csv``, ``hypotheses.csv`` and the
 figure ``qtopt_minus_sac.png`` under ``--out``; with ``--write-docs`` it also replaces (or adds) the
@@ -246,9 +248,9 @@ def run_scores(
     :param method_failures: run ids of runs that failed because of the method (the lead's judgement, after a
         rerun): each scores the random policy's task progress and success on its level (``random_scores``,
         default :func:`random_policy_scores`), without Q values. Other failed runs are missing (rerun them).
-    :raises ValueError: a run's final evaluation is not the registered one (its number of episodes, and its
-        landscapes where the dataset has its episodes); a named method failure is not a failed run of the
-        dataset's evaluation phase.
+    :raises ValueError: a run's final evaluation is not the registered one (its number of episodes, its step count,
+        and its landscapes where the dataset has its episodes); a named method failure is not a failed run of
+        the dataset's evaluation phase.
     """
     from sb3_qtopt.experiments.callbacks import FINAL_EVAL_SEED
 
@@ -396,6 +398,13 @@ class Comparison:
     #: the seeds the report reads (:func:`stopping_rule`), and the scored runs of the other seeds it leaves out
     seeds_read: list[int] = field(default_factory=list)
     left_out: list[str] = field(default_factory=list)
+    #: the lead declared the sweep stopped (the compute is spent): a report with k < 5 is then final
+    stopped: bool = False
+
+    @property
+    def interim(self) -> bool:
+        """Fewer seeds read than registered, and the sweep not declared stopped."""
+        return len(self.seeds_read) < len(self.registration.seeds) and not self.stopped
 
     def label(self, method: str) -> str:
         return self.registration.methods[method].label
@@ -580,10 +589,12 @@ def analyse(
     method_failures: Sequence[str] = (),
     random_scores: dict[str, dict[str, float]] | None = None,
     simulation: dict[str, float] | None = None,
+    stopped: bool = False,
 ) -> Comparison:
     """Apply the registered reading rule to a dataset.
 
-    :param data: the evaluation phase's dataset (complete runs are used; partial ones are counted as missing).
+    :param data: the evaluation phase's dataset (the complete runs of the seeds that :func:`stopping_rule` reads are
+        used; partial ones are counted as missing).
     :param registration: the comparison's registration.
     :param reps: bootstrap resamples (the rule's :data:`REPS`; fewer only for tests).
     :param allow_mixed: report runs that mix code versions or CPU types, or whose code is not the tuning
@@ -591,6 +602,7 @@ def analyse(
     :param tuning_commits: the tuning phase's code commits (:func:`tuning_code_commits`); None: not checked.
     :param method_failures: see :func:`run_scores`.
     :param simulation: :func:`simulate_rule`'s result, to print (None: not simulated).
+    :param stopped: the sweep is declared stopped (the compute is spent), so a reading of k < 5 seeds is final.
     :raises ValueError: the registration is not this rule's, the runs mix code versions or CPU types or are
         not of the tuning phase's commit, or a run's final evaluation is not the registered one.
     """
@@ -600,13 +612,7 @@ def analyse(
     scores, used, notes = run_scores(data, registration, method_failures, random_scores)
     seeds_read, later = stopping_rule(scores, registration)
     scores = scores[scores.seed.isin(seeds_read)].reset_index(drop=True)
-    left_out = [f"{r.method}/{r.level}/seed{r.seed}" for r in later.itertuples()]
-    if left_out:
-        notes.append(
-            f"Stopping rule: the report reads seeds {seeds_read} (k = {len(seeds_read)} of {len(registration.seeds)}), "
-            f"the seeds complete for every method and level; {len(left_out)} complete run(s) of later seeds are left "
-            f"out until their seed is complete everywhere: {', '.join(left_out)}."
-        )
+    left_out = [f"{r.method}/{r.level}/seed{r.seed}" + (" (method failure)" if r.failed else "") for r in later.itertuples()]
     header, warnings_ = comparison_provenance(used, allow_mixed)
     if tuning_commits is not None:
         warnings_ += check_tuning_commit(used, tuning_commits, allow_mixed)
@@ -664,7 +670,7 @@ def analyse(
         default["exploration_fraction"] = _exploration_fraction(data, scores, default["method"])
     return Comparison(
         registration, scores, cells, pair_table, slopes, hypotheses, differences, floors, default, notes, header,
-        simulation or {}, seeds_read, left_out,
+        simulation or {}, seeds_read, left_out, stopped,
     )  # fmt: skip
 
 
@@ -759,6 +765,8 @@ def paragraph(comparison: Comparison, report_link: str) -> str:
         "",
         "These are the registered rule's verdicts. Any other reading of these runs is exploratory.",
     ]
+    if comparison.interim:  # main() refuses to write it into the docs
+        text[-1] = f"Interim: the sweep has not finished (k = {k}); these are not the comparison's verdicts yet."
     warnings_ = [note for note in comparison.notes if note.startswith("**Warning")]
     if warnings_:  # --allow-mixed: the docs must not present it as the registered comparison
         text[-1] = "Not the registered comparison (the warning above): these verdicts are exploratory."
@@ -778,6 +786,10 @@ def markdown(comparison: Comparison, command: str) -> str:
     out += comparison.header or ["No registered runs yet.", ""]
     out += [line for note in comparison.notes if note.startswith("**Warning") for line in (note, "")]
     n_read, n_seeds = len(comparison.seeds_read), len(reg.seeds)
+    if comparison.interim:
+        out += [f"**Interim report: the sweep has not finished (k = {n_read} of {n_seeds} seeds complete for every "
+                "method and level).** Its verdicts are the rule's reading of those seeds so far, not the comparison's "
+                "result.", ""]  # fmt: skip
     out += ["## Runs", "", f"Runs read per cell (of the {n_seeds} registered seeds). By the registered stopping "
             f"rule the report reads the seeds complete for every method and level: {comparison.seeds_read} "
             f"(k = {n_read}).", ""]  # fmt: skip
@@ -794,18 +806,19 @@ def markdown(comparison: Comparison, command: str) -> str:
         for level in comparison.levels_of(name)
         for seed in reg.seeds
         if seed not in set(comparison.scores.seed[(comparison.scores.method == name) & (comparison.scores.level == level)])
-        and f"{name}/{level}/seed{seed}" not in comparison.left_out
+        and f"{name}/{level}/seed{seed}" not in {run.split(" ")[0] for run in comparison.left_out}
     ]
     out += ["", f"Missing runs ({len(missing)}): " + (", ".join(missing) if missing else "none") + ".", ""]
     failed = comparison.scores[comparison.scores.failed.astype(bool)]
     out += [f"Runs that failed because of the method ({len(failed)}, scored as the random policy on their level): "
             + (", ".join(f"{r.method}/{r.level}/seed{r.seed}" for r in failed.itertuples()) or "none") + ".", ""]  # fmt: skip
     if comparison.left_out:
-        out += [f"Complete runs of later seeds, left out by the stopping rule ({len(comparison.left_out)}): "
-                + ", ".join(comparison.left_out) + ".", ""]  # fmt: skip
-    out += [f'A verdict needs at least {MIN_RUNS} runs in every cell of its statistic (else "{TOO_FEW}"): a display '
-            "rule of this report, not of the registration (added after it, before any evaluation run), which reads "
-            "k < 5 seeds by the same rules; it binds only where k < 3.", ""]  # fmt: skip
+        out += [f"Scored runs of later seeds, left out by the stopping rule until their seed is complete everywhere "
+                f"({len(comparison.left_out)}): " + ", ".join(comparison.left_out) + ".", ""]  # fmt: skip
+    out += [f'A verdict needs at least {MIN_RUNS} runs in every cell of its statistic (else "{TOO_FEW}"): a departure '
+            "from the registered rule, which reads any k (merged after the registration, before any evaluation run); "
+            "it withholds verdicts where k < 3, or where method failures, which have no Q values, leave a cell of H4 "
+            "with fewer runs.", ""]  # fmt: skip
     out += ["## Which algorithm when", "", f"P(QtOpt > SAC) with its {100 * WHICH_WHEN_CONFIDENCE:.3f} % interval "
             "(the rule's 99.4 %: 95 % Bonferroni-corrected over these 8 verdicts); IQMs with 95 % intervals.", ""]  # fmt: skip
     out += [*which_when(comparison), ""]
@@ -982,6 +995,10 @@ def main(argv: list[str] | None = None) -> int:
         "repeatable. Other failed runs are missing: rerun them",
     )  # fmt: skip
     parser.add_argument("--write-docs", action="store_true", help="update the generated blocks of --readme and --results-doc")
+    parser.add_argument(
+        "--stopped", action="store_true", help="the sweep is stopped for good (the compute is spent): a reading of "
+        "k < 5 seeds is the result (the registered stopping rule), not an interim report",
+    )  # fmt: skip
     parser.add_argument("--readme", default="README.md")
     parser.add_argument("--results-doc", default="docs/results.md")
     args = parser.parse_args(argv)
@@ -992,12 +1009,21 @@ def main(argv: list[str] | None = None) -> int:
         tuning = args.tuning_dataset or os.path.join("results", f"{registration.name}-tuning")
         comparison = analyse(
             data, registration, args.bootstrap_reps, args.allow_mixed, tuning_code_commits(tuning),
-            args.method_failure, simulation=simulate_rule(),
+            args.method_failure, simulation=simulate_rule(), stopped=args.stopped,
         )  # fmt: skip
     command = "python -m sb3_qtopt.experiments.comparison " + " ".join(argv if argv is not None else sys.argv[1:])
     written = write(comparison, args.out, command)
-    if args.write_docs and comparison.scores.empty:
-        raise ValueError(f"--write-docs: {args.dataset} has no complete run of {registration.name} yet; nothing to summarize")
+    if args.write_docs and not comparison.seeds_read:
+        raise ValueError(
+            f"--write-docs: {args.dataset} has no seed of {registration.name} complete for every method and level yet "
+            "(k = 0); nothing to summarize"
+        )
+    if args.write_docs and comparison.interim:
+        raise ValueError(
+            f"--write-docs: an interim report (k = {len(comparison.seeds_read)} of {len(registration.seeds)} seeds "
+            "complete for every method and level): the README and docs state the comparison's result only; pass "
+            "--stopped once the compute is spent (the registered stopping rule)"
+        )
     if args.write_docs:
         for doc, before in ((args.readme, "## Python"), (args.results_doc, "## The long CPU protocol")):
             link = os.path.relpath(os.path.join(args.out, "README.md"), os.path.dirname(os.path.abspath(doc)))
