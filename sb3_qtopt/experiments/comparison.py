@@ -547,10 +547,13 @@ def _slopes(scores: pd.DataFrame, registration: Registration, reps: int) -> tupl
 def _exploration_fraction(data: dataset.Dataset, scores: pd.DataFrame, method: str) -> str:
     """The exploration_fraction the evaluation runs of ``method`` used (its tuning's selection)."""
     table = data.run_table
+    mine = scores[(scores.method == method) & ~scores.failed.astype(bool)]
+    read = set(zip(mine.level, mine.seed.astype(int), strict=True))  # the runs the report reads
     values = set()
     for _, row in table[(table.method == method) & (table.status == "complete")].iterrows():
-        if row.spec and row.env_id in set(scores.level[scores.method == method]):
-            values.add(json.loads(row.spec).get("hyperparams", {}).get("exploration_fraction"))
+        spec = json.loads(row.spec) if row.spec else {}
+        if spec.get("phase", "evaluation") == "evaluation" and (row.env_id, int(row.seed)) in read:
+            values.add(spec.get("hyperparams", {}).get("exploration_fraction"))
     values.discard(None)
     return ", ".join(str(v) for v in sorted(values)) if values else "unknown"
 
