@@ -66,8 +66,9 @@ DUMMY_TRIAL = textwrap.dedent(
         checkpoint_dir = sys.argv[5]
         with open(os.path.join(markers, f"checkpoint-{method}-seed{seed}-trial{trial}"), "w") as file:
             file.write(f"{checkpoint_dir}\\n{os.path.exists(os.path.join(checkpoint_dir, 'latest'))}")
+    import importlib.util  # where `import sb3_qtopt` would load it from, without importing it (torch)
     with open(os.path.join(markers, f"started-{os.getppid()}-{trial}"), "w") as file:
-        file.write(os.environ.get("PYTHONPATH", ""))
+        file.write(importlib.util.find_spec("sb3_qtopt").origin)
     time.sleep(float(os.environ.get("SWEEP_TEST_SLEEP", "1.5")))
     os.makedirs(os.path.join(run_dir, "algo", "Env_1"), exist_ok=True)
     with open(os.path.join(run_dir, "algo", "Env_1", "task_eval.csv"), "w") as file:
@@ -96,10 +97,11 @@ def test_killed_worker_loses_and_duplicates_nothing(tmp_path: Path, kind: str, c
         "--registration", str(registration), "--phase", "tuning",
         "--sweep-dir", str(sweep_dir), "--study-name", study_name, "--results", str(tmp_path / "results"),
         "--heartbeat-interval", "1", "--grace-period", "3", "--poll-interval", "0.5",
-        "--command-template", f"{{python}} {script} {{run_dir}} {{run_id}} {{seed}} {{trial_number}}",
+        # run as a module, as the Zoo's trials are (python -m rl_zoo3.train): the current folder comes first on sys.path
+        "--command-template", f"{{python}} -m {script.stem} {{run_dir}} {{run_id}} {{seed}} {{trial_number}}",
         *_storage_args(kind),
     ]  # fmt: skip
-    env = {**os.environ, "SWEEP_TEST_MARKERS": str(markers), "PYTHONPATH": str(REPO)}
+    env = {**os.environ, "SWEEP_TEST_MARKERS": str(markers), "PYTHONPATH": os.pathsep.join([str(REPO), str(tmp_path)])}
     command = [sys.executable, "-m", "sb3_qtopt.experiments.sweep", *common]
 
     assert sweep.main([*common, "--n-workers", "0", "--snapshot-code"]) == 0
@@ -121,7 +123,9 @@ def test_killed_worker_loses_and_duplicates_nothing(tmp_path: Path, kind: str, c
     victim.wait()
     started = next(markers.glob(f"started-{victim.pid}-*"))
     killed_trial = int(started.name.rsplit("-", 1)[1])
-    assert started.read_text().split(os.pathsep)[0] == str(sweep_dir / "code")  # trials run on the snapshot
+    # trials import the snapshot's code, although the workers run in the repository (whose sb3_qtopt a trial
+    # started there would import first)
+    assert started.read_text() == str(sweep_dir / "code" / "sb3_qtopt" / "__init__.py")
 
     # Restart a worker in place of the killed one; both drain the queue, the killed trial included.
     workers.append(subprocess.Popen([*command, "--worker"], env=env, cwd=REPO))
@@ -771,3 +775,18 @@ def test_a_yaml_edit_refuses_new_trials_but_not_the_restart_of_an_enqueued_sweep
     sweep.main([*argv, "--results", str(tmp_path / "r")])  # nothing new to enqueue: the edit cannot reach a trial
     with pytest.raises(RegistrationError, match="entry for Excavation-v0 differs"):
         sweep.main([*argv, "--results", str(tmp_path / "r"), "--sweep-dir", str(tmp_path / "fresh")])
+
+
+def test_a_trial_on_a_snapshot_refuses_code_imported_from_elsewhere(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from sb3_qtopt.experiments import trial
+
+    monkeypatch.delenv(trial.SNAPSHOT_ENV, raising=False)
+    trial.check_snapshot_imports()  # not a sweep's trial: nothing to check
+    monkeypatch.setenv(trial.SNAPSHOT_ENV, str(tmp_path / "code"))
+    with pytest.raises(RuntimeError, match=r"runs on the code snapshot .*/code, but imported sb3_qtopt from "):
+        trial.check_snapshot_imports()
+    monkeypatch.setenv(trial.SNAPSHOT_ENV, str(REPO))  # this process's packages are the repository's
+    trial.check_snapshot_imports()
+    monkeypatch.setenv(trial.SNAPSHOT_ENV, str(REPO / "sb3_qtopt"))  # excavation_env is not inside it
+    with pytest.raises(RuntimeError, match="imported excavation_env from"):
+        trial.check_snapshot_imports()

@@ -201,6 +201,9 @@ class TaskEvalCallback(BaseCallback):
         return logger_dir or os.getcwd()
 
     def _init_callback(self) -> None:
+        from sb3_qtopt.experiments.trial import check_snapshot_imports
+
+        check_snapshot_imports()  # a sweep's trial runs on its code snapshot, or not at all
         venv: VecEnv = self.training_env
         while isinstance(venv, VecEnvWrapper):
             if not isinstance(venv, (VecNormalize, VecTransposeImage)):

@@ -76,7 +76,16 @@ from optuna.trial import FrozenTrial, TrialState
 from sb3_qtopt.experiments import git
 from sb3_qtopt.experiments.dataset import complete_run_ids, complete_runs, export
 from sb3_qtopt.experiments.registration import RegistrationError, load_registration, load_selection
-from sb3_qtopt.experiments.trial import Attempt, RunLayout, RunRecord, TrialSpec, cpu_type, machine_info
+from sb3_qtopt.experiments.trial import (
+    SNAPSHOT_ENV,
+    SNAPSHOT_PACKAGES,
+    Attempt,
+    RunLayout,
+    RunRecord,
+    TrialSpec,
+    cpu_type,
+    machine_info,
+)
 
 KEY_ATTR = "key"
 SPEC_ATTR = "spec"
@@ -282,9 +291,6 @@ def enqueue(study: optuna.Study, specs: list[TrialSpec]) -> list[str]:
         study.enqueue_trial({}, user_attrs={KEY_ATTR: spec.run_id, SPEC_ATTR: spec.to_dict()})
         added.append(spec.run_id)
     return added
-
-
-SNAPSHOT_PACKAGES = ("sb3_qtopt", "excavation_env")
 
 
 def _fingerprint(root: str) -> str:
@@ -578,14 +584,18 @@ def run_trial(
             # never fall through silently to the working tree's code
             raise RuntimeError(f"The sweep's code snapshot {code} is incomplete: rerun the sweep command to rebuild it")
         environment["PYTHONPATH"] = os.pathsep.join(p for p in (code, environment.get("PYTHONPATH")) if p)
+        environment[SNAPSHOT_ENV] = code  # the trial checks that it imported the snapshot (check_snapshot_imports)
     if spec.num_threads > 0:
         environment.update({"OMP_NUM_THREADS": str(spec.num_threads), "MKL_NUM_THREADS": str(spec.num_threads)})
     start = time.time()
     print(f"[sweep] trial {trial.number} {key}: {shlex.join(command)}", flush=True)
     with open(os.path.join(run_dir, "stdout.log"), "ab") as log:
+        # In the run folder: `python -m` puts the current folder first on sys.path, ahead of PYTHONPATH, so a
+        # trial started in a checkout would import its work tree's packages instead of the snapshot's
         process = subprocess.Popen(
-            command, stdout=log, stderr=subprocess.STDOUT, env=environment, preexec_fn=_set_parent_death_signal
-        )
+            command, stdout=log, stderr=subprocess.STDOUT, env=environment, cwd=run_dir,
+            preexec_fn=_set_parent_death_signal,
+        )  # fmt: skip
         with heartbeat.beating(trial, on_lost=process.kill) as lost:
             try:
                 returncode = process.wait()
@@ -745,7 +755,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--command-template",
         default=DEFAULT_COMMAND,
         help="'zoo' (python -m rl_zoo3.train ...) or a command with {python} {run_dir} {run_id} {method} {seed} "
-        "{algo} {env_id} {n_timesteps} {trial_number} {checkpoint_dir} fields, e.g. to wrap the run for a cluster",
+        "{algo} {env_id} {n_timesteps} {trial_number} {checkpoint_dir} fields, e.g. to wrap the run for a cluster; "
+        "it runs in the trial's run folder, so give other paths in it absolute",
     )
     return parser
 

@@ -40,6 +40,10 @@ from typing import Any
 from sb3_qtopt.experiments.protocols import CALLBACK, METHODS, get_protocol
 
 CHECKPOINT_CALLBACK = "sb3_qtopt.experiments.checkpoint.TrialCheckpointCallback"
+#: The packages a sweep's code snapshot holds (:func:`sb3_qtopt.experiments.sweep.snapshot_code`)
+SNAPSHOT_PACKAGES = ("sb3_qtopt", "excavation_env")
+#: The environment variable by which the sweep tells a trial the code snapshot it runs on
+SNAPSHOT_ENV = "SB3_QTOPT_SNAPSHOT"
 PHASES = ("evaluation", "tuning")
 #: The version of :class:`TrialSpec`'s JSON form
 SPEC_FORMAT = 2
@@ -445,3 +449,26 @@ class RunLayout:
             file.flush()
             os.fsync(file.fileno())
         os.replace(tmp, self.record_path)
+
+
+def check_snapshot_imports() -> None:
+    """In a trial that the sweep runs on a code snapshot (:data:`SNAPSHOT_ENV` set), refuse to go on unless this
+    process imported the snapshot's packages: a package found first elsewhere on ``sys.path`` (the current
+    folder of ``python -m``, a checkout's work tree) would run other code than the run records.
+
+    :raises RuntimeError: a package of :data:`SNAPSHOT_PACKAGES` was imported from outside the snapshot.
+    """
+    code = os.environ.get(SNAPSHOT_ENV)
+    if not code:
+        return
+    import importlib
+
+    root = os.path.realpath(code)
+    for name in SNAPSHOT_PACKAGES:
+        where = os.path.realpath(importlib.import_module(name).__file__ or "")
+        if not where.startswith(root + os.sep):
+            raise RuntimeError(
+                f"This trial runs on the code snapshot {code}, but imported {name} from {where}: the run would not be "
+                f"of the snapshot's code. Start trials outside a folder holding {name} (the sweep runs them in their "
+                "run folder)"
+            )
