@@ -199,8 +199,17 @@ def test_export_comparison_applies_the_report_s_options_and_names_a_run_folder_t
     failure = ["Excavation-v0/qtopt_maxmin_cat/seed2"]
     with pytest.raises(FileNotFoundError, match=re.escape("e.g. qtopt_maxmin_cat seed 1 on Excavation-v0")):
         export_comparison(folder, registration_path, tmp_path / "agents", method_failures=failure, **kwargs)
-    with pytest.raises(ValueError, match="tuning phase's"):  # results/when_qtopt-tuning is of another code commit
-        export_comparison(folder, registration_path, tmp_path / "agents", method_failures=failure, reps=50)
+    (tmp_path / "tuning").mkdir()  # a tuning phase of another code commit: refused, as the report refuses it
+    runs.assign(code_commit="beef").to_csv(tmp_path / "tuning" / "runs.csv", index=False)
+    with pytest.raises(ValueError, match="tuning phase's"):
+        export_comparison(
+            folder,
+            registration_path,
+            tmp_path / "agents",
+            method_failures=failure,
+            reps=50,
+            tuning_dataset=str(tmp_path / "tuning"),
+        )
     assert not (tmp_path / "agents").exists()  # nothing half exported
     with pytest.raises(SystemExit):
         main(["--comparison", folder])  # without --registration
