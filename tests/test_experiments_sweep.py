@@ -790,3 +790,24 @@ def test_a_trial_on_a_snapshot_refuses_code_imported_from_elsewhere(tmp_path: Pa
     monkeypatch.setenv(trial.SNAPSHOT_ENV, str(REPO / "sb3_qtopt"))  # excavation_env is not inside it
     with pytest.raises(RuntimeError, match="imported excavation_env from"):
         trial.check_snapshot_imports()
+
+
+def test_workers_and_trials_of_a_snapshot_import_it_even_from_the_repository(tmp_path: Path) -> None:
+    sweep_dir = tmp_path / "sweep"
+    for package in ("sb3_qtopt", "excavation_env"):
+        (sweep_dir / "code" / package).mkdir(parents=True)
+        (sweep_dir / "code" / package / "__init__.py").write_text("")
+    probe = "import importlib.util as u; print(u.find_spec('sb3_qtopt').origin, u.find_spec('excavation_env').origin)"
+    base = {**os.environ, "SB3_QTOPT_SNAPSHOT": "/elsewhere"}
+    # no snapshot: the inherited variable is dropped, nothing else changes
+    assert "SB3_QTOPT_SNAPSHOT" not in sweep.snapshot_environment(str(sweep_dir), base)
+    (sweep_dir / "code" / "SHA256SUMS").write_text("")
+    environment = sweep.snapshot_environment(str(sweep_dir), base)
+    assert environment["SB3_QTOPT_SNAPSHOT"] == str(sweep_dir / "code")
+    # started in the repository, whose own sb3_qtopt `python -c` / `-m` would find first
+    found = subprocess.run([sys.executable, "-c", probe], cwd=REPO, env=environment, capture_output=True, text=True)
+    assert found.stdout.split() == [str(sweep_dir / "code" / p / "__init__.py") for p in ("sb3_qtopt", "excavation_env")]
+    (sweep_dir / "code" / "excavation_env" / "__init__.py").unlink()
+    (sweep_dir / "code" / "excavation_env").rmdir()
+    with pytest.raises(RuntimeError, match=r"snapshot .* is incomplete"):
+        sweep.snapshot_environment(str(sweep_dir), base)

@@ -27,7 +27,7 @@ import time
 import pandas as pd
 
 from sb3_qtopt.experiments.sweep import zoo_command
-from sb3_qtopt.experiments.trial import RunLayout
+from sb3_qtopt.experiments.trial import SNAPSHOT_ENV, RunLayout
 
 TIMING = ("wall_time_s", "cpu_time_s", "eval_time_total_s", "t")
 
@@ -78,11 +78,15 @@ def main() -> int:
         run_dir = os.path.join(tmp, "run")
         # without the trial's checkpoint callback: it saves after the evaluation at the same step
         command = zoo_command(spec, RunLayout(tmp, spec.run_id), run_dir)
-        environment = dict(os.environ, PYTHONPATH=os.path.abspath(args.code))
+        code = os.path.abspath(args.code)
+        # the rerun imports --code's packages and nothing else: in its own folder (`python -m` puts the current
+        # folder first on sys.path, ahead of PYTHONPATH; before this, a run from the repository root tested the
+        # work tree), and it refuses to train otherwise (check_snapshot_imports)
+        environment = dict(os.environ, PYTHONPATH=code, PYTHONSAFEPATH="1", **{SNAPSHOT_ENV: code})
         environment.update(OMP_NUM_THREADS=str(spec.num_threads), MKL_NUM_THREADS=str(spec.num_threads))
         started = time.perf_counter()
         with open(os.path.join(tmp, "stdout.log"), "wb") as log:
-            process = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, env=environment)
+            process = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, env=environment, cwd=tmp)
             try:
                 _wait_for_evaluation(process, run_dir, args.steps)
             finally:

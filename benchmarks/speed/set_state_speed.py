@@ -8,7 +8,8 @@ Usage::
 Prints the median time of one restore of each kind, the restores and the wall time per planner decision on
 ``ExcavationOrder-v1`` (seed 0), and a digest of the planner's actions, which must not change with the path.
 Run it on the code before a change too (e.g. ``git archive <commit> excavation_env | tar -x -C /tmp/before``,
-then ``PYTHONPATH=/tmp/before python -m benchmarks.speed.set_state_speed``).
+then from the repository root ``PYTHONPATH=/tmp/before:$PWD python -P -m benchmarks.speed.set_state_speed``:
+``-P`` keeps the current folder, whose ``excavation_env`` would come first, off ``sys.path``).
 """
 
 from __future__ import annotations

@@ -334,8 +334,8 @@ def _copy_from_commit(repo: str, commit: str, tmp: str) -> None:
 def snapshot_code(sweep_dir: str) -> str:
     """Copy ``sb3_qtopt`` (with its RL Zoo YAML files) and ``excavation_env`` to ``<sweep_dir>/code``, once.
 
-    Trials then run on that copy (it is put first on ``PYTHONPATH``), so edits to the working tree made
-    while a long sweep runs cannot change its later trials. ``code/SHA256SUMS`` fingerprints the copy and
+    The workers and their trials then run on that copy (:func:`snapshot_environment`), so edits to the
+    working tree made while a long sweep runs cannot change its later trials. ``code/SHA256SUMS`` fingerprints the copy and
     ``code/SOURCE`` names the git commit it was made from (when those files were committed there, else
     ``uncommitted``). Only these two files belong in git: on a fresh clone, where the copy itself is
     missing, it is rebuilt from that commit and checked against the fingerprint, so a sweep resumed in
@@ -524,6 +524,28 @@ def _attempts(layout: RunLayout) -> list[Attempt]:
     return [Attempt(**json.loads(line)) for line in Path(path).read_text().splitlines() if line.strip()]
 
 
+def snapshot_environment(sweep_dir: str, base: dict[str, str] | None = None) -> dict[str, str]:
+    """The environment of the processes that run a sweep's code (its workers and their trials): with a code
+    snapshot (:func:`snapshot_code`), the snapshot first on ``PYTHONPATH``, ``PYTHONSAFEPATH=1`` (Python >= 3.11
+    then keeps the current folder off ``sys.path``, where ``python -m`` would put it ahead of ``PYTHONPATH``)
+    and :data:`~sb3_qtopt.experiments.trial.SNAPSHOT_ENV`, which a trial checks
+    (:func:`~sb3_qtopt.experiments.trial.check_snapshot_imports`); without one, ``base`` without that variable.
+
+    :param base: default ``os.environ``.
+    :raises RuntimeError: the snapshot is incomplete (never fall through silently to the work tree's code).
+    """
+    environment = dict(os.environ if base is None else base)
+    environment.pop(SNAPSHOT_ENV, None)
+    code = os.path.join(sweep_dir, "code")
+    if not os.path.exists(os.path.join(code, "SHA256SUMS")):
+        return environment
+    if not all(os.path.isdir(os.path.join(code, package)) for package in SNAPSHOT_PACKAGES):
+        raise RuntimeError(f"The sweep's code snapshot {code} is incomplete: rerun the sweep command to rebuild it")
+    environment["PYTHONPATH"] = os.pathsep.join(p for p in (code, environment.get("PYTHONPATH")) if p)
+    environment.update({"PYTHONSAFEPATH": "1", SNAPSHOT_ENV: code})
+    return environment
+
+
 def run_trial(
     study: optuna.Study,
     trial: optuna.Trial,
@@ -577,14 +599,7 @@ def run_trial(
         command = [part.format(**fields) for part in shlex.split(command_template)]
     for name, attr in (("worker_host", socket.gethostname()), ("worker_pid", os.getpid()), ("run_dir", run_dir)):
         trial.set_user_attr(name, attr)
-    environment = dict(os.environ)
-    code = os.path.join(sweep_dir, "code")
-    if os.path.exists(os.path.join(code, "SHA256SUMS")):  # see snapshot_code
-        if not all(os.path.isdir(os.path.join(code, package)) for package in SNAPSHOT_PACKAGES):
-            # never fall through silently to the working tree's code
-            raise RuntimeError(f"The sweep's code snapshot {code} is incomplete: rerun the sweep command to rebuild it")
-        environment["PYTHONPATH"] = os.pathsep.join(p for p in (code, environment.get("PYTHONPATH")) if p)
-        environment[SNAPSHOT_ENV] = code  # the trial checks that it imported the snapshot (check_snapshot_imports)
+    environment = snapshot_environment(sweep_dir)
     if spec.num_threads > 0:
         environment.update({"OMP_NUM_THREADS": str(spec.num_threads), "MKL_NUM_THREADS": str(spec.num_threads)})
     start = time.time()
@@ -935,7 +950,12 @@ def main(argv: list[str] | None = None) -> int:
     worker_argv += ["--poll-interval", str(args.poll_interval), "--checkpoint-dir", checkpoint_root or "none"]
     if args.storage is not None:
         worker_argv += ["--storage", args.storage]
-    workers = [subprocess.Popen(worker_argv, preexec_fn=_set_parent_death_signal) for _ in range(args.n_workers)]
+    # the workers too run the snapshot's code, when there is one: what they write for a trial (its Zoo config,
+    # its run record) then does not change with edits to this checkout while the sweep runs
+    environment = snapshot_environment(sweep_dir)
+    workers = [
+        subprocess.Popen(worker_argv, env=environment, preexec_fn=_set_parent_death_signal) for _ in range(args.n_workers)
+    ]
     codes = [worker.wait() for worker in workers]
     print(status(study))
     if name is not None:
