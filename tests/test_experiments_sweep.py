@@ -783,12 +783,23 @@ def test_a_trial_on_a_snapshot_refuses_code_imported_from_elsewhere(tmp_path: Pa
     monkeypatch.delenv(trial.SNAPSHOT_ENV, raising=False)
     trial.check_snapshot_imports()  # not a sweep's trial: nothing to check
     monkeypatch.setenv(trial.SNAPSHOT_ENV, str(tmp_path / "code"))
-    with pytest.raises(RuntimeError, match=r"runs on the code snapshot .*/code, but imported sb3_qtopt from "):
+    with pytest.raises(
+        RuntimeError, match=r"runs on the code snapshot .*/code, but imported (sb3_qtopt|excavation_env)\S* from "
+    ):
         trial.check_snapshot_imports()
     monkeypatch.setenv(trial.SNAPSHOT_ENV, str(REPO))  # this process's packages are the repository's
     trial.check_snapshot_imports()
     monkeypatch.setenv(trial.SNAPSHOT_ENV, str(REPO / "sb3_qtopt"))  # excavation_env is not inside it
-    with pytest.raises(RuntimeError, match="imported excavation_env from"):
+    with pytest.raises(RuntimeError, match="imported excavation_env"):
+        trial.check_snapshot_imports()
+    # a module of the package served from elsewhere (the editable finder's fallback for one the snapshot lacks)
+    import types
+
+    stray = types.ModuleType("sb3_qtopt.stray_module")
+    stray.__file__ = str(tmp_path / "elsewhere" / "stray_module.py")
+    monkeypatch.setitem(sys.modules, "sb3_qtopt.stray_module", stray)
+    monkeypatch.setenv(trial.SNAPSHOT_ENV, str(REPO))
+    with pytest.raises(RuntimeError, match=r"imported sb3_qtopt\.stray_module from"):
         trial.check_snapshot_imports()
 
 

@@ -462,10 +462,19 @@ def check_snapshot_imports() -> None:
     if not code:
         return
     import importlib
+    import sys
 
     root = os.path.realpath(code)
-    for name in SNAPSHOT_PACKAGES:
-        where = os.path.realpath(importlib.import_module(name).__file__ or "")
+    for package in SNAPSHOT_PACKAGES:
+        importlib.import_module(package)
+    # every module of the packages loaded so far: the editable install's finder serves a module that the
+    # snapshot lacks from the work tree, although its package came from the snapshot
+    loaded = [(name, module) for name, module in list(sys.modules.items()) if name.split(".")[0] in SNAPSHOT_PACKAGES]
+    for name, module in loaded:
+        file = getattr(module, "__file__", None)
+        if file is None:  # a namespace package (sb3_qtopt.hyperparams): its path, not a file
+            continue
+        where = os.path.realpath(file)
         if not where.startswith(root + os.sep):
             raise RuntimeError(
                 f"This trial runs on the code snapshot {code}, but imported {name} from {where}: the run would not be "
