@@ -636,6 +636,13 @@ def test_snapshot_is_rebuilt_once_from_its_commit_not_from_the_working_tree(
     assert copies == [commit]
     after = (code / "sb3_qtopt" / "__init__.py").stat()
     assert (after.st_ino, after.st_mtime_ns) == (before.st_ino, before.st_mtime_ns)
+    # byte code that an import leaves is not part of it; a changed file is refused, not run
+    (code / "sb3_qtopt" / "__pycache__").mkdir()
+    (code / "sb3_qtopt" / "__pycache__" / "__init__.cpython-311.pyc").write_bytes(b"\0")
+    assert sweep.snapshot_code(str(sweep_dir)) == str(code)
+    (code / "excavation_env" / "__init__.py").write_text("EDITED = True\n")
+    with pytest.raises(RuntimeError, match="differs from its fingerprint"):
+        sweep.snapshot_code(str(sweep_dir))
 
 
 def test_snapshot_whose_fingerprint_does_not_match_its_commit_is_refused(fake_repo: tuple[Path, str]) -> None:

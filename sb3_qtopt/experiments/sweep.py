@@ -294,12 +294,16 @@ def enqueue(study: optuna.Study, specs: list[TrialSpec]) -> list[str]:
 
 
 def _fingerprint(root: str) -> str:
-    """``SHA256SUMS`` text of every file under ``root`` except the fingerprint files themselves."""
+    """``SHA256SUMS`` text of every file under ``root`` except the fingerprint files themselves and byte code
+    (``__pycache__``, which an import may leave; a snapshot never holds it)."""
     import hashlib
 
     sums = []
-    for folder, _, files in sorted(os.walk(root)):
+    for folder, folders, files in sorted(os.walk(root)):
+        folders[:] = [name for name in folders if name != "__pycache__"]
         for name in sorted(files):
+            if name.endswith(".pyc"):
+                continue
             path = os.path.join(folder, name)
             relative = os.path.relpath(path, root)
             if relative in ("SHA256SUMS", "SOURCE"):
@@ -342,7 +346,13 @@ def snapshot_code(sweep_dir: str) -> str:
     another checkout runs exactly the code it started with.
     """
     target = os.path.join(sweep_dir, "code")
+    sums_path = os.path.join(target, "SHA256SUMS")
     if all(os.path.isdir(os.path.join(target, package)) for package in SNAPSHOT_PACKAGES):
+        if os.path.exists(sums_path) and _fingerprint(target) != Path(sums_path).read_text():
+            raise RuntimeError(
+                f"The code snapshot {target} differs from its fingerprint {sums_path}: its files changed since it was "
+                "made. Delete its package folders (sb3_qtopt, excavation_env) to rebuild them from its commit"
+            )
         return target
     tmp = f"{target}.tmp{os.getpid()}"
     shutil.rmtree(tmp, ignore_errors=True)
@@ -542,7 +552,8 @@ def snapshot_environment(sweep_dir: str, base: dict[str, str] | None = None) -> 
     if not all(os.path.isdir(os.path.join(code, package)) for package in SNAPSHOT_PACKAGES):
         raise RuntimeError(f"The sweep's code snapshot {code} is incomplete: rerun the sweep command to rebuild it")
     environment["PYTHONPATH"] = os.pathsep.join(p for p in (code, environment.get("PYTHONPATH")) if p)
-    environment.update({"PYTHONSAFEPATH": "1", SNAPSHOT_ENV: code})
+    # no byte code written into the snapshot (its fingerprint covers its files)
+    environment.update({"PYTHONSAFEPATH": "1", "PYTHONDONTWRITEBYTECODE": "1", SNAPSHOT_ENV: code})
     return environment
 
 
