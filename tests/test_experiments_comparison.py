@@ -43,11 +43,16 @@ compute_plan: none
 """
 
 
-@pytest.fixture
-def registration_path(tmp_path: Path) -> str:
-    path = tmp_path / "when_qtopt.yml"
+def write_registration(folder: Path) -> str:
+    """The test's registration text as ``folder/when_qtopt.yml``; its path."""
+    path = folder / "when_qtopt.yml"
     path.write_text(REGISTRATION)
     return str(path)
+
+
+@pytest.fixture
+def registration_path(tmp_path: Path) -> str:
+    return write_registration(tmp_path)
 
 
 def _base(method: str, level: str) -> float:

@@ -9,6 +9,7 @@ import subprocess
 import sys
 import zipfile
 from pathlib import Path
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -16,7 +17,7 @@ import pandas as pd
 import pytest
 import torch as th
 from PIL import Image
-from test_experiments_comparison import LEVELS, REGISTRATION, write_dataset  # tests/ is on sys.path
+from test_experiments_comparison import LEVELS, write_dataset, write_registration  # tests/ is on sys.path
 from test_experiments_comparison import analyse as analyse_synthetic
 
 from sb3_qtopt import QtOpt
@@ -135,9 +136,20 @@ def test_a_gif_of_the_exported_agent_on_its_own_image_size(exported: tuple[Path,
 
 @pytest.fixture
 def registration_path(tmp_path: Path) -> str:
-    path = tmp_path / "when_qtopt.yml"
-    path.write_text(REGISTRATION)
-    return str(path)
+    return write_registration(tmp_path)
+
+
+def zoo_run_folder(model: Any, tmp_path: Path, algo: str) -> Path:
+    """``model``, its weights moved off their initial values (so that float16 rounds them, and a target
+    network differs from its online one), saved as the final model of a Zoo run folder."""
+    with th.no_grad():
+        for parameter in model.policy.parameters():
+            parameter.add_(0.01 * th.randn_like(parameter))
+    run_dir = tmp_path / "logs" / algo / f"{ENV}_1"
+    (run_dir / ENV).mkdir(parents=True)
+    (run_dir / ENV / "config.yml").write_text("!!python/object/apply:collections.OrderedDict\n- []\n")
+    model.save(run_dir / f"{ENV}.zip")
+    return run_dir
 
 
 def test_choose_runs_takes_the_median_run_of_the_rule_s_configuration(tmp_path: Path, registration_path: str) -> None:
@@ -222,13 +234,7 @@ def test_sac_critics_are_stored_in_float16_and_its_actions_are_unchanged(tmp_pat
 
     env = gym.make(ENV, image_size=(36, 44))
     model = SAC("CnnPolicy", env, buffer_size=10, seed=3, device="cpu")
-    with th.no_grad():  # weights of a trained model's scale, and a target network that differs from the online one
-        for parameter in model.policy.critic.parameters():
-            parameter.add_(0.01 * th.randn_like(parameter))
-    run_dir = tmp_path / "logs" / "sac" / f"{ENV}_1"
-    (run_dir / ENV).mkdir(parents=True)
-    (run_dir / ENV / "config.yml").write_text("!!python/object/apply:collections.OrderedDict\n- []\n")
-    model.save(run_dir / f"{ENV}.zip")
+    run_dir = zoo_run_folder(model, tmp_path, "sac")
     half = export_agent(run_dir, tmp_path / "half")
     full = export_agent(run_dir, tmp_path / "full", full_precision=True)
     assert half.float16 == ("critic.", "critic_target.") and full.float16 == ()
@@ -267,13 +273,7 @@ def test_a_cnn_the_actor_shares_with_the_critic_stays_in_float32(tmp_path: Path)
 
     env = gym.make(ENV, image_size=(36, 44))
     model = TD3("CnnPolicy", env, buffer_size=10, seed=4, device="cpu", policy_kwargs=dict(share_features_extractor=True))
-    with th.no_grad():  # values that float16 rounds
-        for parameter in model.policy.parameters():
-            parameter.add_(0.01 * th.randn_like(parameter))
-    run_dir = tmp_path / "logs" / "td3" / f"{ENV}_1"
-    (run_dir / ENV).mkdir(parents=True)
-    (run_dir / ENV / "config.yml").write_text("!!python/object/apply:collections.OrderedDict\n- []\n")
-    model.save(run_dir / f"{ENV}.zip")
+    run_dir = zoo_run_folder(model, tmp_path, "td3")
     record = export_agent(run_dir, tmp_path / "agents")
     assert record.float16 == ("critic.", "critic_target.")
     agent = TD3.load(tmp_path / "agents" / "td3" / f"{ENV}_1" / f"{ENV}.zip", device="cpu")
