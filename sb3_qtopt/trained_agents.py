@@ -210,6 +210,7 @@ def export_comparison(
     allow_mixed: bool = False,
     tuning_dataset: str | None = None,
     command: str = "",
+    stopped: bool = False,
 ) -> list[AgentRecord]:
     """Export the agents :func:`choose_runs` chooses from a comparison's evaluation dataset (its run folders must
     be on this machine). The rule is applied as the report applies it
@@ -220,6 +221,8 @@ def export_comparison(
     :param tuning_dataset: the tuning phase's dataset whose code commit the runs must have (default
         ``results/<name>-tuning``, as the report).
     :param command: the command line to record in each agent's record.
+    :param stopped: as the report's ``--stopped``: without it, an interim reading (k < 5 seeds) is refused.
+    :raises ValueError: an interim reading, or what :func:`choose_runs` refuses.
     """
     import os
     import warnings
@@ -234,8 +237,13 @@ def export_comparison(
         warnings.simplefilter("ignore", FutureWarning)
         result = comparison.analyse(
             data, registration, comparison.REPS if reps is None else reps, allow_mixed,
-            comparison.tuning_code_commits(tuning), method_failures,
+            comparison.tuning_code_commits(tuning), method_failures, stopped=stopped,
         )  # fmt: skip
+    if result.interim:  # the agents follow the comparison's result, as the README does
+        raise ValueError(
+            f"an interim reading (k = {len(result.seeds_read)} of {len(registration.seeds)} seeds complete for every "
+            "method and level): export once the sweep is complete, or pass --stopped once the compute is spent"
+        )
     choices = choose_runs(result, data.run_table, algos)
     absent = [choice for choice in choices if not Path(choice.folder).is_dir()]
     if absent:  # before any export, so that nothing is half done
@@ -422,15 +430,10 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument(
         "--algo", action="append", choices=("qtopt", "sac", "td3"), help=f"with --comparison (default {COMPARISON_ALGOS})"
     )
-    parser.add_argument(
-        "--bootstrap-reps", type=int, default=None, help="with --comparison: the rule's resamples (default: registered)"
-    )
-    parser.add_argument(
-        "--method-failure", action="append", default=[], metavar="RUN_ID",
-        help="with --comparison: as the report's --method-failure (repeatable)",
-    )  # fmt: skip
-    parser.add_argument("--allow-mixed", action="store_true", help="with --comparison: as the report's --allow-mixed")
-    parser.add_argument("--tuning-dataset", help="with --comparison: as the report's (default results/<name>-tuning)")
+    # the rule's options, as the report takes them (with --comparison)
+    from sb3_qtopt.experiments.comparison import add_rule_options
+
+    add_rule_options(parser)
     args = parser.parse_args(argv)
     if bool(args.runs) == bool(args.comparison):
         parser.error("give either run folders or --comparison DATASET (with --registration)")
@@ -441,6 +444,7 @@ def main(argv: Sequence[str] | None = None) -> None:
         records = export_comparison(
             args.comparison, args.registration, args.folder, args.algo or COMPARISON_ALGOS, args.bootstrap_reps,
             args.force, args.full_precision, args.method_failure, args.allow_mixed, args.tuning_dataset, command,
+            args.stopped,
         )  # fmt: skip
     else:
         records = [export_agent(run, args.folder, args.command, args.force, args.full_precision) for run in args.runs]

@@ -223,6 +223,12 @@ def test_export_comparison_applies_the_report_s_options_and_names_a_run_folder_t
             tuning_dataset=str(tmp_path / "tuning"),
         )
     assert not (tmp_path / "agents").exists()  # nothing half exported
+    # seed 4 not complete everywhere: an interim reading, exported only once the compute is declared spent
+    partial = write_dataset(tmp_path / "partial", drop={("td3", "Excavation-v0", 4)})
+    with pytest.raises(ValueError, match=r"an interim reading \(k = 4 of 5"):
+        export_comparison(partial, registration_path, tmp_path / "agents", reps=50, tuning_dataset=partial)
+    with pytest.raises(FileNotFoundError, match="are not here"):
+        export_comparison(partial, registration_path, tmp_path / "agents", reps=50, tuning_dataset=partial, stopped=True)
     with pytest.raises(SystemExit):
         main(["--comparison", folder])  # without --registration
     with pytest.raises(SystemExit):

@@ -976,11 +976,9 @@ def write(comparison: Comparison, out: str, command: str) -> list[str]:
     return written
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m sb3_qtopt.experiments.comparison", description=__doc__.split("\n\n")[0])
-    parser.add_argument("dataset", help="the evaluation phase's dataset (results/<name>)")
-    parser.add_argument("--registration", required=True, help="the comparison's registration (registrations/<name>.yml)")
-    parser.add_argument("--out", default="docs/results_when_qtopt")
+def add_rule_options(parser: argparse.ArgumentParser) -> None:
+    """The options with which the rule is applied to a dataset: this report's, and every command that must
+    apply it as the report did (``python -m sb3_qtopt.trained_agents --comparison``)."""
     parser.add_argument("--bootstrap-reps", type=int, default=REPS, help="bootstrap resamples (registered: 10,000)")
     parser.add_argument(
         "--allow-mixed",
@@ -997,11 +995,19 @@ def main(argv: list[str] | None = None) -> int:
         f"reproduced on a rerun): it scores the random policy's task progress on its level ({LEVELS_JSON}); "
         "repeatable. Other failed runs are missing: rerun them",
     )  # fmt: skip
-    parser.add_argument("--write-docs", action="store_true", help="update the generated blocks of --readme and --results-doc")
     parser.add_argument(
         "--stopped", action="store_true", help="the sweep is stopped for good (the compute is spent): a reading of "
         "k < 5 seeds is the result (the registered stopping rule), not an interim report",
     )  # fmt: skip
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m sb3_qtopt.experiments.comparison", description=__doc__.split("\n\n")[0])
+    parser.add_argument("dataset", help="the evaluation phase's dataset (results/<name>)")
+    parser.add_argument("--registration", required=True, help="the comparison's registration (registrations/<name>.yml)")
+    parser.add_argument("--out", default="docs/results_when_qtopt")
+    add_rule_options(parser)
+    parser.add_argument("--write-docs", action="store_true", help="update the generated blocks of --readme and --results-doc")
     parser.add_argument("--readme", default="README.md")
     parser.add_argument("--results-doc", default="docs/results.md")
     args = parser.parse_args(argv)
