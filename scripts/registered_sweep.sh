@@ -6,8 +6,10 @@
 # Run the same command again after any stop: complete runs (in the sweep folder or in results/) are not
 # run again, interrupted ones resume from their checkpoints on the same CPU type, or restart on another.
 # When the workers finish, the dataset results/NAME[-tuning] is exported: commit it (git add results/...).
+# A phase runs on one code commit: in a checkout of a later commit than its complete runs' (or, for the
+# evaluation phase, the tuning runs'), the sweep refuses and prints the command for a worktree of that commit.
 # After a tuning phase: python -m sb3_qtopt.experiments.registration select registrations/NAME.yml
-#   logs/sweeps/NAME-tuning, then commit registrations/NAME.selected.yml before the evaluation phase.
+#   results/NAME-tuning, then commit registrations/NAME.selected.yml before the evaluation phase.
 # Usage in the background: nohup bash scripts/registered_sweep.sh registrations/NAME.yml > /dev/null 2>&1 &
 set -uo pipefail
 cd "$(dirname "$0")/.."

@@ -11,7 +11,7 @@ import pytest
 import yaml
 from test_experiments_git import run_git as git
 
-from sb3_qtopt.experiments import registration, sweep
+from sb3_qtopt.experiments import dataset, registration, sweep
 from sb3_qtopt.experiments.registration import RegistrationError, load_registration
 from sb3_qtopt.experiments.trial import RunLayout, RunRecord
 
@@ -184,10 +184,10 @@ def _complete_tuning_run(sweep_dir: Path, spec: Any, last_progress: float) -> No
     layout.write_record(RunRecord(spec=spec, trial=7, wall_time_s=1.0, final_return=1.0, machine={"cpu": "x"}))
 
 
-def test_selection_applies_the_registered_rule_to_the_tuning_runs(tmp_path: Path) -> None:
+def test_selection_applies_the_registered_rule_to_the_tuning_runs(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     path = committed_registration(tmp_path)
     reg = load_registration(str(path))
-    sweep_dir = tmp_path / "tuning"
+    sweep_dir, results = tmp_path / "tuning", tmp_path / "results" / "example-tuning"
     # the *last* evaluation decides (not the best one: every run had 0.9 at step 150); sac ties -> first setting
     scores: dict[tuple[str, int | None], float] = {
         ("qtopt_maxmin_cat", 0): 0.2,
@@ -198,13 +198,22 @@ def test_selection_applies_the_registered_rule_to_the_tuning_runs(tmp_path: Path
     specs = reg.trials("tuning")
     for spec in specs[:-1]:
         _complete_tuning_run(sweep_dir, spec, scores[(spec.method, spec.setting)])
+    dataset.export(str(sweep_dir), str(results))
     with pytest.raises(RegistrationError, match="1 tuning run\\(s\\) are not complete"):
-        registration.select(reg, str(sweep_dir))
+        registration.select(reg, str(results))
+    # the sweep goes on on another machine: the runs so far live only in the committed dataset
+    shutil.rmtree(sweep_dir)
     _complete_tuning_run(sweep_dir, specs[-1], scores[(specs[-1].method, specs[-1].setting)])
-    assert registration.main(["select", str(path), str(sweep_dir)]) == 0
+    # the sweep folder is not what the selection reads: one line saying what to pass instead
+    assert registration.main(["select", str(path), str(sweep_dir)]) == 2
+    assert "is a sweep folder: the selection reads its dataset; export it first" in capsys.readouterr().err
+    dataset.export(str(sweep_dir), str(results))
+    assert registration.main(["select", str(path), str(results)]) == 0
     selection = yaml.safe_load(Path(reg.selection_path).read_text())
     assert selection["registration_commit"] == reg.reference().commit
+    assert selection["dataset"] == str(results)
     assert {m: e["setting"] for m, e in selection["selected"].items()} == {"qtopt_maxmin_cat": 1, "sac": 0}
+    assert selection["selected"]["qtopt_maxmin_cat"]["scores"] == {0: [0.2], 1: [0.5]}
     assert selection["selected"]["qtopt_maxmin_cat"]["hyperparams"] == {"exploration_fraction": 0.4}
     # the evaluation refuses the selection until it is committed, then uses it
     with pytest.raises(RegistrationError, match="is not committed"):
@@ -234,7 +243,7 @@ def test_check_of_a_tuned_registration_before_its_selection_is_one_clear_line(
     assert line.startswith("python -m sb3_qtopt.experiments.registration: error: ")
     # what is missing, and the command that makes it
     assert f"{path.parent / 'example.selected.yml'} not found" in line
-    assert f"`python -m sb3_qtopt.experiments.registration select {path} logs/sweeps/example-tuning`" in line
+    assert f"`python -m sb3_qtopt.experiments.registration select {path} results/example-tuning`" in line
 
 
 def test_sweep_refuses_to_enqueue_without_a_committed_registration(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -258,7 +267,7 @@ def test_sweep_refuses_to_enqueue_without_a_committed_registration(tmp_path: Pat
     assert json.loads(stored[0].to_json())["hyperparams"]["policy_kwargs"]["net_arch"] == [64, 64]
 
 
-def test_run_metrics_give_the_last_evaluations_q_gap(tmp_path: Path) -> None:
+def test_run_and_dataset_metrics_give_the_last_evaluations_q_gap(tmp_path: Path) -> None:
     reg = load_registration(str(committed_registration(tmp_path)))
     spec = reg.trials("tuning")[0]
     layout = RunLayout(str(tmp_path / "sweep"), spec.run_id)
@@ -268,11 +277,17 @@ def test_run_metrics_give_the_last_evaluations_q_gap(tmp_path: Path) -> None:
         "timesteps,mean_return,mean_task_progress,success_rate,q_estimate,q_states_discounted_return\n"
         "150,0.0,0.5,0.0,9.0,1.0\n300,1.0,0.6,0.1,7.5,5.25\n"
     )
+    (folder / "task_eval_final.csv").write_text("timesteps,mean_return,mean_task_progress,success_rate\n300,2.0,0.7,0.2\n")
+    Path(layout.spec_path).write_text(spec.to_json())
     layout.write_record(RunRecord(spec=spec, trial=3, wall_time_s=1.0, final_return=1.0, machine={"cpu": "x"}))
     metrics = registration.run_metrics(layout)
     # the last row, estimate minus return (not the first row's 8.0, not the other sign)
     assert metrics["last_q_gap"] == pytest.approx(2.25)
     assert metrics["last_task_progress"] == pytest.approx(0.6)
+    assert metrics["final_task_progress"] == pytest.approx(0.7)
+    # the selection reads the dataset: its metrics of the run are those read from the run's own folder
+    dataset.export(str(tmp_path / "sweep"), str(tmp_path / "data"))
+    assert registration.dataset_metrics(str(tmp_path / "data")) == {spec.run_id: metrics}
 
 
 def test_trials_refuse_yaml_entries_changed_since_the_registration(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:

@@ -729,26 +729,26 @@ def test_the_evaluation_phase_runs_on_the_tuning_commit_only(fake_repo: tuple[Pa
     layout = RunLayout(str(tuning_dir), specs[0].run_id)
     os.makedirs(layout.folder)
     layout.write_record(RunRecord(spec=specs[0], trial=1, wall_time_s=1.0, final_return=0.0, machine={}, code_commit=commit))
-    assert sweep.tuning_commits(specs, str(tuning_dir), str(results)) == {commit}
+    assert sweep.run_commits(specs, str(tuning_dir), str(results)) == {commit}
     results.mkdir()
     (results / "runs.csv").write_text(f"run_id,status,code_commit\n{specs[1].run_id},complete,beef\nother,complete,cafe\n")
-    assert sweep.tuning_commits(specs, str(tuning_dir), str(results)) == {commit, "beef"}  # not cafe: not a tuning run
+    assert sweep.run_commits(specs, str(tuning_dir), str(results)) == {commit, "beef"}  # not cafe: not a tuning run
     sweep_dir = repo / "logs" / "sweeps" / "eval"
-    sweep.check_evaluation_code(str(sweep_dir), {commit}, "ARGS")  # this checkout is that commit: accepted
-    with pytest.raises(RuntimeError, match="tuning runs have"):  # two commits are not one
-        sweep.check_evaluation_code(str(sweep_dir), {commit, "beef"}, "ARGS")
+    sweep.check_code(str(sweep_dir), {commit}, "ARGS")  # this checkout is that commit: accepted
+    with pytest.raises(RuntimeError, match="complete tuning runs; they have"):  # two commits are not one
+        sweep.check_code(str(sweep_dir), {commit, "beef"}, "ARGS")
     with pytest.raises(
         RuntimeError, match=r"git worktree add \.\./tuning-code beef && .*experiments\.sweep ARGS --snapshot-code"
     ):
-        sweep.check_evaluation_code(str(sweep_dir), {"beef"}, "ARGS")
+        sweep.check_code(str(sweep_dir), {"beef"}, "ARGS")
     (repo / "sb3_qtopt" / "__init__.py").write_text("VERSION = 2\n")  # an uncommitted edit is not the commit
     with pytest.raises(RuntimeError, match=f"{commit}-dirty"):
-        sweep.check_evaluation_code(str(sweep_dir), {commit}, "ARGS")
+        sweep.check_code(str(sweep_dir), {commit}, "ARGS")
     _git(repo, "checkout", "--", "sb3_qtopt/__init__.py")
     sweep.snapshot_code(str(sweep_dir))  # a snapshot of the commit: its SOURCE decides
-    sweep.check_evaluation_code(str(sweep_dir), {commit}, "ARGS")
+    sweep.check_code(str(sweep_dir), {commit}, "ARGS")
     with pytest.raises(RuntimeError, match=f"code snapshot .* of commit {commit}, the tuning runs' is beef"):
-        sweep.check_evaluation_code(str(sweep_dir), {"beef"}, "ARGS")
+        sweep.check_code(str(sweep_dir), {"beef"}, "ARGS")
 
 
 def test_the_evaluation_phase_of_a_tuned_registration_checks_the_tuning_runs(tmp_path: Path) -> None:
@@ -758,15 +758,40 @@ def test_the_evaluation_phase_of_a_tuned_registration_checks_the_tuning_runs(tmp
     registration = str(committed_registration(tmp_path))
     args = argparse.Namespace(phase="evaluation", registration=registration, n_workers=1)
     sweep_dir, results = tmp_path / "s", tmp_path / "results"
-    with pytest.raises(RuntimeError, match="tuning runs have none"):
-        sweep._check_tuned_evaluation(args, str(sweep_dir), str(results), enqueueing=True)
-    sweep._check_tuned_evaluation(argparse.Namespace(phase="tuning", registration=registration, n_workers=1),
-                                  str(sweep_dir), str(results), enqueueing=True)  # fmt: skip
-    spec = load_registration(registration).trials("tuning")[0]
+    specs = load_registration(registration).trials("tuning")
+    with pytest.raises(RuntimeError, match="complete tuning runs; they have none"):
+        sweep._check_phase_code(args, [], str(sweep_dir), str(results), enqueueing=True)
+    # a tuning phase with no complete run yet starts on any code
+    sweep._check_phase_code(argparse.Namespace(phase="tuning", registration=registration, n_workers=1),
+                            specs, str(sweep_dir), str(results), enqueueing=True)  # fmt: skip
     (tmp_path / "results-tuning").mkdir()
-    (tmp_path / "results-tuning" / "runs.csv").write_text(f"run_id,status,code_commit\n{spec.run_id},complete,beef\n")
+    (tmp_path / "results-tuning" / "runs.csv").write_text(f"run_id,status,code_commit\n{specs[0].run_id},complete,beef\n")
     with pytest.raises(RuntimeError, match=r"the tuning runs' beef.*\n.*--registration .*example\.yml --phase evaluation"):
-        sweep._check_tuned_evaluation(args, str(sweep_dir), str(results), enqueueing=True)
+        sweep._check_phase_code(args, [], str(sweep_dir), str(results), enqueueing=True)
+
+
+def test_a_phase_continued_on_a_fresh_machine_runs_on_its_complete_runs_commit(tmp_path: Path) -> None:
+    """A tuning phase resumed where its sweep folder is gone (its complete runs only in the dataset) would have
+    snapshotted the checkout's newer commit and mixed two code versions in one phase."""
+    import argparse
+
+    registration = str(committed_registration(tmp_path))
+    args = argparse.Namespace(phase="tuning", registration=registration, n_workers=2)
+    specs = load_registration(registration).trials("tuning")
+    results = tmp_path / "results" / "example-tuning"
+    results.mkdir(parents=True)
+    (results / "runs.csv").write_text(f"run_id,status,code_commit\n{specs[0].run_id},complete,beef\n")
+    with pytest.raises(RuntimeError, match=r"the tuning runs' beef: the tuning phase runs on the tuning runs' code"
+                       r"(.|\n)*git worktree add \.\./tuning-code beef (.|\n)*--phase tuning --sweep-dir "):  # fmt: skip
+        sweep._check_phase_code(args, specs, str(tmp_path / "fresh"), str(results), enqueueing=True)
+    # only enqueueing or running trials is refused; --status is not
+    sweep._check_phase_code(argparse.Namespace(phase="tuning", registration=registration, n_workers=0),
+                            specs, str(tmp_path / "fresh"), str(results), enqueueing=False)  # fmt: skip
+    # and through main, before anything is enqueued or snapshotted
+    with pytest.raises(RuntimeError, match="the tuning runs' beef"):
+        sweep.main(["--registration", registration, "--phase", "tuning", "--sweep-dir", str(tmp_path / "fresh"),
+                    "--results", str(results), "--n-workers", "0", "--snapshot-code"])  # fmt: skip
+    assert not (tmp_path / "fresh" / "code").exists()
 
 
 def test_a_yaml_edit_refuses_new_trials_but_not_the_restart_of_an_enqueued_sweep(

@@ -121,10 +121,11 @@ def export(sweep_dir: str, out: str, name: str | None = None) -> list[str]:
         rows = _csv_text(os.path.join(run.folder, "task_eval_episodes.csv"))
         if rows is not None:
             episodes.append(rows.rename(columns={"seed": "reset_seed"}).assign(**tags))
+    empty = pd.DataFrame(columns=[*TAGS, "run_id"])  # with the run_id by which a later export keeps its rows
     tables = {
         "runs.csv": pd.DataFrame([_run_row(run) for run in runs], columns=RUN_COLUMNS),
-        "evaluations.csv": pd.concat(evaluations, ignore_index=True) if evaluations else pd.DataFrame(columns=TAGS),
-        "episodes.csv": pd.concat(episodes, ignore_index=True) if episodes else pd.DataFrame(columns=TAGS),
+        "evaluations.csv": pd.concat(evaluations, ignore_index=True) if evaluations else empty,
+        "episodes.csv": pd.concat(episodes, ignore_index=True) if episodes else empty,
     }
     if read_run_table(out) is not None:  # keep the committed runs this folder lacks
         have = {_tags(run)["run_id"] for run in runs}

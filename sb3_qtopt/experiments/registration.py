@@ -10,9 +10,10 @@ spec (:class:`~sb3_qtopt.experiments.trial.RegistrationRef`); the report prints 
 
 A registration may also define a **tuning phase**: per method, the same number of settings (hyperparameter
 overrides), each run on the tuning seeds (disjoint from the evaluation seeds) at the tuning levels, and a
-mechanical selection rule. ``python -m sb3_qtopt.experiments.registration select REGISTRATION SWEEP_DIR``
-applies the rule to the complete tuning runs and writes ``<registration>.selected.yml``; the evaluation
-phase of a tuned registration refuses to start until that file is committed too.
+mechanical selection rule. ``python -m sb3_qtopt.experiments.registration select REGISTRATION RESULTS``
+applies the rule to the complete tuning runs of the tuning phase's dataset (``results/<name>-tuning``) and
+writes ``<registration>.selected.yml``; the evaluation phase of a tuned registration refuses to start until
+that file is committed too.
 
 Schema (every key required unless marked optional)::
 
@@ -257,7 +258,7 @@ class Registration:
             if selected is None:
                 raise RegistrationError(
                     f"{self.path} has a tuning phase: run it, then `python -m sb3_qtopt.experiments.registration "
-                    f"select {self.path} SWEEP_DIR` and commit {self.selection_path} before the evaluation"
+                    f"select {self.path} results/{self.name}-tuning` and commit {self.selection_path} before the evaluation"
                 )
             missing = sorted(set(self.methods) - set(selected))
             if missing:
@@ -496,6 +497,17 @@ def committed_file(path: str) -> tuple[str, str, str]:
 
 
 # ---------------------------------------------------------------------------------------------- selection
+def _metrics(last: Any, final: Any | None) -> dict[str, float]:
+    """The :data:`METRICS` from a run's last periodic evaluation row and its final evaluation row (or None)."""
+    columns = {"return": "mean_return", "task_progress": "mean_task_progress", "success_rate": "success_rate"}
+    metrics = {f"last_{key}": float(last[column]) for key, column in columns.items()}
+    if {"q_estimate", "q_states_discounted_return"} <= set(last.index) and np.isfinite(float(last["q_estimate"])):
+        metrics["last_q_gap"] = float(last["q_estimate"]) - float(last["q_states_discounted_return"])
+    if final is not None:
+        metrics.update({f"final_{key}": float(final[column]) for key, column in columns.items()})
+    return metrics
+
+
 def run_metrics(layout: RunLayout) -> dict[str, float]:
     """The :data:`METRICS` of one complete run, from its finishing attempt's evaluation CSVs."""
     import pandas as pd
@@ -507,43 +519,70 @@ def run_metrics(layout: RunLayout) -> dict[str, float]:
     csv = layout.eval_csv(attempt)
     if csv is None:
         raise RegistrationError(f"{attempt} has no task_eval.csv")
-    last = pd.read_csv(csv).iloc[-1]
-    columns = {"return": "mean_return", "task_progress": "mean_task_progress", "success_rate": "success_rate"}
-    metrics = {f"last_{key}": float(last[column]) for key, column in columns.items()}
-    if {"q_estimate", "q_states_discounted_return"} <= set(last.index) and np.isfinite(last["q_estimate"]):
-        metrics["last_q_gap"] = float(last["q_estimate"] - last["q_states_discounted_return"])
     final_csv = os.path.join(os.path.dirname(csv), "task_eval_final.csv")
+    final = None
     if os.path.exists(final_csv) and os.path.getsize(final_csv) > 0:
         final = pd.read_csv(final_csv).iloc[-1]
-        metrics.update({f"final_{key}": float(final[column]) for key, column in columns.items()})
+    return _metrics(pd.read_csv(csv).iloc[-1], final)
+
+
+def dataset_metrics(folder: str) -> dict[str, dict[str, float]]:
+    """The :data:`METRICS` of every complete run of a dataset (:mod:`sb3_qtopt.experiments.dataset`), by
+    ``run_id``: the same rows :func:`run_metrics` reads in the run's folder, as the dataset keeps them.
+
+    :raises RegistrationError: ``folder`` is not a dataset, or a complete run has no periodic evaluation.
+    """
+    from sb3_qtopt.experiments import dataset
+
+    try:
+        data = dataset.load(folder)
+    except ValueError as error:
+        raise RegistrationError(str(error)) from None
+    metrics = {}
+    for run_id in dataset.complete_runs(folder).run_id:
+        rows = data.evaluations[data.evaluations.run_id == run_id]
+        periodic, final = rows[rows.kind == "periodic"], rows[rows.kind == "final"]
+        if not len(periodic):
+            raise RegistrationError(f"{folder}: the complete run {run_id} has no periodic evaluation")
+        metrics[run_id] = _metrics(periodic.iloc[-1], final.iloc[-1] if len(final) else None)
     return metrics
 
 
-def select(registration: Registration, sweep_dir: str) -> dict[str, Any]:
-    """Apply the registered selection rule to the complete tuning runs of ``sweep_dir``.
+def select(registration: Registration, results: str) -> dict[str, Any]:
+    """Apply the registered selection rule to the complete tuning runs of the dataset ``results``.
 
-    :return: the content of the selection file: per method the selected setting's index, its overrides
-        and every setting's scores.
-    :raises RegistrationError: no tuning section, a tuning run missing or incomplete, or the rule's metric
-        missing from a run (e.g. a final metric without a final evaluation).
+    The selection reads the tuning phase's committed dataset (``results/<name>-tuning``), not its sweep folder:
+    a sweep continued on another machine lacks the folders of the runs completed before (their rows live only
+    in the dataset, which the sweep's export keeps).
+
+    :return: the content of the selection file: the dataset it read, per method the selected setting's index,
+        its overrides and every setting's scores.
+    :raises RegistrationError: no tuning section, ``results`` not a dataset, a tuning run missing or
+        incomplete, or the rule's metric missing from a run (e.g. a final metric without a final evaluation).
     """
     if registration.tuning is None:
         raise RegistrationError(f"{registration.path} has no tuning section")
     rule = registration.tuning.selection_rule
+    if not os.path.exists(os.path.join(results, "runs.csv")) and os.path.isdir(os.path.join(results, "runs")):
+        raise RegistrationError(
+            f"{results} is a sweep folder: the selection reads its dataset; export it first "
+            f"(python -m sb3_qtopt.experiments.dataset export {results} results/{registration.name}-tuning) "
+            f"and pass results/{registration.name}-tuning"
+        )
+    complete = dataset_metrics(results)
     scores: dict[str, dict[int, list[float]]] = {}
     missing = []
     for spec in registration.trials("tuning"):
-        layout = RunLayout(sweep_dir, spec.run_id)
-        if not os.path.exists(layout.record_path):
+        if spec.run_id not in complete:
             missing.append(spec.run_id)
             continue
-        metrics = run_metrics(layout)
+        metrics = complete[spec.run_id]
         if rule.metric not in metrics:
-            raise RegistrationError(f"{layout.folder} has no {rule.metric!r} (has {sorted(metrics)})")
+            raise RegistrationError(f"{results}: {spec.run_id} has no {rule.metric!r} (has {sorted(metrics)})")
         assert spec.setting is not None
         scores.setdefault(spec.method, {}).setdefault(spec.setting, []).append(metrics[rule.metric])
     if missing:
-        raise RegistrationError(f"{len(missing)} tuning run(s) are not complete in {sweep_dir}: {missing[:5]}...")
+        raise RegistrationError(f"{len(missing)} tuning run(s) are not complete in {results}: {missing[:5]}...")
     selected = {}
     for method, by_setting in scores.items():
         index = rule.select(by_setting)
@@ -556,6 +595,7 @@ def select(registration: Registration, sweep_dir: str) -> dict[str, Any]:
     return {
         "registration": ref.name,
         "registration_commit": ref.commit,
+        "dataset": results,
         "rule": {"metric": rule.metric, "aggregate": rule.aggregate},
         "selected": selected,
     }
@@ -574,7 +614,7 @@ def load_selection(registration: Registration) -> tuple[dict[str, dict[str, Any]
         raise RegistrationError(
             f"{path} not found: the evaluation trials of a tuned registration need its selection; after the tuning "
             f"phase, run `python -m sb3_qtopt.experiments.registration select {registration.path} "
-            f"logs/sweeps/{registration.name}-tuning` (the tuning sweep's folder) and commit its output"
+            f"results/{registration.name}-tuning` (the tuning phase's dataset) and commit its output"
         )
     _, _, commit = committed_file(path)
     with open(path) as file:
@@ -597,7 +637,7 @@ def main(argv: list[str] | None = None) -> int:
         "select", help="apply the selection rule to the tuning runs; write <registration>.selected.yml"
     )
     chooser.add_argument("registration")
-    chooser.add_argument("sweep_dir", help="the tuning sweep's folder")
+    chooser.add_argument("results", help="the tuning phase's dataset (results/<name>-tuning)")
     args = parser.parse_args(argv)
     try:
         return _command(args)
@@ -617,7 +657,7 @@ def _command(args: argparse.Namespace) -> int:
         return 0
     import yaml
 
-    content = select(registration, args.sweep_dir)
+    content = select(registration, args.results)
     with open(registration.selection_path, "w") as file:
         yaml.safe_dump(content, file, sort_keys=False)
     for method, entry in content["selected"].items():

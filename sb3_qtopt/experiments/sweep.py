@@ -850,56 +850,68 @@ def check_cpu_type(specs: list[TrialSpec], sweep_dir: str, results: str, allow_c
         )
 
 
-def tuning_commits(specs: list[TrialSpec], sweep_dir: str, results: str) -> set[str]:
-    """The code commits of the complete tuning runs ``specs``: their ``run.json`` records in the tuning sweep
-    folder and the tuning dataset's ``runs.csv``."""
+def run_commits(specs: list[TrialSpec], sweep_dir: str, results: str) -> set[str]:
+    """The code commits of the complete runs of ``specs``: their ``run.json`` records in the sweep folder and
+    the dataset's ``runs.csv``."""
     run_ids = {spec.run_id for spec in specs}
     commits = {record.code_commit for record in (RunLayout(sweep_dir, r).read_record() for r in run_ids) if record}
-    commits.update(complete_runs(results, run_ids).code_commit)
+    commits.update(complete_runs(results, run_ids).get("code_commit", []))  # none recorded in older tables
     return commits - {""}
 
 
-def check_evaluation_code(sweep_dir: str, tuned: set[str], restart: str) -> None:
-    """Refuse to run the evaluation phase of a tuned registration on other code than the tuning phase's one
-    commit ``tuned``: the code snapshot's commit (``code/SOURCE``), or without one, the working tree's.
+def check_code(sweep_dir: str, commits: set[str], restart: str, phase: str = "evaluation", whose: str = "tuning") -> None:
+    """Refuse to add runs of the ``phase`` on other code than the one commit ``commits`` of the complete
+    ``whose`` runs: the code snapshot's commit (``code/SOURCE``), or without one, the working tree's. One code
+    version per comparison: the evaluation phase runs on the tuning phase's commit, and a phase continued on a
+    fresh machine (whose sweep folder is gone, its complete runs in the dataset) on its own runs' commit.
 
-    :param restart: the command line to give, from a checkout of the tuning commit, when there is no
-        snapshot yet.
+    :param restart: the sweep's options to give, from a checkout of that commit, when there is no snapshot yet.
     """
-    if len(tuned) != 1:
+    if len(commits) != 1:
         raise RuntimeError(
-            f"The evaluation phase runs on the tuning phase's code commit; the complete tuning runs have "
-            f"{sorted(tuned) or 'none'}: finish (or export) the tuning phase on one commit first"
+            f"The {phase} phase runs on one code commit, that of the complete {whose} runs; they have "
+            f"{sorted(commits) or 'none'}: finish (or export) the {whose} phase on one commit first"
         )
-    (commit,) = tuned
+    (commit,) = commits
     here, _ = code_provenance(sweep_dir)
     if here == commit:
         return
     if os.path.exists(os.path.join(sweep_dir, "code", "SOURCE")):
         raise RuntimeError(
-            f"The code snapshot {sweep_dir}/code is of commit {here}, the tuning runs' is {commit}: the evaluation "
-            "phase runs on the tuning phase's code. Start a new sweep folder from that commit"
+            f"The code snapshot {sweep_dir}/code is of commit {here}, the {whose} runs' is {commit}: the {phase} "
+            f"phase runs on the {whose} runs' code. Start a new sweep folder from that commit"
         )
     raise RuntimeError(
-        f"This checkout's code is commit {here}, the tuning runs' {commit}: the evaluation phase runs on the tuning "
-        f"phase's code. Start it from a checkout of that commit (the registration and its selection stay those of "
-        f"this checkout):\n    git worktree add ../tuning-code {commit} && cd ../tuning-code && "
-        f"python -m sb3_qtopt.experiments.sweep {restart} --snapshot-code"
+        f"This checkout's code is commit {here}, the {whose} runs' {commit}: the {phase} phase runs on the {whose} "
+        f"runs' code. Start it from a checkout of that commit (the registration, its selection, the sweep folder and "
+        f"the dataset stay those of this checkout):\n    git worktree add ../tuning-code {commit} && cd ../tuning-code "
+        f"&& python -m sb3_qtopt.experiments.sweep {restart} --snapshot-code"
     )
 
 
-def _check_tuned_evaluation(args: argparse.Namespace, sweep_dir: str, results: str, enqueueing: bool) -> None:
-    """Before the evaluation phase of a tuned registration adds or runs trials: :func:`check_evaluation_code`
-    against the tuning phase's runs (``<sweep_dir>-tuning``, ``<results>-tuning``)."""
-    if args.phase != "evaluation" or args.registration is None or not (enqueueing or args.n_workers > 0):
+def _restart_options(args: argparse.Namespace, sweep_dir: str, results: str) -> str:
+    return (f"--registration {os.path.abspath(args.registration)} --phase {args.phase} --sweep-dir {sweep_dir} "
+            f"--results {results} --n-workers {args.n_workers}")  # fmt: skip
+
+
+def _check_phase_code(
+    args: argparse.Namespace, specs: list[TrialSpec], sweep_dir: str, results: str, enqueueing: bool
+) -> None:
+    """Before a sweep adds or runs trials: :func:`check_code` against the phase's own complete runs (where it
+    has some) and, for the evaluation phase of a tuned registration, against the tuning phase's runs
+    (``<sweep_dir>-tuning``, ``<results>-tuning``)."""
+    if args.registration is None or not (enqueueing or args.n_workers > 0):
+        return
+    restart = _restart_options(args, sweep_dir, results)
+    own = run_commits(specs, sweep_dir, results)
+    if own:
+        check_code(sweep_dir, own, restart, phase=args.phase, whose=args.phase)
+    if args.phase != "evaluation":
         return
     registration = load_registration(args.registration)
-    if registration.tuning is None:
-        return
-    tuned = tuning_commits(registration.trials("tuning"), f"{sweep_dir}-tuning", f"{results}-tuning")
-    restart = (f"--registration {os.path.abspath(args.registration)} --phase evaluation --sweep-dir {sweep_dir} "
-               f"--results {results} --n-workers {args.n_workers}")  # fmt: skip
-    check_evaluation_code(sweep_dir, tuned, restart)
+    if registration.tuning is not None:
+        tuned = run_commits(registration.trials("tuning"), f"{sweep_dir}-tuning", f"{results}-tuning")
+        check_code(sweep_dir, tuned, restart)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -936,7 +948,7 @@ def main(argv: list[str] | None = None) -> int:
         work(study, sweep_dir, args.command_template, args.poll_interval, checkpoint_root, heartbeat)
         return 0
     results = os.path.abspath(args.results or os.path.join("results", f"{name}{suffix}"))
-    _check_tuned_evaluation(args, sweep_dir, results, enqueueing)
+    _check_phase_code(args, specs, sweep_dir, results, enqueueing)
     if args.snapshot_code or os.path.exists(os.path.join(sweep_dir, "code", "SHA256SUMS")):
         # a sweep that was snapshotted keeps its snapshot (rebuilt from its commit in a fresh clone)
         print(f"[sweep] trials run on the code snapshot {snapshot_code(sweep_dir)}", flush=True)
