@@ -38,6 +38,11 @@ The agents of a registered comparison are chosen by a stated rule, not by hand (
 
     python -m sb3_qtopt.trained_agents --comparison results/when_qtopt --registration registrations/when_qtopt.yml
 
+The chosen runs' folders hold their models; a dataset keeps only their evaluations. Where a folder is not on
+this machine (a comparison whose sessions ran on several machines), ``--reproduce`` reruns the run on the
+dataset's code commit and CPU type, and exports the rerun only if every evaluation episode it wrote equals the
+dataset's (:mod:`sb3_qtopt.experiments.reproduce`; each such ``record.json`` says so in ``reproduced``).
+
 Hand-rolled because neither SB3 nor the Zoo has an export step: the Zoo's agents are uploaded whole
 (``rl_zoo3.push_to_hub``), replay-buffer size and optimizer state included.
 """
@@ -99,6 +104,9 @@ class AgentRecord:
     choice: str | None = None
     #: prefixes of the parameters stored in float16 (:data:`UNREAD_BY_ACTING`)
     float16: tuple[str, ...] = ()
+    #: for a run whose folder was not on this machine: how its rerun reproduced it
+    #: (:meth:`sb3_qtopt.experiments.reproduce.Reproduction.describe`); None for the run's own folder
+    reproduced: str | None = None
 
     def to_json(self) -> str:
         return json.dumps(dataclasses.asdict(self), indent=2) + "\n"
@@ -121,6 +129,8 @@ class Choice:
     seed: int
     #: the Zoo run folder (the dataset's ``folder`` column)
     folder: str
+    #: the run's key in the dataset (``runs.csv``'s ``run_id``)
+    run_id: str
     #: its final task progress on the registered evaluation landscapes [%]
     final_task_progress: float
     #: the rule, in words, with the numbers it compared
@@ -191,6 +201,7 @@ def choose_runs(comparison: Comparison, run_table: pd.DataFrame, algos: Sequence
                     level=level,
                     seed=seed,
                     folder=str(rows.iloc[0].folder),
+                    run_id=str(rows.iloc[0].run_id),
                     final_task_progress=float(median.final_task_progress),
                     reason=f"{why}; the median of its {len(cell)} runs by final task progress [%] ({progress})",
                 )
@@ -211,6 +222,8 @@ def export_comparison(
     tuning_dataset: str | None = None,
     command: str = "",
     stopped: bool = False,
+    reproduce_dir: str | None = None,
+    n_workers: int = 2,
 ) -> list[AgentRecord]:
     """Export the agents :func:`choose_runs` chooses from a comparison's evaluation dataset (its run folders must
     be on this machine). The rule is applied as the report applies it
@@ -222,7 +235,12 @@ def export_comparison(
         ``results/<name>-tuning``, as the report).
     :param command: the command line to record in each agent's record.
     :param stopped: as the report's ``--stopped``: without it, an interim reading (k < 5 seeds) is refused.
-    :raises ValueError: an interim reading, or what :func:`choose_runs` refuses.
+    :param reproduce_dir: a sweep folder in which to rerun the chosen runs whose folders are not on this
+        machine (:func:`sb3_qtopt.experiments.reproduce.reproduce`, with ``n_workers``); each is exported from
+        its rerun once that reproduces the run's evaluations exactly. None: such runs are refused.
+    :raises ValueError: an interim reading, what :func:`choose_runs` refuses, or a rerun that does not
+        reproduce its run.
+    :raises FileNotFoundError: a chosen run's folder is not here, and no ``reproduce_dir``.
     """
     import os
     import warnings
@@ -246,14 +264,31 @@ def export_comparison(
         )
     choices = choose_runs(result, data.run_table, algos)
     absent = [choice for choice in choices if not Path(choice.folder).is_dir()]
-    if absent:  # before any export, so that nothing is half done
+    reproduced: dict[str, Any] = {}
+    if absent and reproduce_dir is None:  # before any export, so that nothing is half done
         first = absent[0]
+        table = data.run_table
+        hours = sum(float(t) for t in table[table.run_id.isin([c.run_id for c in absent])].wall_time_s) / 3600
         raise FileNotFoundError(
-            f"{len(absent)} chosen run folder(s) are not here, e.g. {first.method} seed {first.seed} on {first.level}: "
-            f"{first.folder} (runs.csv); run this from the repository root of the machine whose sweep wrote the dataset"
+            f"{len(absent)} chosen run folder(s) are not on this machine, e.g. {first.method} seed {first.seed} on "
+            f"{first.level}: {first.folder} (runs.csv). Run this from the repository root of the machine whose sweep "
+            f"wrote them, or add --reproduce to rerun them here and export the reruns that reproduce them exactly "
+            f"(on the runs' CPU type; they took {hours:.2f} core-hours)"
         )
+    if absent:
+        from sb3_qtopt.experiments.reproduce import reproduce
+
+        assert reproduce_dir is not None
+        for reproduction in reproduce(data, [choice.run_id for choice in absent], reproduce_dir, n_workers):
+            reproduced[reproduction.run_id] = reproduction
     command = command or f"python -m sb3_qtopt.trained_agents --comparison {dataset_folder} --registration {registration_path}"
-    return [export_agent(choice.folder, folder, [command], force, full_precision, choice) for choice in choices]
+    records = []
+    for choice in choices:
+        rerun = reproduced.get(choice.run_id)
+        source = rerun.folder if rerun else choice.folder
+        description = rerun.describe() if rerun else None
+        records.append(export_agent(source, folder, [command], force, full_precision, choice, description))
+    return records
 
 
 def _is_optimizer_state(state: Any) -> bool:
@@ -326,6 +361,7 @@ def export_agent(
     force: bool = False,
     full_precision: bool = False,
     choice: Choice | None = None,
+    reproduced: str | None = None,
 ) -> AgentRecord:
     """Export the final model of the Zoo run ``run_dir`` to ``folder/<algo>/<env>_1/`` (see the module docstring).
 
@@ -335,6 +371,7 @@ def export_agent(
     :param force: replace an agent already exported for the same algorithm and env.
     :param full_precision: keep the parameters acting does not read in float32 (default: float16).
     :param choice: why this run was chosen (:func:`choose_runs`), recorded.
+    :param reproduced: ``run_dir`` is a rerun of the chosen run: how it reproduced it, recorded.
     :return: the record, also written to ``record.json`` next to the zip.
     """
     run_dir, folder = Path(run_dir), Path(folder)
@@ -369,6 +406,7 @@ def export_agent(
         seed=choice.seed if choice else None,
         choice=choice.reason if choice else None,
         float16=tuple(float16),
+        reproduced=reproduced,
     )
     (target / RECORD).write_text(record.to_json())
     write_index(folder)
@@ -406,6 +444,11 @@ def write_index(folder: Path | str) -> Path:
     if chosen:
         lines += ["", "Why each run was chosen (`python -m sb3_qtopt.trained_agents --comparison ...`):", ""]
         lines += [f"- {record.algo} on {record.env_id}: {record.choice}." for record in chosen]
+    reruns = [record for record in records if record.reproduced]
+    if reruns:
+        lines += ["", "Exported from a rerun, the run's own folder not being on the exporting machine "
+                  "(`--reproduce`, `sb3_qtopt.experiments.reproduce`):", ""]  # fmt: skip
+        lines += [f"- {record.algo} on {record.env_id}: {record.reproduced}." for record in reruns]
     halved = sorted({prefix for record in records for prefix in record.float16})
     if halved:
         lines += ["", f"Parameters that acting does not read ({', '.join(f'`{p}`' for p in halved)}) are stored in float16."]
@@ -430,6 +473,12 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument(
         "--algo", action="append", choices=("qtopt", "sac", "td3"), help=f"with --comparison (default {COMPARISON_ALGOS})"
     )
+    parser.add_argument(
+        "--reproduce", nargs="?", const="", default=None, metavar="SWEEP_DIR",
+        help="with --comparison: rerun the chosen runs whose folders are not on this machine (in SWEEP_DIR, default "
+        "logs/sweeps/<name>-agents; resumable) and export each rerun that reproduces its run exactly",
+    )  # fmt: skip
+    parser.add_argument("--n-workers", type=int, default=2, help="with --reproduce: parallel reruns (default 2)")
     # the rule's options, as the report takes them (with --comparison)
     from sb3_qtopt.experiments.comparison import add_rule_options
 
@@ -439,12 +488,19 @@ def main(argv: Sequence[str] | None = None) -> None:
         parser.error("give either run folders or --comparison DATASET (with --registration)")
     if args.comparison and not args.registration:
         parser.error("--comparison needs --registration")
+    if args.reproduce is not None and not args.comparison:
+        parser.error("--reproduce needs --comparison")
+    if args.n_workers < 1:
+        parser.error(f"--n-workers must be >= 1, got {args.n_workers}")
     if args.comparison:
         command = "python -m sb3_qtopt.trained_agents " + shlex.join(sys.argv[1:] if argv is None else argv)
+        reproduce_dir = args.reproduce
+        if reproduce_dir == "":
+            reproduce_dir = str(Path("logs") / "sweeps" / f"{Path(args.registration).stem}-agents")
         records = export_comparison(
             args.comparison, args.registration, args.folder, args.algo or COMPARISON_ALGOS, args.bootstrap_reps,
             args.force, args.full_precision, args.method_failure, args.allow_mixed, args.tuning_dataset, command,
-            args.stopped,
+            args.stopped, reproduce_dir, args.n_workers,
         )  # fmt: skip
     else:
         records = [export_agent(run, args.folder, args.command, args.force, args.full_precision) for run in args.runs]

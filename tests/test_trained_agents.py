@@ -227,12 +227,43 @@ def test_export_comparison_applies_the_report_s_options_and_names_a_run_folder_t
     partial = write_dataset(tmp_path / "partial", drop={("td3", "Excavation-v0", 4)})
     with pytest.raises(ValueError, match=r"an interim reading \(k = 4 of 5"):
         export_comparison(partial, registration_path, tmp_path / "agents", reps=50, tuning_dataset=partial)
-    with pytest.raises(FileNotFoundError, match="are not here"):
+    with pytest.raises(FileNotFoundError, match=r"are not on this machine(.|\n)*add --reproduce to rerun them here"):
         export_comparison(partial, registration_path, tmp_path / "agents", reps=50, tuning_dataset=partial, stopped=True)
     with pytest.raises(SystemExit):
         main(["--comparison", folder])  # without --registration
     with pytest.raises(SystemExit):
         main([str(tmp_path), "--comparison", folder, "--registration", registration_path])  # both sources
+
+
+def test_a_chosen_run_whose_folder_is_gone_is_exported_from_its_reproduction(
+    tmp_path: Path, registration_path: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from stable_baselines3 import TD3
+
+    from sb3_qtopt.experiments import reproduce
+
+    folder = write_dataset(tmp_path / "d")  # the median TD3 run is seed 2; its folder is not here
+    model = TD3("CnnPolicy", gym.make(ENV, image_size=(36, 44)), buffer_size=10, seed=5, device="cpu")
+    rerun = zoo_run_folder(model, tmp_path / "rerun", "td3")
+    asked: list[tuple[list[str], str, int]] = []
+
+    def reproducing(data: dataset.Dataset, run_ids: list[str], sweep_dir: str, n_workers: int) -> list:
+        asked.append((list(run_ids), sweep_dir, n_workers))
+        original = str(data.run_table.set_index("run_id").folder[run_ids[0]])
+        return [reproduce.Reproduction(run_ids[0], str(rerun), original, "c0ffee" * 6 + "ab", 42)]
+
+    monkeypatch.setattr(reproduce, "reproduce", reproducing)
+    kwargs: dict = dict(reps=50, tuning_dataset=folder, algos=["td3"])
+    with pytest.raises(FileNotFoundError, match=r"add --reproduce(.|\n)*they took 0\.03 core-hours"):
+        export_comparison(folder, registration_path, tmp_path / "agents", **kwargs)  # without a folder to rerun in
+    assert not asked
+    (record,) = export_comparison(folder, registration_path, tmp_path / "agents", reproduce_dir="again", n_workers=1, **kwargs)
+    assert asked == [(["Excavation-v0/td3/seed2"], "again", 1)]
+    assert record.seed == 2 and record.reproduced is not None and "its 42 evaluation episodes equal" in record.reproduced
+    assert "Exported from a rerun" in (tmp_path / "agents" / "README.md").read_text()
+    agent = TD3.load(tmp_path / "agents" / "td3" / f"{ENV}_1" / f"{ENV}.zip", device="cpu")
+    obs, _ = gym.make(ENV, image_size=(36, 44)).reset(seed=0)
+    np.testing.assert_array_equal(agent.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
 
 
 def test_sac_critics_are_stored_in_float16_and_its_actions_are_unchanged(tmp_path: Path) -> None:

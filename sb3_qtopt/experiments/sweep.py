@@ -64,7 +64,7 @@ import sys
 import threading
 import time
 import warnings
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -335,7 +335,51 @@ def _copy_from_commit(repo: str, commit: str, tmp: str) -> None:
     os.replace(os.path.join(tmp, "hyperparams"), os.path.join(tmp, "sb3_qtopt", "hyperparams"))
 
 
-def snapshot_code(sweep_dir: str) -> str:
+def _rebuild_snapshot(sweep_dir: str, target: str, tmp: str) -> str:
+    """A fresh checkout of a sweep started elsewhere: rebuild the copy from its commit (``code/SOURCE``) and
+    check it against the committed fingerprint."""
+    sums_path, source_path = os.path.join(target, "SHA256SUMS"), os.path.join(target, "SOURCE")
+    commit = Path(source_path).read_text().strip() if os.path.exists(source_path) else ""
+    if not commit or commit == "uncommitted":
+        raise RuntimeError(
+            f"{target} holds only the fingerprint of a code snapshot made from uncommitted files; "
+            "it cannot be rebuilt: restore the copy, or start a new sweep directory"
+        )
+    repo = git.toplevel(sweep_dir)
+    if repo is None:
+        raise RuntimeError(f"{sweep_dir} is not in a git repository: its code snapshot ({commit}) cannot be rebuilt")
+    _copy_from_commit(repo, commit, tmp)
+    expected = Path(sums_path).read_text()
+    if _fingerprint(tmp) != expected:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise RuntimeError(f"The files of commit {commit} do not match {sums_path}: the snapshot cannot be rebuilt")
+    # Move the packages in beside the committed fingerprint files (never delete those: a kill here
+    # must not turn the sweep into one that snapshots the working tree)
+    for package in SNAPSHOT_PACKAGES:
+        with contextlib.suppress(FileExistsError, OSError):
+            os.replace(os.path.join(tmp, package), os.path.join(target, package))
+    shutil.rmtree(tmp, ignore_errors=True)
+    if not all(os.path.isdir(os.path.join(target, package)) for package in SNAPSHOT_PACKAGES):
+        raise RuntimeError(f"Could not rebuild the code snapshot {target}")
+    return target
+
+
+def _working_tree_commit(repo: str | None, copy: str) -> str:
+    """The commit whose files the working-tree copy ``copy`` is, or ``"uncommitted"``."""
+    if repo is None:
+        return "uncommitted"
+    with contextlib.suppress(OSError, subprocess.CalledProcessError):
+        commit = git.head_commit(repo)
+        tmp_commit = f"{copy}.commit"
+        _copy_from_commit(repo, commit, tmp_commit)
+        same = _fingerprint(tmp_commit) == _fingerprint(copy)
+        shutil.rmtree(tmp_commit, ignore_errors=True)
+        if same:
+            return commit
+    return "uncommitted"
+
+
+def snapshot_code(sweep_dir: str, commit: str | None = None) -> str:
     """Copy ``sb3_qtopt`` (with its RL Zoo YAML files) and ``excavation_env`` to ``<sweep_dir>/code``, once.
 
     The workers and their trials then run on that copy (:func:`snapshot_environment`), so edits to the
@@ -344,9 +388,23 @@ def snapshot_code(sweep_dir: str) -> str:
     ``uncommitted``). Only these two files belong in git: on a fresh clone, where the copy itself is
     missing, it is rebuilt from that commit and checked against the fingerprint, so a sweep resumed in
     another checkout runs exactly the code it started with.
+
+    :param commit: make a new snapshot from this commit of the checkout's repository instead of its working
+        tree (to rerun runs of an earlier commit, :mod:`sb3_qtopt.trained_agents`); an existing snapshot
+        must be of it.
+    :raises RuntimeError: the snapshot's files changed, it cannot be rebuilt, or it is not of ``commit``.
     """
     target = os.path.join(sweep_dir, "code")
     sums_path = os.path.join(target, "SHA256SUMS")
+    repo = git.toplevel(os.path.dirname(os.path.abspath(str(sys.modules["sb3_qtopt"].__file__))))
+    if commit is not None:
+        if repo is None:
+            raise RuntimeError(f"A snapshot of commit {commit} needs a git checkout; this code is not in one")
+        commit = git.output(repo, "rev-parse", "--verify", f"{commit}^{{commit}}")
+        source_path = os.path.join(target, "SOURCE")
+        made = Path(source_path).read_text().strip() if os.path.exists(source_path) else None
+        if made is not None and made != commit:
+            raise RuntimeError(f"The code snapshot {target} is of {made}, not of {commit}: use another sweep folder")
     if all(os.path.isdir(os.path.join(target, package)) for package in SNAPSHOT_PACKAGES):
         if os.path.exists(sums_path) and _fingerprint(target) != Path(sums_path).read_text():
             raise RuntimeError(
@@ -356,54 +414,25 @@ def snapshot_code(sweep_dir: str) -> str:
         return target
     tmp = f"{target}.tmp{os.getpid()}"
     shutil.rmtree(tmp, ignore_errors=True)
-    sums_path, source_path = os.path.join(target, "SHA256SUMS"), os.path.join(target, "SOURCE")
     if os.path.exists(sums_path):
-        # A fresh checkout of a sweep started elsewhere: rebuild the copy from its commit
-        commit = Path(source_path).read_text().strip() if os.path.exists(source_path) else ""
-        if not commit or commit == "uncommitted":
-            raise RuntimeError(
-                f"{target} holds only the fingerprint of a code snapshot made from uncommitted files; "
-                "it cannot be rebuilt: restore the copy, or start a new sweep directory"
-            )
-        repo = git.toplevel(sweep_dir)
-        if repo is None:
-            raise RuntimeError(f"{sweep_dir} is not in a git repository: its code snapshot ({commit}) cannot be rebuilt")
+        return _rebuild_snapshot(sweep_dir, target, tmp)
+    if commit is not None:
+        assert repo is not None  # checked above
         _copy_from_commit(repo, commit, tmp)
-        expected = Path(sums_path).read_text()
-        if _fingerprint(tmp) != expected:
-            shutil.rmtree(tmp, ignore_errors=True)
-            raise RuntimeError(f"The files of commit {commit} do not match {sums_path}: the snapshot cannot be rebuilt")
-        # Move the packages in beside the committed fingerprint files (never delete those: a kill here
-        # must not turn the sweep into one that snapshots the working tree)
-        for package in SNAPSHOT_PACKAGES:
-            with contextlib.suppress(FileExistsError, OSError):
-                os.replace(os.path.join(tmp, package), os.path.join(target, package))
-        shutil.rmtree(tmp, ignore_errors=True)
-        if not all(os.path.isdir(os.path.join(target, package)) for package in SNAPSHOT_PACKAGES):
-            raise RuntimeError(f"Could not rebuild the code snapshot {target}")
-        return target
+        source = commit
     else:
         _copy_from_working_tree(tmp)
-        source = "uncommitted"
-        repo = git.toplevel(os.path.dirname(os.path.abspath(str(sys.modules["sb3_qtopt"].__file__))))
-        if repo is not None:
-            with contextlib.suppress(OSError, subprocess.CalledProcessError):
-                commit = git.head_commit(repo)
-                tmp_commit = f"{tmp}.commit"
-                _copy_from_commit(repo, commit, tmp_commit)
-                if _fingerprint(tmp_commit) == _fingerprint(tmp):
-                    source = commit
-                shutil.rmtree(tmp_commit, ignore_errors=True)
-        with open(os.path.join(tmp, "SHA256SUMS"), "w") as file:
-            file.write(_fingerprint(tmp))
-        with open(os.path.join(tmp, "SOURCE"), "w") as file:
-            file.write(source + "\n")
-        if source == "uncommitted":
-            warnings.warn(
-                f"The code snapshot {target} is made from files that differ from the last commit: it cannot be "
-                "rebuilt in another checkout. Commit first for a sweep that must continue elsewhere.",
-                stacklevel=2,
-            )
+        source = _working_tree_commit(repo, tmp)
+    with open(os.path.join(tmp, "SHA256SUMS"), "w") as file:
+        file.write(_fingerprint(tmp))
+    with open(os.path.join(tmp, "SOURCE"), "w") as file:
+        file.write(source + "\n")
+    if source == "uncommitted":
+        warnings.warn(
+            f"The code snapshot {target} is made from files that differ from the last commit: it cannot be "
+            "rebuilt in another checkout. Commit first for a sweep that must continue elsewhere.",
+            stacklevel=2,
+        )
     shutil.rmtree(target, ignore_errors=True)
     os.replace(tmp, target)
     return target
@@ -787,6 +816,20 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def run_workers(sweep_dir: str, study_name: str, n_workers: int, options: Sequence[str] = ()) -> int:
+    """Run ``n_workers`` local worker processes (``--worker``) on the study until its queue is done; return the
+    highest exit status. ``options``: more worker options (``--checkpoint-dir``, ``--storage``, ...).
+
+    The workers too run the snapshot's code, when there is one: what they write for a trial (its Zoo config,
+    its run record) then does not change with edits to this checkout while the sweep runs.
+    """
+    argv = [sys.executable, "-m", "sb3_qtopt.experiments.sweep", "--worker", "--sweep-dir", sweep_dir]
+    argv += ["--study-name", study_name, *options]
+    environment = snapshot_environment(sweep_dir)
+    workers = [subprocess.Popen(argv, env=environment, preexec_fn=_set_parent_death_signal) for _ in range(n_workers)]
+    return max(worker.wait() for worker in workers)
+
+
 def registered_trials(path: str, phase: str) -> tuple[str, list[TrialSpec]]:
     """The registration's name and trial set of ``phase``; refuses a registration (or, for the evaluation
     of a tuned one, a selection) that is not committed and unmodified."""
@@ -803,7 +846,8 @@ def registered_trials(path: str, phase: str) -> tuple[str, list[TrialSpec]]:
     return registration.name, registration.trials(phase, selected)
 
 
-def _fail_left_running(study: optuna.Study, heartbeat: Heartbeat) -> None:
+def fail_left_running(study: optuna.Study, heartbeat: Heartbeat) -> None:
+    """Fail the trials left running by a stopped invocation (no heartbeat for a grace period) and retry them."""
     if study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
         heartbeat.fail_stale_trials(study)
         time.sleep(heartbeat.grace_period + 1)
@@ -956,7 +1000,7 @@ def main(argv: list[str] | None = None) -> int:
     # retries, instead of when a worker next looks, hours later (#10)
     if args.n_workers > 0:
         check_cpu_type(specs, sweep_dir, results, args.allow_cpu_change)
-        _fail_left_running(study, heartbeat)
+        fail_left_running(study, heartbeat)
     if enqueueing:
         # the queue is rebuilt from the complete runs: those of the committed dataset (a fresh clone has no
         # journal) and those of this sweep folder
@@ -967,24 +1011,17 @@ def main(argv: list[str] | None = None) -> int:
         print(f"[sweep] {study_name}: enqueued {len(added)} new trial(s) {added}", flush=True)
     if args.n_workers == 0:
         return 0
-    worker_argv = [sys.executable, "-m", "sb3_qtopt.experiments.sweep", "--worker", "--phase", args.phase]
-    worker_argv += ["--sweep-dir", sweep_dir, "--study-name", study_name, "--command-template", args.command_template]
-    worker_argv += ["--heartbeat-interval", str(args.heartbeat_interval), "--grace-period", str(args.grace_period)]
-    worker_argv += ["--poll-interval", str(args.poll_interval), "--checkpoint-dir", checkpoint_root or "none"]
+    options = ["--phase", args.phase, "--command-template", args.command_template]
+    options += ["--heartbeat-interval", str(args.heartbeat_interval), "--grace-period", str(args.grace_period)]
+    options += ["--poll-interval", str(args.poll_interval), "--checkpoint-dir", checkpoint_root or "none"]
     if args.storage is not None:
-        worker_argv += ["--storage", args.storage]
-    # the workers too run the snapshot's code, when there is one: what they write for a trial (its Zoo config,
-    # its run record) then does not change with edits to this checkout while the sweep runs
-    environment = snapshot_environment(sweep_dir)
-    workers = [
-        subprocess.Popen(worker_argv, env=environment, preexec_fn=_set_parent_death_signal) for _ in range(args.n_workers)
-    ]
-    codes = [worker.wait() for worker in workers]
+        options += ["--storage", args.storage]
+    code = run_workers(sweep_dir, study_name, args.n_workers, options)
     print(status(study))
     if name is not None:
         for path in export(sweep_dir, results, name=f"{name}{suffix}"):
             print(f"[sweep] wrote {path}", flush=True)
-    return max(codes)
+    return code
 
 
 if __name__ == "__main__":
