@@ -7,7 +7,8 @@
 # run again, interrupted ones resume from their checkpoints on the same CPU type, or restart on another.
 # When the workers finish, the dataset results/NAME[-tuning] is exported: commit it (git add results/...).
 # A phase runs on one code commit: in a checkout of a later commit than its complete runs' (or, for the
-# evaluation phase, the tuning runs'), the sweep refuses and prints the command for a worktree of that commit.
+# evaluation phase, the tuning runs'), the sweep refuses and prints the command: add --code-commit COMMIT.
+# The dataset is exported each time a run completes: commit it before a session ends.
 # After a tuning phase: python -m sb3_qtopt.experiments.registration select registrations/NAME.yml
 #   results/NAME-tuning, then commit registrations/NAME.selected.yml before the evaluation phase.
 # Usage in the background: nohup bash scripts/registered_sweep.sh registrations/NAME.yml > /dev/null 2>&1 &

@@ -30,7 +30,7 @@ from optuna.trial import FrozenTrial, TrialState
 from test_experiments_git import run_git as _git
 from test_experiments_registration import committed_registration, registration_with_yaml
 
-from sb3_qtopt.experiments import sweep
+from sb3_qtopt.experiments import dataset, sweep
 from sb3_qtopt.experiments.protocols import PROTOCOLS
 from sb3_qtopt.experiments.registration import RegistrationError, load_registration
 from sb3_qtopt.experiments.trial import (
@@ -737,10 +737,9 @@ def test_the_evaluation_phase_runs_on_the_tuning_commit_only(fake_repo: tuple[Pa
     sweep.check_code(str(sweep_dir), {commit}, "ARGS")  # this checkout is that commit: accepted
     with pytest.raises(RuntimeError, match="complete tuning runs; they have"):  # two commits are not one
         sweep.check_code(str(sweep_dir), {commit, "beef"}, "ARGS")
-    with pytest.raises(
-        RuntimeError, match=r"git worktree add \.\./tuning-code beef && .*experiments\.sweep ARGS --snapshot-code"
-    ):
+    with pytest.raises(RuntimeError, match=r"python -m sb3_qtopt\.experiments\.sweep ARGS --code-commit beef$"):
         sweep.check_code(str(sweep_dir), {"beef"}, "ARGS")
+    sweep.check_code(str(sweep_dir), {"beef"}, "ARGS", here="beef")  # --code-commit beef, before its snapshot
     (repo / "sb3_qtopt" / "__init__.py").write_text("VERSION = 2\n")  # an uncommitted edit is not the commit
     with pytest.raises(RuntimeError, match=f"{commit}-dirty"):
         sweep.check_code(str(sweep_dir), {commit}, "ARGS")
@@ -782,16 +781,75 @@ def test_a_phase_continued_on_a_fresh_machine_runs_on_its_complete_runs_commit(t
     results.mkdir(parents=True)
     (results / "runs.csv").write_text(f"run_id,status,code_commit\n{specs[0].run_id},complete,beef\n")
     with pytest.raises(RuntimeError, match=r"the tuning runs' beef: the tuning phase runs on the tuning runs' code"
-                       r"(.|\n)*git worktree add \.\./tuning-code beef (.|\n)*--phase tuning --sweep-dir "):  # fmt: skip
+                       r"(.|\n)*--phase tuning --sweep-dir .* --code-commit beef"):  # fmt: skip
         sweep._check_phase_code(args, specs, str(tmp_path / "fresh"), str(results), enqueueing=True)
     # only enqueueing or running trials is refused; --status is not
     sweep._check_phase_code(argparse.Namespace(phase="tuning", registration=registration, n_workers=0),
                             specs, str(tmp_path / "fresh"), str(results), enqueueing=False)  # fmt: skip
     # and through main, before anything is enqueued or snapshotted
+    argv = ["--registration", registration, "--phase", "tuning", "--sweep-dir", str(tmp_path / "fresh"),
+            "--results", str(results), "--n-workers", "0"]  # fmt: skip
     with pytest.raises(RuntimeError, match="the tuning runs' beef"):
-        sweep.main(["--registration", registration, "--phase", "tuning", "--sweep-dir", str(tmp_path / "fresh"),
-                    "--results", str(results), "--n-workers", "0", "--snapshot-code"])  # fmt: skip
+        sweep.main([*argv, "--snapshot-code"])
+    # --code-commit of another commit than the runs': refused before it snapshots it
+    with pytest.raises(RuntimeError, match=r"This code is commit [0-9a-f]{40}, the tuning runs' beef"):
+        sweep.main([*argv, "--code-commit", "HEAD"])
+    with pytest.raises(ValueError, match="--code-commit 'nope' is not a commit of"):
+        sweep.main([*argv, "--code-commit", "nope"])
     assert not (tmp_path / "fresh" / "code").exists()
+
+
+def test_code_commit_runs_the_whole_sweep_command_on_that_commit(
+    fake_repo: tuple[Path, str], tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capfd: pytest.CaptureFixture[str]
+) -> None:
+    import sb3_qtopt.zoo
+
+    repo, first = fake_repo
+    module = repo / "sb3_qtopt" / "experiments" / "sweep.py"
+    module.write_text("import sys\nprint('the later commit', __file__, *sys.argv[1:])\n")  # says where it runs from
+    _git(repo, "commit", "-qam", "a later commit")
+    later = _git(repo, "rev-parse", "HEAD")
+    module.write_text("print('the working tree')\n")  # the checkout differs from both commits
+    monkeypatch.setattr(sb3_qtopt.zoo, "hyperparams_dir", lambda: REPO / "hyperparams")  # the registration's YAML
+    registration = committed_registration(tmp_path / "registered")
+    sweep_dir = tmp_path / "sweep"
+    argv = ["--registration", str(registration), "--phase", "tuning", "--sweep-dir", str(sweep_dir), "--n-workers", "0"]
+    assert sweep.main([*argv, "--code-commit", later[:10], "--results", str(tmp_path / "results")]) == 0
+    out = capfd.readouterr().out
+    assert f"[sweep] running on commit {later[:12]}: the code snapshot {sweep_dir / 'code'}" in out
+    run = " ".join([str(sweep_dir / "code" / "sb3_qtopt" / "experiments" / "sweep.py"), *argv])
+    assert f"the later commit {run} --results {tmp_path / 'results'} --snapshot-code\n" in out  # all of it, on the commit
+    assert (sweep_dir / "code" / "SOURCE").read_text() == f"{later}\n"
+    with pytest.raises(RuntimeError, match=rf"is of {later}, not of {first}: use another sweep folder"):
+        sweep.main([*argv, f"--code-commit={first}"])
+    with pytest.raises(ValueError, match="--code-commit is for the sweep command"):
+        sweep.main(["--worker", "--sweep-dir", str(sweep_dir), "--code-commit", first])
+
+
+def test_the_dataset_is_exported_each_time_a_run_completes(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A session stopped midway (its machine then lost) keeps the complete runs it exported."""
+    script = tmp_path / "dummy_trial.py"
+    script.write_text(DUMMY_TRIAL)
+    (tmp_path / "markers").mkdir()
+    monkeypatch.setenv("SWEEP_TEST_MARKERS", str(tmp_path / "markers"))
+    monkeypatch.setenv("SWEEP_TEST_SLEEP", "1.0")
+    sweep_dir, results = tmp_path / "sweep", tmp_path / "results"
+    exported: list[int] = []  # the complete runs in the sweep folder at each export
+    real_export = sweep.export
+
+    def counting(sweep_dir: str, out: str, name: str | None = None) -> list[str]:
+        exported.append(len(list(Path(sweep_dir).glob("runs/**/run.json"))))
+        return real_export(sweep_dir, out, name=name)
+
+    monkeypatch.setattr(sweep, "export", counting)
+    registration = committed_registration(tmp_path)  # 4 trials, run one after the other by one worker
+    argv = ["--registration", str(registration), "--phase", "tuning", "--sweep-dir", str(sweep_dir), "--results"]
+    argv += [str(results), "--n-workers", "1", "--poll-interval", "0.2"]
+    argv += ["--command-template", f"{{python}} {script} {{run_dir}} {{run_id}} {{seed}} {{trial_number}}"]
+    assert sweep.main(argv) == 0
+    assert exported[-1] == 4 and exported == sorted(exported) and exported[0] < 4, exported
+    table = dataset.read_run_table(str(results))
+    assert table is not None and list(table.status) == ["complete"] * 4
 
 
 def test_a_yaml_edit_refuses_new_trials_but_not_the_restart_of_an_enqueued_sweep(

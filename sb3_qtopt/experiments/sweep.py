@@ -4,6 +4,8 @@ Usage::
 
     python -m sb3_qtopt.experiments.sweep --registration registrations/NAME.yml --phase tuning --n-workers 2
     python -m sb3_qtopt.experiments.sweep --registration registrations/NAME.yml --n-workers 2 --snapshot-code
+    # a phase continued on the code commit of its complete runs, from a checkout of a later one:
+    python -m sb3_qtopt.experiments.sweep --registration registrations/NAME.yml --n-workers 2 --code-commit COMMIT
     # more workers, on this or another machine, sharing one sweep:
     python -m sb3_qtopt.experiments.sweep --registration registrations/NAME.yml --storage postgresql://... --n-workers 4
 
@@ -41,9 +43,15 @@ of each attempt. A run that would resume a checkpoint written on another CPU typ
 Outputs: one folder per run (:class:`~sb3_qtopt.experiments.trial.RunLayout`):
 ``<sweep_dir>/runs/<run_id>/trial<number>/`` is the Zoo's log folder (``-f``) of one attempt, with
 ``stdout.log``, its settings in the generated ``zoo_hyperparams.yml``; a finished run writes ``run.json``
-and SB3's ``evaluations.npz``. When the local workers finish, the sweep's dataset is exported to
-``results/<name>`` (:mod:`sb3_qtopt.experiments.dataset`), the durable output that reports read; its
+and SB3's ``evaluations.npz``. Each time a run completes, and when the local workers finish, the sweep's
+dataset is exported to ``results/<name>`` (:mod:`sb3_qtopt.experiments.dataset`), the durable output that
+reports read (commit it: a session stopped on a machine that is then lost keeps what was exported); its
 complete runs are never enqueued again, also in a fresh clone without the journal.
+
+Code: ``--snapshot-code`` runs the trials on a copy of the checkout's code (:func:`snapshot_code`);
+``--code-commit COMMIT`` runs the whole sweep command on a copy of that commit instead (it snapshots the
+commit and runs the command again in the snapshot, :func:`run_on_commit`), so that a phase continues on the
+code of its complete runs from a checkout of a later commit.
 """
 
 from __future__ import annotations
@@ -52,6 +60,7 @@ import argparse
 import contextlib
 import ctypes
 import dataclasses
+import glob
 import importlib.util
 import json
 import os
@@ -787,6 +796,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="run the trials on a copy of the code made now (<sweep-dir>/code), immune to later edits",
     )
     parser.add_argument(
+        "--code-commit",
+        default=None,
+        metavar="COMMIT",
+        help="run this command on the code of COMMIT (snapshotted into <sweep-dir>/code) instead of this checkout's: "
+        "to continue a phase on its complete runs' commit from a later checkout",
+    )
+    parser.add_argument(
         "--checkpoint-dir",
         default=None,
         help="folder of the trials' checkpoints (large: replay buffers; keep it out of git); "
@@ -816,9 +832,23 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def run_workers(sweep_dir: str, study_name: str, n_workers: int, options: Sequence[str] = ()) -> int:
+def _complete_records(sweep_dir: str) -> int:
+    """How many runs of the sweep folder are complete (have a ``run.json``)."""
+    record = os.path.basename(RunLayout(sweep_dir, "").record_path)
+    return len(glob.glob(os.path.join(sweep_dir, "runs", "**", record), recursive=True))
+
+
+def run_workers(
+    sweep_dir: str,
+    study_name: str,
+    n_workers: int,
+    options: Sequence[str] = (),
+    on_complete: Callable[[], None] | None = None,
+    poll_interval: float = 10.0,
+) -> int:
     """Run ``n_workers`` local worker processes (``--worker``) on the study until its queue is done; return the
     highest exit status. ``options``: more worker options (``--checkpoint-dir``, ``--storage``, ...).
+    ``on_complete`` is called (every ``poll_interval`` seconds at most) when more runs are complete than before.
 
     The workers too run the snapshot's code, when there is one: what they write for a trial (its Zoo config,
     its run record) then does not change with edits to this checkout while the sweep runs.
@@ -827,7 +857,50 @@ def run_workers(sweep_dir: str, study_name: str, n_workers: int, options: Sequen
     argv += ["--study-name", study_name, *options]
     environment = snapshot_environment(sweep_dir)
     workers = [subprocess.Popen(argv, env=environment, preexec_fn=_set_parent_death_signal) for _ in range(n_workers)]
+    complete = _complete_records(sweep_dir)
+    while any(worker.poll() is None for worker in workers):
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            next(worker for worker in workers if worker.poll() is None).wait(timeout=poll_interval)
+        if on_complete is not None and _complete_records(sweep_dir) > complete:
+            complete = _complete_records(sweep_dir)
+            on_complete()
     return max(worker.wait() for worker in workers)
+
+
+def run_on_commit(args: argparse.Namespace, argv: Sequence[str]) -> int:
+    """``--code-commit``: snapshot the commit into the sweep folder (:func:`snapshot_code`) and run this command
+    again, without ``--code-commit`` and with ``--snapshot-code``, in the snapshot (:func:`snapshot_environment`),
+    so that all of it (the trial set built from the commit's RL Zoo YAML files, its checks, the workers, the
+    dataset export) is that commit's code, as in a checkout of it. Refuses, before it snapshots anything, a
+    commit that is not that of the phase's complete runs (or, for an evaluation phase, the tuning runs')."""
+    name, specs = registered_trials(args.registration, args.phase) if args.registration else (None, [])
+    suffix = "-tuning" if args.phase == "tuning" else ""
+    if args.sweep_dir is None and name is None:
+        raise ValueError("--sweep-dir is needed without --registration")
+    sweep_dir = os.path.abspath(args.sweep_dir or os.path.join("logs", "sweeps", f"{name}{suffix}"))
+    results = os.path.abspath(args.results or os.path.join("results", f"{name}{suffix}"))
+    repo = git.toplevel(os.path.dirname(os.path.abspath(str(sys.modules["sb3_qtopt"].__file__))))
+    if repo is None:
+        raise RuntimeError(f"--code-commit {args.code_commit} needs a git checkout; this code is not in one")
+    try:
+        commit = git.output(repo, "rev-parse", "--verify", f"{args.code_commit}^{{commit}}")
+    except subprocess.CalledProcessError as error:
+        raise ValueError(f"--code-commit {args.code_commit!r} is not a commit of {repo}") from error
+    _check_phase_code(args, specs, sweep_dir, results, enqueueing=True, here=commit)
+    os.makedirs(sweep_dir, exist_ok=True)
+    code = snapshot_code(sweep_dir, commit)
+    print(f"[sweep] running on commit {commit[:12]}: the code snapshot {code}", flush=True)
+    rest, skip = [], False
+    for token in argv:  # the command without --code-commit (its value is the snapshot now)
+        if skip or token.startswith("--code-commit="):
+            skip = False
+            continue
+        skip = token == "--code-commit"
+        if not skip:
+            rest.append(token)
+    command = [sys.executable, "-m", "sb3_qtopt.experiments.sweep", *rest, "--snapshot-code"]
+    sys.stdout.flush()
+    return subprocess.call(command, env=snapshot_environment(sweep_dir))
 
 
 def registered_trials(path: str, phase: str) -> tuple[str, list[TrialSpec]]:
@@ -903,13 +976,16 @@ def run_commits(specs: list[TrialSpec], sweep_dir: str, results: str) -> set[str
     return commits - {""}
 
 
-def check_code(sweep_dir: str, commits: set[str], restart: str, phase: str = "evaluation", whose: str = "tuning") -> None:
+def check_code(
+    sweep_dir: str, commits: set[str], restart: str, phase: str = "evaluation", whose: str = "tuning", here: str | None = None
+) -> None:
     """Refuse to add runs of the ``phase`` on other code than the one commit ``commits`` of the complete
-    ``whose`` runs: the code snapshot's commit (``code/SOURCE``), or without one, the working tree's. One code
-    version per comparison: the evaluation phase runs on the tuning phase's commit, and a phase continued on a
-    fresh machine (whose sweep folder is gone, its complete runs in the dataset) on its own runs' commit.
+    ``whose`` runs: the code snapshot's commit (``code/SOURCE``), or without one, the working tree's (or
+    ``here``, the ``--code-commit`` to snapshot). One code version per comparison: the evaluation phase runs on
+    the tuning phase's commit, and a phase continued on a fresh machine (whose sweep folder is gone, its
+    complete runs in the dataset) on its own runs' commit.
 
-    :param restart: the sweep's options to give, from a checkout of that commit, when there is no snapshot yet.
+    :param restart: the sweep's options to give with ``--code-commit``, when there is no snapshot yet.
     """
     if len(commits) != 1:
         raise RuntimeError(
@@ -917,19 +993,20 @@ def check_code(sweep_dir: str, commits: set[str], restart: str, phase: str = "ev
             f"{sorted(commits) or 'none'}: finish (or export) the {whose} phase on one commit first"
         )
     (commit,) = commits
-    here, _ = code_provenance(sweep_dir)
+    snapshot = os.path.exists(os.path.join(sweep_dir, "code", "SOURCE"))
+    if here is None or snapshot:
+        here, _ = code_provenance(sweep_dir)
     if here == commit:
         return
-    if os.path.exists(os.path.join(sweep_dir, "code", "SOURCE")):
+    if snapshot:
         raise RuntimeError(
             f"The code snapshot {sweep_dir}/code is of commit {here}, the {whose} runs' is {commit}: the {phase} "
             f"phase runs on the {whose} runs' code. Start a new sweep folder from that commit"
         )
     raise RuntimeError(
-        f"This checkout's code is commit {here}, the {whose} runs' {commit}: the {phase} phase runs on the {whose} "
-        f"runs' code. Start it from a checkout of that commit (the registration, its selection, the sweep folder and "
-        f"the dataset stay those of this checkout):\n    git worktree add ../tuning-code {commit} && cd ../tuning-code "
-        f"&& python -m sb3_qtopt.experiments.sweep {restart} --snapshot-code"
+        f"This code is commit {here}, the {whose} runs' {commit}: the {phase} phase runs on the {whose} runs' "
+        f"code. Run it on that commit (the registration, its selection, the sweep folder and the dataset stay "
+        f"those of this checkout):\n    python -m sb3_qtopt.experiments.sweep {restart} --code-commit {commit}"
     )
 
 
@@ -939,23 +1016,28 @@ def _restart_options(args: argparse.Namespace, sweep_dir: str, results: str) -> 
 
 
 def _check_phase_code(
-    args: argparse.Namespace, specs: list[TrialSpec], sweep_dir: str, results: str, enqueueing: bool
+    args: argparse.Namespace,
+    specs: list[TrialSpec],
+    sweep_dir: str,
+    results: str,
+    enqueueing: bool,
+    here: str | None = None,
 ) -> None:
     """Before a sweep adds or runs trials: :func:`check_code` against the phase's own complete runs (where it
     has some) and, for the evaluation phase of a tuned registration, against the tuning phase's runs
-    (``<sweep_dir>-tuning``, ``<results>-tuning``)."""
+    (``<sweep_dir>-tuning``, ``<results>-tuning``). ``here``: the ``--code-commit`` to run on."""
     if args.registration is None or not (enqueueing or args.n_workers > 0):
         return
     restart = _restart_options(args, sweep_dir, results)
     own = run_commits(specs, sweep_dir, results)
     if own:
-        check_code(sweep_dir, own, restart, phase=args.phase, whose=args.phase)
+        check_code(sweep_dir, own, restart, phase=args.phase, whose=args.phase, here=here)
     if args.phase != "evaluation":
         return
     registration = load_registration(args.registration)
     if registration.tuning is not None:
         tuned = run_commits(registration.trials("tuning"), f"{sweep_dir}-tuning", f"{results}-tuning")
-        check_code(sweep_dir, tuned, restart)
+        check_code(sweep_dir, tuned, restart, here=here)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -963,6 +1045,10 @@ def main(argv: list[str] | None = None) -> int:
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     if args.n_workers < 0:
         raise ValueError(f"--n-workers must be >= 0, got {args.n_workers}")
+    if args.code_commit is not None:
+        if args.worker:
+            raise ValueError("--code-commit is for the sweep command; its workers run on the snapshot it makes")
+        return run_on_commit(args, sys.argv[1:] if argv is None else argv)
     enqueueing = not (args.worker or args.status or args.no_enqueue)
     specs: list[TrialSpec] = []
     name = None
@@ -1011,16 +1097,39 @@ def main(argv: list[str] | None = None) -> int:
         print(f"[sweep] {study_name}: enqueued {len(added)} new trial(s) {added}", flush=True)
     if args.n_workers == 0:
         return 0
+    dataset = (results, f"{name}{suffix}") if name is not None else None
+    return _work_and_export(args, sweep_dir, study, study_name, checkpoint_root, dataset)
+
+
+def _work_and_export(
+    args: argparse.Namespace,
+    sweep_dir: str,
+    study: optuna.Study,
+    study_name: str,
+    checkpoint_root: str | None,
+    dataset: tuple[str, str] | None,
+) -> int:
+    """Run the local workers; export the dataset ``(folder, name)`` each time a run completes and at the end."""
     options = ["--phase", args.phase, "--command-template", args.command_template]
     options += ["--heartbeat-interval", str(args.heartbeat_interval), "--grace-period", str(args.grace_period)]
     options += ["--poll-interval", str(args.poll_interval), "--checkpoint-dir", checkpoint_root or "none"]
     if args.storage is not None:
         options += ["--storage", args.storage]
-    code = run_workers(sweep_dir, study_name, args.n_workers, options)
+
+    def export_dataset() -> None:
+        if dataset is not None:
+            for path in export(sweep_dir, dataset[0], name=dataset[1]):
+                print(f"[sweep] wrote {path}", flush=True)
+
+    def export_while_running() -> None:  # never stop the workers (they die with this process) for an export
+        try:
+            export_dataset()
+        except Exception as error:  # noqa: BLE001 - reported, and retried at the next completion and at the end
+            print(f"[sweep] the dataset export failed, retried later: {type(error).__name__}: {error}", flush=True)
+
+    code = run_workers(sweep_dir, study_name, args.n_workers, options, export_while_running, args.poll_interval)
     print(status(study))
-    if name is not None:
-        for path in export(sweep_dir, results, name=f"{name}{suffix}"):
-            print(f"[sweep] wrote {path}", flush=True)
+    export_dataset()
     return code
 
 
