@@ -273,7 +273,7 @@ def export_comparison(
             f"{len(absent)} chosen run folder(s) are not on this machine, e.g. {first.method} seed {first.seed} on "
             f"{first.level}: {first.folder} (runs.csv). Run this from the repository root of the machine whose sweep "
             f"wrote them, or add --reproduce to rerun them here and export the reruns that reproduce them exactly "
-            f"(on the runs' CPU type; they took {hours:.2f} core-hours)"
+            f"(on the runs' CPU type; their finishing attempts took {hours:.2f} h of wall-clock time)"
         )
     if absent:
         from sb3_qtopt.experiments.reproduce import reproduce

@@ -645,6 +645,21 @@ def test_snapshot_is_rebuilt_once_from_its_commit_not_from_the_working_tree(
         sweep.snapshot_code(str(sweep_dir))
 
 
+def test_a_snapshot_of_a_given_commit_holds_its_files_and_serves_only_that_commit(fake_repo: tuple[Path, str]) -> None:
+    repo, commit = fake_repo
+    (repo / "excavation_env" / "__init__.py").write_text("ENV = 2\n")  # the working tree differs from the commit
+    sweep_dir = repo / "logs" / "sweeps" / "rerun"
+    code = Path(sweep.snapshot_code(str(sweep_dir), commit[:8]))
+    assert (code / "SOURCE").read_text() == f"{commit}\n" and (code / "SHA256SUMS").read_text() == _sums(FAKE_TREE)
+    assert (code / "excavation_env" / "__init__.py").read_text() == FAKE_TREE["excavation_env/__init__.py"]
+    assert sweep.snapshot_code(str(sweep_dir), commit) == str(code)  # reused
+    (code / "SOURCE").unlink()  # a folder whose commit is unknown is not of the commit
+    with pytest.raises(RuntimeError, match=f"is of no SOURCE, not of {commit}"):
+        sweep.snapshot_code(str(sweep_dir), commit)
+    with pytest.raises(ValueError, match="'nope' is not a commit of"):
+        sweep.snapshot_code(str(repo / "logs" / "sweeps" / "other"), "nope")
+
+
 def test_snapshot_whose_fingerprint_does_not_match_its_commit_is_refused(fake_repo: tuple[Path, str]) -> None:
     repo, commit = fake_repo
     code = repo / "logs" / "sweeps" / "smoke" / "code"

@@ -254,9 +254,18 @@ def test_a_chosen_run_whose_folder_is_gone_is_exported_from_its_reproduction(
 
     monkeypatch.setattr(reproduce, "reproduce", reproducing)
     kwargs: dict = dict(reps=50, tuning_dataset=folder, algos=["td3"])
-    with pytest.raises(FileNotFoundError, match=r"add --reproduce(.|\n)*they took 0\.03 core-hours"):
+    with pytest.raises(FileNotFoundError, match=r"add --reproduce(.|\n)*finishing attempts took 0\.03 h"):
         export_comparison(folder, registration_path, tmp_path / "agents", **kwargs)  # without a folder to rerun in
     assert not asked
+
+    def refusing(*args: Any) -> list:
+        raise ValueError("the rerun does not reproduce the run")
+
+    monkeypatch.setattr(reproduce, "reproduce", refusing)
+    with pytest.raises(ValueError, match="does not reproduce"):
+        export_comparison(folder, registration_path, tmp_path / "agents", reproduce_dir="again", **kwargs)
+    assert not (tmp_path / "agents").exists()  # nothing exported
+    monkeypatch.setattr(reproduce, "reproduce", reproducing)
     (record,) = export_comparison(folder, registration_path, tmp_path / "agents", reproduce_dir="again", n_workers=1, **kwargs)
     assert asked == [(["Excavation-v0/td3/seed2"], "again", 1)]
     assert record.seed == 2 and record.reproduced is not None and "its 42 evaluation episodes equal" in record.reproduced

@@ -60,7 +60,7 @@ RUN_COLUMNS = [
 ]  # fmt: skip
 
 
-def _csv_text(path: str) -> pd.DataFrame | None:
+def csv_text(path: str) -> pd.DataFrame | None:
     """A CSV's cells as the text the run wrote (so that they parse the same way again), None if empty."""
     if not os.path.exists(path) or os.path.getsize(path) == 0:
         return None
@@ -115,10 +115,10 @@ def export(sweep_dir: str, out: str, name: str | None = None) -> list[str]:
     for run in runs:
         tags = _tags(run)
         for file, kind in (("task_eval.csv", "periodic"), ("task_eval_final.csv", "final")):
-            rows = _csv_text(os.path.join(run.folder, file))
+            rows = csv_text(os.path.join(run.folder, file))
             if rows is not None:
                 evaluations.append(rows.assign(**tags, kind=kind))
-        rows = _csv_text(os.path.join(run.folder, "task_eval_episodes.csv"))
+        rows = csv_text(os.path.join(run.folder, "task_eval_episodes.csv"))
         if rows is not None:
             episodes.append(rows.rename(columns={"seed": "reset_seed"}).assign(**tags))
     empty = pd.DataFrame(columns=[*TAGS, "run_id"])  # with the run_id by which a later export keeps its rows
@@ -130,7 +130,7 @@ def export(sweep_dir: str, out: str, name: str | None = None) -> list[str]:
     if read_run_table(out) is not None:  # keep the committed runs this folder lacks
         have = {_tags(run)["run_id"] for run in runs}
         for table, frame in list(tables.items()):
-            earlier = _csv_text(os.path.join(out, table))
+            earlier = csv_text(os.path.join(out, table))
             if earlier is None:  # a committed dataset always has all three tables
                 raise FileNotFoundError(f"{out} has runs.csv but no {table}: the dataset is damaged, restore it first")
             kept = earlier[[run_id not in have for run_id in earlier.run_id]]
@@ -214,7 +214,7 @@ def _run(row: pd.Series) -> Run:
 def read_run_table(folder: str) -> pd.DataFrame | None:
     """A dataset's ``runs.csv`` (the columns of :data:`RUN_COLUMNS`, every cell the text it holds, an empty
     cell ``""``); None where ``folder`` has none (no dataset there yet)."""
-    return _csv_text(os.path.join(folder, "runs.csv"))
+    return csv_text(os.path.join(folder, "runs.csv"))
 
 
 def complete_runs(folder: str, run_ids: set[str] | None = None) -> pd.DataFrame:

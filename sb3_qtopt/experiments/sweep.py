@@ -402,6 +402,7 @@ def snapshot_code(sweep_dir: str, commit: str | None = None) -> str:
         tree (to rerun runs of an earlier commit, :mod:`sb3_qtopt.trained_agents`); an existing snapshot
         must be of it.
     :raises RuntimeError: the snapshot's files changed, it cannot be rebuilt, or it is not of ``commit``.
+    :raises ValueError: ``commit`` is not a commit of the checkout's repository.
     """
     target = os.path.join(sweep_dir, "code")
     sums_path = os.path.join(target, "SHA256SUMS")
@@ -409,10 +410,13 @@ def snapshot_code(sweep_dir: str, commit: str | None = None) -> str:
     if commit is not None:
         if repo is None:
             raise RuntimeError(f"A snapshot of commit {commit} needs a git checkout; this code is not in one")
-        commit = git.output(repo, "rev-parse", "--verify", f"{commit}^{{commit}}")
+        try:
+            commit = git.output(repo, "rev-parse", "--verify", f"{commit}^{{commit}}")
+        except subprocess.CalledProcessError as error:
+            raise ValueError(f"{commit!r} is not a commit of {repo} (a shallow clone? git fetch it first)") from error
         source_path = os.path.join(target, "SOURCE")
-        made = Path(source_path).read_text().strip() if os.path.exists(source_path) else None
-        if made is not None and made != commit:
+        made = Path(source_path).read_text().strip() if os.path.exists(source_path) else "no SOURCE"
+        if os.path.exists(target) and made != commit:
             raise RuntimeError(f"The code snapshot {target} is of {made}, not of {commit}: use another sweep folder")
     if all(os.path.isdir(os.path.join(target, package)) for package in SNAPSHOT_PACKAGES):
         if os.path.exists(sums_path) and _fingerprint(target) != Path(sums_path).read_text():
@@ -1124,7 +1128,7 @@ def _work_and_export(
     def export_while_running() -> None:  # never stop the workers (they die with this process) for an export
         try:
             export_dataset()
-        except Exception as error:  # noqa: BLE001 - reported, and retried at the next completion and at the end
+        except Exception as error:  # reported, and retried at the next completion and at the end
             print(f"[sweep] the dataset export failed, retried later: {type(error).__name__}: {error}", flush=True)
 
     code = run_workers(sweep_dir, study_name, args.n_workers, options, export_while_running, args.poll_interval)
