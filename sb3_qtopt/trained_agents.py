@@ -362,6 +362,7 @@ def export_agent(
     full_precision: bool = False,
     choice: Choice | None = None,
     reproduced: str | None = None,
+    reason: str | None = None,
 ) -> AgentRecord:
     """Export the final model of the Zoo run ``run_dir`` to ``folder/<algo>/<env>_1/`` (see the module docstring).
 
@@ -372,9 +373,12 @@ def export_agent(
     :param full_precision: keep the parameters acting does not read in float32 (default: float16).
     :param choice: why this run was chosen (:func:`choose_runs`), recorded.
     :param reproduced: ``run_dir`` is a rerun of the chosen run: how it reproduced it, recorded.
+    :param reason: without ``choice``: why this run was exported, in words (``--reason``), recorded as its choice.
     :return: the record, also written to ``record.json`` next to the zip.
     """
     run_dir, folder = Path(run_dir), Path(folder)
+    if choice is not None and reason is not None:
+        raise ValueError("give a choice or a reason, not both: a chosen run's reason is the rule's")
     algo, env_id = _run_parts(run_dir)
     model, zoo_dir = run_dir / f"{env_id}.zip", run_dir / env_id
     if not model.is_file() or not (zoo_dir / "config.yml").is_file():
@@ -404,7 +408,7 @@ def export_agent(
         exported_bytes=(target / f"{env_id}.zip").stat().st_size,
         method=choice.method if choice else None,
         seed=choice.seed if choice else None,
-        choice=choice.reason if choice else None,
+        choice=choice.reason if choice else reason,
         float16=tuple(float16),
         reproduced=reproduced,
     )
@@ -442,7 +446,7 @@ def write_index(folder: Path | str) -> Path:
     lines += ["", f"{len(records)} agents, {total / 1e6:.2f} MB in all."]
     chosen = [record for record in records if record.choice]
     if chosen:
-        lines += ["", "Why each run was chosen (`python -m sb3_qtopt.trained_agents --comparison ...`):", ""]
+        lines += ["", "Why each run was chosen (by `--comparison`'s rule, or as `--reason` says):", ""]
         lines += [f"- {record.algo} on {record.env_id}: {record.choice}." for record in chosen]
     reruns = [record for record in records if record.reproduced]
     if reruns:
@@ -464,6 +468,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("-o", "--folder", type=Path, default=Path("rl-trained-agents"), help="default: rl-trained-agents")
     parser.add_argument("--command", action="append", default=[], help="a command line to record (repeatable)")
     parser.add_argument("--force", action="store_true", help="replace agents already exported")
+    parser.add_argument("--reason", help="with run folders: why these runs are exported, recorded (and listed in the index)")
     parser.add_argument("--full-precision", action="store_true", help="keep the parameters acting does not read in float32")
     parser.add_argument(
         "--comparison", metavar="DATASET", help="instead of RUNS: the runs choose_runs picks from this evaluation "
@@ -488,6 +493,8 @@ def main(argv: Sequence[str] | None = None) -> None:
         parser.error("give either run folders or --comparison DATASET (with --registration)")
     if args.comparison and not args.registration:
         parser.error("--comparison needs --registration")
+    if args.reason is not None and args.comparison:
+        parser.error("--reason is for run folders; --comparison records the rule's reasons")
     if args.reproduce is not None and not args.comparison:
         parser.error("--reproduce needs --comparison")
     if args.n_workers < 1:
@@ -503,7 +510,10 @@ def main(argv: Sequence[str] | None = None) -> None:
             args.stopped, reproduce_dir, args.n_workers,
         )  # fmt: skip
     else:
-        records = [export_agent(run, args.folder, args.command, args.force, args.full_precision) for run in args.runs]
+        records = [
+            export_agent(run, args.folder, args.command, args.force, args.full_precision, reason=args.reason)
+            for run in args.runs
+        ]
     for record in records:
         run = record.source
         print(

@@ -110,9 +110,12 @@ def test_enjoy_and_the_command_line_find_the_exported_agent(run_dir: Path, expor
     result = run("rl_zoo3.enjoy", "--algo", "qtopt", "--env", ENV, "-f", f"{folder.name}/", "--no-render", "-n", "50", cwd=cwd)
     assert f"Loading {folder.name}/qtopt/{ENV}_1/{ENV}.zip" in result.stdout
     assert re.search(r"Mean reward: \d+\.\d+", result.stdout)
-    main([str(run_dir), "-o", str(cwd / "again"), "--command", "cmd one"])
+    main([str(run_dir), "-o", str(cwd / "again"), "--command", "cmd one", "--reason", "an interim agent"])
     record = json.loads((cwd / "again" / "qtopt" / f"{ENV}_1" / "record.json").read_text())
-    assert record["commands"][-1] == "cmd one"
+    assert record["commands"][-1] == "cmd one" and record["choice"] == "an interim agent"
+    assert f"- qtopt on {ENV}: an interim agent." in (cwd / "again" / "README.md").read_text()
+    with pytest.raises(SystemExit):
+        main(["--comparison", "results/x", "--registration", "r.yml", "--reason", "mine"])  # the rule gives the reasons
 
 
 def test_a_folder_that_is_not_a_run_is_refused(tmp_path: Path) -> None:
