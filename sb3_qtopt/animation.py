@@ -10,8 +10,8 @@ Every frame is the env's own ``render()`` (:mod:`excavation_env.render`), one pe
 the end of the episode (the last one held longer); ``--seed`` picks the landscape, so runs with the same
 seed dig the same landscape; ``--beside`` puts a reference policy's episode on the same landscape next to
 it, each panel titled, the shorter episode's last frame held. A trained agent acts deterministically on the
-env kwargs it was trained with (the Zoo's ``args.yml`` next to the model, e.g. its image size). Needs Pillow
-(the ``video`` extra).
+env kwargs it was trained with (the Zoo's ``config.yml`` and ``args.yml`` next to the model, read as
+``rl_zoo3.enjoy`` reads them, e.g. its image size). Needs Pillow (the ``video`` extra).
 
 rl_zoo3.record_video writes MP4s of a Zoo agent but neither GIFs nor the reference policies, hence this.
 """
@@ -78,13 +78,14 @@ def trained_agent(
     """Load a trained agent and the env kwargs it was trained with.
 
     :param algo: the Zoo's algorithm name (``qtopt``, ``sac``, ``td3``, ...).
-    :param agent: the model's zip; its env kwargs come from the Zoo's ``<env>/args.yml`` beside it, if any.
+    :param agent: the model's zip; its env kwargs come from the Zoo's ``<env>/config.yml`` and ``<env>/args.yml``
+        beside it, if any, as ``rl_zoo3.enjoy`` reads them.
     :param folder: instead of ``agent``, a Zoo log or trained-agents folder, searched as ``rl_zoo3.enjoy`` does
         (the latest run ``<folder>/<algo>/<env>_<n>/<env>.zip``).
     :return: ``(model, env_kwargs)``.
     """
     import rl_zoo3
-    from rl_zoo3.utils import EnvironmentName, get_model_path
+    from rl_zoo3.utils import EnvironmentName, get_model_path, get_saved_hyperparams
 
     if (agent is None) == (folder is None):
         raise ValueError("give exactly one of `agent` (a model zip) and `folder` (a Zoo folder)")
@@ -94,11 +95,16 @@ def trained_agent(
     agent = Path(agent)
     if algo not in rl_zoo3.ALGOS:
         raise ValueError(f"unknown algo {algo!r}; the Zoo knows {sorted(rl_zoo3.ALGOS)}")
+    # The env kwargs as rl_zoo3.enjoy reads them: the run's hyperparameters (config.yml, e.g. a sweep's
+    # generated YAML), replaced by the training command's --env-kwargs (args.yml) when it gave some
+    hyperparams, _ = get_saved_hyperparams(str(agent.parent / env_id), test_mode=True)
+    env_kwargs: dict[str, Any] = dict(hyperparams.get("env_kwargs") or {})
     args_file = agent.parent / env_id / "args.yml"
-    env_kwargs: dict[str, Any] = {}
     if args_file.is_file():
         with open(args_file) as file:
-            env_kwargs = dict(yaml.unsafe_load(file).get("env_kwargs") or {})  # the Zoo writes python tags
+            given = yaml.unsafe_load(file).get("env_kwargs")  # the Zoo writes python tags
+        if given is not None:
+            env_kwargs = dict(given)
     # buffer_size=1: acting needs no replay buffer (rl_zoo3.enjoy does the same for its off-policy algos)
     model = rl_zoo3.ALGOS[algo].load(agent, buffer_size=1, device="cpu")
     return model, env_kwargs

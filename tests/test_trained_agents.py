@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import shutil
 import subprocess
 import sys
 import zipfile
@@ -16,6 +17,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import torch as th
+import yaml
 from PIL import Image
 from test_experiments_comparison import LEVELS, write_dataset, write_registration  # tests/ is on sys.path
 from test_experiments_comparison import analyse as analyse_synthetic
@@ -135,6 +137,15 @@ def test_a_gif_of_the_exported_agent_on_its_own_image_size(exported: tuple[Path,
     animation.main(["--algo", "qtopt", "-f", str(folder), "-o", str(tmp_path / "agent.gif"), "--seed", "2"])
     with Image.open(tmp_path / "agent.gif") as image:
         assert image.n_frames >= 2
+    # a run whose image size came from its hyperparameters (a sweep's generated YAML: config.yml), not from
+    # --env-kwargs (args.yml has none): as rl_zoo3.enjoy reads them
+    copy = tmp_path / "agents" / "qtopt" / f"{ENV}_1"
+    shutil.copytree(folder / "qtopt" / f"{ENV}_1", copy)
+    for name, value in (("args.yml", None), ("config.yml", {"image_size": (36, 44)})):
+        saved = yaml.unsafe_load((copy / ENV / name).read_text())  # the Zoo's OrderedDicts
+        saved["env_kwargs"] = value
+        (copy / ENV / name).write_text(yaml.dump(saved))
+    assert animation.trained_agent("qtopt", folder=tmp_path / "agents")[1] == {"image_size": (36, 44)}
 
 
 @pytest.fixture
