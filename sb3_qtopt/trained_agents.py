@@ -396,6 +396,7 @@ def export_agent(
             shutil.copy2(zoo_dir / name, target / env_id / name)
     own = (zoo_dir / "command.txt").read_text().strip() if (zoo_dir / "command.txt").is_file() else None
     evaluation_file, evaluation = _last_evaluation(run_dir)
+    method, seed = (choice.method, choice.seed) if choice else _sweep_method_and_seed(run_dir)
     record = AgentRecord(
         algo=algo,
         env_id=env_id,
@@ -406,8 +407,8 @@ def export_agent(
         evaluation=evaluation,
         source_bytes=model.stat().st_size,
         exported_bytes=(target / f"{env_id}.zip").stat().st_size,
-        method=choice.method if choice else None,
-        seed=choice.seed if choice else None,
+        method=method,
+        seed=seed,
         choice=choice.reason if choice else reason,
         float16=tuple(float16),
         reproduced=reproduced,
@@ -415,6 +416,19 @@ def export_agent(
     (target / RECORD).write_text(record.to_json())
     write_index(folder)
     return record
+
+
+def _sweep_method_and_seed(run_dir: Path) -> tuple[str | None, int | None]:
+    """A sweep run's method and seed, from the ``run.json`` of its run folder
+    (``<sweep>/runs/<run_id>/trial<N>/<algo>/<env>_1``, :class:`~sb3_qtopt.experiments.trial.RunLayout`);
+    ``(None, None)`` for a run the sweep did not make."""
+    from sb3_qtopt.experiments.trial import RunRecord
+
+    path = run_dir.parents[2] / "run.json" if len(run_dir.parents) > 2 else None
+    if path is None or not path.is_file() or not run_dir.parent.parent.name.startswith("trial"):
+        return None, None
+    spec = RunRecord.from_json(path.read_text()).spec
+    return spec.method, spec.seed
 
 
 def write_index(folder: Path | str) -> Path:

@@ -120,6 +120,20 @@ def test_enjoy_and_the_command_line_find_the_exported_agent(run_dir: Path, expor
         main(["--comparison", "results/x", "--registration", "r.yml", "--reason", "mine"])  # the rule gives the reasons
 
 
+def test_a_sweep_run_s_method_and_seed_are_recorded_from_its_run_record(run_dir: Path, tmp_path: Path) -> None:
+    from sb3_qtopt.experiments.trial import RegistrationRef, RunLayout, RunRecord, spec_from_protocol
+
+    ref = RegistrationRef("test", "registrations/test.yml", "0" * 40)
+    spec = spec_from_protocol("qtopt_maxmin_cat", 7, "smoke", read_yaml=False, registration=ref)
+    layout = RunLayout(str(tmp_path / "sweep"), spec.run_id)
+    sweep_run = Path(layout.attempt_dir(3)) / "qtopt" / f"{ENV}_1"  # as the sweep lays a run out
+    shutil.copytree(run_dir, sweep_run)
+    layout.write_record(RunRecord(spec=spec, trial=3, wall_time_s=1.0, final_return=0.0, machine={}))
+    record = export_agent(sweep_run, tmp_path / "agents", reason="a test")
+    assert (record.method, record.seed, record.choice) == ("qtopt_maxmin_cat", 7, "a test")
+    assert f"| qtopt | qtopt_maxmin_cat | 7 | {ENV} |" in (tmp_path / "agents" / "README.md").read_text()
+
+
 def test_a_folder_that_is_not_a_run_is_refused(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="not a Zoo run folder"):
         export_agent(tmp_path / "logs" / "qtopt" / "Excavation-v0", tmp_path / "out")
