@@ -871,6 +871,16 @@ def run_workers(
     return max(worker.wait() for worker in workers)
 
 
+def _sweep_paths(args: argparse.Namespace, name: str | None) -> tuple[str, str, str]:
+    """The sweep folder, the dataset folder and the dataset's name of the registration ``name``'s phase
+    (``logs/sweeps/<name>[-tuning]``, ``results/<name>[-tuning]``, ``<name>[-tuning]``) or as given."""
+    if args.sweep_dir is None and name is None:
+        raise ValueError("--sweep-dir is needed without --registration")
+    dataset_name = f"{name}{'-tuning' if args.phase == 'tuning' else ''}"
+    sweep_dir = os.path.abspath(args.sweep_dir or os.path.join("logs", "sweeps", dataset_name))
+    return sweep_dir, os.path.abspath(args.results or os.path.join("results", dataset_name)), dataset_name
+
+
 def run_on_commit(args: argparse.Namespace, argv: Sequence[str]) -> int:
     """``--code-commit``: snapshot the commit into the sweep folder (:func:`snapshot_code`) and run this command
     again, without ``--code-commit`` and with ``--snapshot-code``, in the snapshot (:func:`snapshot_environment`),
@@ -878,11 +888,7 @@ def run_on_commit(args: argparse.Namespace, argv: Sequence[str]) -> int:
     dataset export) is that commit's code, as in a checkout of it. Refuses, before it snapshots anything, a
     commit that is not that of the phase's complete runs (or, for an evaluation phase, the tuning runs')."""
     name, specs = registered_trials(args.registration, args.phase) if args.registration else (None, [])
-    suffix = "-tuning" if args.phase == "tuning" else ""
-    if args.sweep_dir is None and name is None:
-        raise ValueError("--sweep-dir is needed without --registration")
-    sweep_dir = os.path.abspath(args.sweep_dir or os.path.join("logs", "sweeps", f"{name}{suffix}"))
-    results = os.path.abspath(args.results or os.path.join("results", f"{name}{suffix}"))
+    sweep_dir, results, _ = _sweep_paths(args, name)
     repo = git.toplevel(os.path.dirname(os.path.abspath(str(sys.modules["sb3_qtopt"].__file__))))
     if repo is None:
         raise RuntimeError(f"--code-commit {args.code_commit} needs a git checkout; this code is not in one")
@@ -1063,10 +1069,7 @@ def main(argv: list[str] | None = None) -> int:
             "The sweep runs registered trials only: pass --registration registrations/<name>.yml, committed "
             "in git (sb3_qtopt.experiments.registration); --worker, --status and --no-enqueue work on a queue"
         )
-    suffix = "-tuning" if args.phase == "tuning" else ""
-    if args.sweep_dir is None and name is None:
-        raise ValueError("--sweep-dir is needed without --registration")
-    sweep_dir = os.path.abspath(args.sweep_dir or os.path.join("logs", "sweeps", f"{name}{suffix}"))
+    sweep_dir, results, dataset_name = _sweep_paths(args, name)
     study_name = args.study_name or f"sweep-{name}-{args.phase}"
     heartbeat = Heartbeat(args.heartbeat_interval, args.grace_period)
     os.makedirs(sweep_dir, exist_ok=True)
@@ -1081,7 +1084,6 @@ def main(argv: list[str] | None = None) -> int:
     if args.worker:
         work(study, sweep_dir, args.command_template, args.poll_interval, checkpoint_root, heartbeat)
         return 0
-    results = os.path.abspath(args.results or os.path.join("results", f"{name}{suffix}"))
     _check_phase_code(args, specs, sweep_dir, results, enqueueing)
     if args.snapshot_code or os.path.exists(os.path.join(sweep_dir, "code", "SHA256SUMS")):
         # a sweep that was snapshotted keeps its snapshot (rebuilt from its commit in a fresh clone)
@@ -1101,7 +1103,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"[sweep] {study_name}: enqueued {len(added)} new trial(s) {added}", flush=True)
     if args.n_workers == 0:
         return 0
-    dataset = (results, f"{name}{suffix}") if name is not None else None
+    dataset = (results, dataset_name) if name is not None else None
     return _work_and_export(args, sweep_dir, study, study_name, checkpoint_root, dataset)
 
 
