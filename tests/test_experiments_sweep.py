@@ -809,7 +809,7 @@ def test_a_phase_continued_on_a_fresh_machine_runs_on_its_complete_runs_commit(t
     # --code-commit of another commit than the runs': refused before it snapshots it
     with pytest.raises(RuntimeError, match=r"This code is commit [0-9a-f]{40}, the tuning runs' beef"):
         sweep.main([*argv, "--code-commit", "HEAD"])
-    with pytest.raises(ValueError, match="--code-commit 'nope' is not a commit of"):
+    with pytest.raises(ValueError, match="'nope' is not a commit of"):
         sweep.main([*argv, "--code-commit", "nope"])
     assert not (tmp_path / "fresh" / "code").exists()
 

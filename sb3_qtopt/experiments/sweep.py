@@ -344,6 +344,26 @@ def _copy_from_commit(repo: str, commit: str, tmp: str) -> None:
     os.replace(os.path.join(tmp, "hyperparams"), os.path.join(tmp, "sb3_qtopt", "hyperparams"))
 
 
+def _code_repo() -> str | None:
+    """The git checkout that the imported ``sb3_qtopt`` lies in, if any."""
+    return git.toplevel(os.path.dirname(os.path.abspath(str(sys.modules["sb3_qtopt"].__file__))))
+
+
+def resolve_commit(commit: str) -> str:
+    """The full hash of ``commit`` (a hash, a prefix or a ref) in :func:`_code_repo`'s repository.
+
+    :raises RuntimeError: this code is not in a git checkout.
+    :raises ValueError: ``commit`` is not a commit there.
+    """
+    repo = _code_repo()
+    if repo is None:
+        raise RuntimeError(f"Code of commit {commit} needs a git checkout; this code is not in one")
+    try:
+        return git.output(repo, "rev-parse", "--verify", f"{commit}^{{commit}}")
+    except subprocess.CalledProcessError as error:
+        raise ValueError(f"{commit!r} is not a commit of {repo} (a shallow clone? git fetch it first)") from error
+
+
 def _rebuild_snapshot(sweep_dir: str, target: str, tmp: str) -> str:
     """A fresh checkout of a sweep started elsewhere: rebuild the copy from its commit (``code/SOURCE``) and
     check it against the committed fingerprint."""
@@ -406,14 +426,9 @@ def snapshot_code(sweep_dir: str, commit: str | None = None) -> str:
     """
     target = os.path.join(sweep_dir, "code")
     sums_path = os.path.join(target, "SHA256SUMS")
-    repo = git.toplevel(os.path.dirname(os.path.abspath(str(sys.modules["sb3_qtopt"].__file__))))
+    repo = _code_repo()
     if commit is not None:
-        if repo is None:
-            raise RuntimeError(f"A snapshot of commit {commit} needs a git checkout; this code is not in one")
-        try:
-            commit = git.output(repo, "rev-parse", "--verify", f"{commit}^{{commit}}")
-        except subprocess.CalledProcessError as error:
-            raise ValueError(f"{commit!r} is not a commit of {repo} (a shallow clone? git fetch it first)") from error
+        commit = resolve_commit(commit)
         source_path = os.path.join(target, "SOURCE")
         made = Path(source_path).read_text().strip() if os.path.exists(source_path) else "no SOURCE"
         if os.path.exists(target) and made != commit:
@@ -889,13 +904,7 @@ def run_on_commit(args: argparse.Namespace, argv: Sequence[str]) -> int:
     commit that is not that of the phase's complete runs (or, for an evaluation phase, the tuning runs')."""
     name, specs = registered_trials(args.registration, args.phase) if args.registration else (None, [])
     sweep_dir, results, _ = _sweep_paths(args, name)
-    repo = git.toplevel(os.path.dirname(os.path.abspath(str(sys.modules["sb3_qtopt"].__file__))))
-    if repo is None:
-        raise RuntimeError(f"--code-commit {args.code_commit} needs a git checkout; this code is not in one")
-    try:
-        commit = git.output(repo, "rev-parse", "--verify", f"{args.code_commit}^{{commit}}")
-    except subprocess.CalledProcessError as error:
-        raise ValueError(f"--code-commit {args.code_commit!r} is not a commit of {repo}") from error
+    commit = resolve_commit(args.code_commit)
     _check_phase_code(args, specs, sweep_dir, results, enqueueing=True, here=commit)
     os.makedirs(sweep_dir, exist_ok=True)
     code = snapshot_code(sweep_dir, commit)
