@@ -110,6 +110,19 @@ def trained_agent(
     return model, env_kwargs
 
 
+def agent_label(model: Any) -> str:
+    """A trained agent's panel title, read from the model's configuration, not from where it was found: its
+    class name, then QtOpt's maxmin action selection and its critic regularizer where it has them
+    (``"QtOpt + maxmin + CAT agent"``, ``"QtOpt agent"``, ``"SAC agent"``)."""
+    parts = [type(model).__name__]
+    if getattr(model.policy, "action_selection", None) == "maxmin":
+        parts.append("maxmin")
+    regularizer = getattr(model, "regularizer", None)
+    if regularizer is not None:
+        parts.append(type(regularizer).__name__)
+    return " + ".join(parts) + " agent"
+
+
 def write_gif(frames: Sequence[np.ndarray], path: Path, durations: Sequence[int], colors: int = 63) -> None:
     """Write RGB ``frames`` as a looping GIF, each frame storing only the pixels that changed.
 
@@ -258,9 +271,15 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--fps", type=float, default=2.0, help="frames per second (default: 2)")
     parser.add_argument("--beside", choices=POLICIES, help="a reference policy on the same landscape, to the right")
     parser.add_argument("-o", "--out", type=Path, required=True, help="the GIF to write")
+    parser.add_argument(
+        "--label", help="the first panel's title with --beside (default: the policy's name, or the agent's "
+        "configuration: 'QtOpt + maxmin + CAT agent')",
+    )  # fmt: skip
     args = parser.parse_args(argv)
     if (args.policy is None) == (args.algo is None):
         parser.error("give either --policy or --algo (with --agent or -f)")
+    if args.label is not None and args.beside is None:
+        parser.error(f"--label {args.label!r} titles the first of two panels: give --beside too")
     if args.policy is not None:
         policy: Any = args.policy
         env_kwargs: dict[str, Any] = {}
@@ -268,7 +287,8 @@ def main(argv: Sequence[str] | None = None) -> None:
         policy, env_kwargs = trained_agent(args.algo, args.agent, args.folder, args.env)
     labels = None
     if args.beside is not None:
-        labels = (args.policy or f"{args.algo} agent", args.beside + (" (the ceiling)" if args.beside == "planner" else ""))
+        other = args.beside + (" (the ceiling)" if args.beside == "planner" else "")
+        labels = (args.label or args.policy or agent_label(policy), other)
     result = animate(
         policy, args.out, env_id=args.env, seed=args.seed, env_kwargs=env_kwargs, fps=args.fps, beside=args.beside,
         labels=labels,

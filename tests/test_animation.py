@@ -13,7 +13,7 @@ from PIL import Image, ImageSequence
 
 from excavation_env.policies import ScriptedPolicy
 from excavation_env.render import draw_text
-from sb3_qtopt.animation import GAP, TITLE, TITLE_RGB, animate, episode, main
+from sb3_qtopt.animation import GAP, TITLE, TITLE_RGB, agent_label, animate, episode, main
 
 
 def decoded(path: Path) -> list[np.ndarray]:
@@ -72,6 +72,13 @@ def test_beside_shows_both_episodes_on_the_same_landscape_under_their_titles(tmp
             error = np.abs(frame[TITLE:, x : x + width] - rendered)
             assert error.mean() < 4.0 and error[300:344].max() == 0 and error[:300, 384 : 384 + 110].max() == 0
         assert (frame[:, width : width + GAP] == TITLE_RGB).all()
+    # the command line's --label titles the first panel
+    main(["--policy", "scripted", "--seed", "3", "--beside", "greedy", "--label", "mine", "-o", str(tmp_path / "cli.gif")])
+    cli = decoded(tmp_path / "cli.gif")
+    title = np.empty((TITLE, width, 3), dtype=np.uint8)
+    title[:] = TITLE_RGB
+    draw_text(title, "mine", 6, 6)
+    assert np.array_equal(cli[0][:TITLE, :width], title)
 
 
 def test_bad_arguments_are_refused(tmp_path: Path) -> None:
@@ -81,5 +88,25 @@ def test_bad_arguments_are_refused(tmp_path: Path) -> None:
         animate("random", tmp_path / "x.gif", fps=0)
     with pytest.raises(SystemExit):
         main(["--policy", "random", "--algo", "qtopt", "-o", str(tmp_path / "x.gif")])
+    with pytest.raises(SystemExit):  # a title for a panel that a single-episode GIF does not have
+        main(["--policy", "random", "--label", "mine", "-o", str(tmp_path / "x.gif")])
     with pytest.raises(ValueError, match="unknown policy beside 'planer'"):
         animate("random", tmp_path / "x.gif", beside="planer")
+
+
+@pytest.mark.parametrize(
+    ("algo", "kwargs", "label"),
+    [
+        ("qtopt", {}, "QtOpt + maxmin + CAT agent"),  # QtOpt's defaults
+        ("qtopt", {"critic_regularizer": None}, "QtOpt + maxmin agent"),
+        ("qtopt", {"critic_regularizer": None, "policy_kwargs": {"action_selection": "single"}}, "QtOpt agent"),
+        ("sac", {}, "SAC agent"),
+    ],
+)
+def test_an_agent_is_titled_by_its_configuration(algo: str, kwargs: dict[str, Any], label: str) -> None:
+    from stable_baselines3 import SAC
+
+    from sb3_qtopt import QtOpt
+
+    model = {"qtopt": QtOpt, "sac": SAC}[algo]("MlpPolicy", "Pendulum-v1", buffer_size=10, seed=0, **kwargs)
+    assert agent_label(model) == label

@@ -148,6 +148,7 @@ def test_a_gif_of_the_exported_agent_on_its_own_image_size(exported: tuple[Path,
     model, env_kwargs = animation.trained_agent("qtopt", folder=folder)
     assert env_kwargs == {"image_size": (36, 44)}  # from the run's args.yml: the 65x84 default would not fit the CNN
     assert model.buffer_size == 1 and model.replay_buffer is None
+    assert animation.agent_label(model) == "QtOpt + maxmin + CAT agent"  # the loaded zip's own configuration
     animation.main(["--algo", "qtopt", "-f", str(folder), "-o", str(tmp_path / "agent.gif"), "--seed", "2"])
     with Image.open(tmp_path / "agent.gif") as image:
         assert image.n_frames >= 2
