@@ -68,9 +68,11 @@ def write_dataset(
     gap: dict[tuple[str, str], list[float]] | None = None,
     drop: set[tuple[str, str, int]] = frozenset(),  # type: ignore[assignment]
     exploration: float = 0.4,
+    hyperparams: dict[str, dict[str, Any]] | None = None,
 ) -> str:
     """A dataset with the schema of sb3_qtopt.experiments.dataset: every registered cell with 5 runs (unless
-    dropped), scores given per (method, level) or the defaults (+- seed spread)."""
+    dropped), scores given per (method, level) or the defaults (+- seed spread); ``hyperparams``: more of a
+    method's hyperparameters in its runs' specs."""
     spread = np.array([-2.0, -1.0, 0.0, 1.0, 2.0])
     runs, evaluations = [], []
     for method in ("qtopt_maxmin_cat", "qtopt_maxmin", "sac", "td3", "sac_shared_cnn"):
@@ -87,7 +89,10 @@ def write_dataset(
                     "method": method,
                     "env_id": level,
                     "seed": seed,
-                    "hyperparams": {"exploration_fraction": exploration} if method.startswith("qtopt") else {},
+                    "hyperparams": {
+                        **({"exploration_fraction": exploration} if method.startswith("qtopt") else {}),
+                        **(hyperparams or {}).get(method, {}),
+                    },
                 }
                 runs.append({**dict.fromkeys(dataset.RUN_COLUMNS, ""), "method": method, "seed": seed,
                              "status": "complete", "trial": seed, "run_id": run_id, "folder": run_id,
@@ -485,6 +490,117 @@ def test_the_committed_registration_is_the_rule_this_module_applies(tmp_path: Pa
     changed = committed.reading_rule.replace("0.10, 0.36, 0.26, 0.56", "0.10, 0.36, 0.26, 0.57")
     with pytest.raises(ValueError, match="value-measure fractions"):
         comparison.check_registration(dataclasses.replace(committed, reading_rule=changed))
+
+
+#: the tuning section of a tuned variant of the test's registration
+TUNING = """\
+tuning:
+  seeds: [100]
+  levels: [Excavation-v0, ExcavationOrder-v1]
+  settings:
+    qtopt_maxmin_cat: [{exploration_fraction: 0.4}, {exploration_fraction: 0.1}]
+    qtopt_maxmin: [{exploration_fraction: 0.4}, {exploration_fraction: 0.1}]
+    sac: [{ent_coef: auto}, {ent_coef: auto_0.1}]
+    td3: [{noise_std: 0.1}, {noise_std: 0.2}]
+    sac_shared_cnn: [{ent_coef: auto}, {ent_coef: auto_0.1}]
+  selection_rule: {metric: final_task_progress, aggregate: mean}
+"""
+#: tuning scores (task progress, %) per (method, setting): (Excavation-v0, ExcavationOrder-v1). The mean decides:
+#: QtOpt + maxmin + CAT's setting 0 is best on Excavation-v0 alone and setting 1 on the mean; SAC's tie goes to
+#: setting 0, listed first
+TUNING_SCORES = {
+    ("qtopt_maxmin_cat", 0): (80.0, 20.0), ("qtopt_maxmin_cat", 1): (70.0, 40.0),
+    ("qtopt_maxmin", 0): (60.0, 30.0), ("qtopt_maxmin", 1): (50.0, 30.0),
+    ("sac", 0): (90.0, 10.0), ("sac", 1): (10.0, 90.0),
+    ("td3", 0): (4.0, 4.0), ("td3", 1): (78.0, 5.0),
+    ("sac_shared_cnn", 0): (85.0, 20.0), ("sac_shared_cnn", 1): (88.0, 20.0),
+}  # fmt: skip
+SELECTED = {"qtopt_maxmin_cat": {"exploration_fraction": 0.1}, "qtopt_maxmin": {"exploration_fraction": 0.4},
+            "sac": {"ent_coef": "auto"}, "td3": {"noise_std": 0.2}, "sac_shared_cnn": {"ent_coef": "auto_0.1"}}  # fmt: skip
+
+
+def tuned_registration(tmp_path: Path) -> tuple[str, str]:
+    """The test's registration with a tuning phase, committed in a new repository, and its complete tuning
+    phase's dataset (:data:`TUNING_SCORES`): their paths."""
+    from test_experiments_git import run_git as git
+
+    repo = tmp_path / "repo"
+    repo.mkdir()
+    git(repo, "init", "-q")
+    path = repo / "when_qtopt.yml"
+    path.write_text(REGISTRATION + TUNING)
+    git(repo, "add", "when_qtopt.yml")
+    git(repo, "commit", "-q", "-m", "register")
+    registration = load_registration(str(path))
+    runs, evaluations = [], []
+    for trial, spec in enumerate(registration.trials("tuning")):
+        assert spec.setting is not None
+        score = TUNING_SCORES[(spec.method, spec.setting)][registration.tuning.levels.index(spec.env_id)]  # type: ignore[union-attr]
+        runs.append({**dict.fromkeys(dataset.RUN_COLUMNS, ""), "method": spec.method, "seed": spec.seed,
+                     "status": "complete", "trial": trial, "run_id": spec.run_id, "folder": spec.run_id,
+                     "env_id": spec.env_id, "cpu": "Test CPU", "cpu_types": "Test CPU", "code_commit": "c0de",
+                     "spec": spec.to_json()})  # fmt: skip
+        tags = {"method": spec.method, "seed": spec.seed, "status": "complete", "trial": trial, "run_id": spec.run_id}
+        row = dict.fromkeys(SUMMARY_COLUMNS, 0.0)
+        evaluations += [{**row, "timesteps": N_STEPS, "n_episodes": 10, **tags, "kind": "periodic"},
+                        {**row, "timesteps": N_STEPS, "n_episodes": 100, "mean_task_progress": score / 100.0, **tags,
+                         "kind": "final"}]  # fmt: skip
+    folder = tmp_path / "when_qtopt-tuning"
+    folder.mkdir()
+    pd.DataFrame(runs, columns=dataset.RUN_COLUMNS).to_csv(folder / "runs.csv", index=False)
+    pd.DataFrame(evaluations, columns=[*SUMMARY_COLUMNS, *dataset.TAGS, "run_id", "kind"]).to_csv(
+        folder / "evaluations.csv", index=False
+    )
+    pd.DataFrame(columns=[*dataset.TAGS, "run_id"]).to_csv(folder / "episodes.csv", index=False)
+    meta = {"format": 1, "name": "when_qtopt-tuning", "source": "synthetic", "code_commit": "c0de"}
+    (folder / "sweep.json").write_text(json.dumps(meta))
+    return str(path), str(folder)
+
+
+def test_the_report_prints_the_tuning_phase_and_refuses_runs_off_its_selection(tmp_path: Path) -> None:
+    from sb3_qtopt.experiments import registration as registering
+
+    path, tuning_folder = tuned_registration(tmp_path)
+    registration = load_registration(path)
+    with pytest.raises(ValueError, match=r"selected\.yml not found"):
+        comparison.tuning_table(registration, tuning_folder)
+    assert registering.main(["select", path, tuning_folder]) == 0
+    table = comparison.tuning_table(registration, tuning_folder)
+    assert len(table) == 20 and set(table.level) == {"Excavation-v0", "ExcavationOrder-v1"}
+    chosen = {row.method: json.loads(row.hyperparams) for row in table[table.selected].itertuples()}
+    assert chosen == SELECTED and len(table[table.selected]) == 10  # both levels' runs of each selected setting
+    cat = table[(table.method == "qtopt_maxmin_cat") & (table.setting == 1)].set_index("level").score
+    assert (cat["Excavation-v0"], cat["ExcavationOrder-v1"]) == (0.7, 0.4)
+    # the evaluation ran the selection: the report prints every tuning run's score, the selected setting in bold
+    selected = {method: SELECTED[method] for method in ("sac", "td3", "sac_shared_cnn")}
+    data = write_dataset(tmp_path / "d", exploration=0.1, hyperparams=selected)  # maxmin's selection is 0.4
+    with pytest.raises(ValueError, match=r"20 evaluation run\(s\) did not run their method's selected tuning setting: "
+                       r"Excavation-v0/qtopt_maxmin/seed0 \({'exploration_fraction': 0.1}\)"):  # fmt: skip
+        analyse(data, path, tuning=table)
+    data = write_dataset(
+        tmp_path / "ok", hyperparams={**selected, "qtopt_maxmin_cat": SELECTED["qtopt_maxmin_cat"],
+                                      "qtopt_maxmin": SELECTED["qtopt_maxmin"]},
+    )  # fmt: skip
+    result = analyse(data, path, tuning=table)
+    assert result.notes == []
+    report = comparison.markdown(result, "cmd")
+    assert "## Tuning" in report and "every evaluation run ran its method's selected setting" in report
+    assert (
+        '| **QtOpt + maxmin + CAT** | **1** | **`{"exploration_fraction": 0.1}`** | **70.0 %** | **40.0 %** | **55.0 %** |'
+        in report
+    )
+    assert '| QtOpt + maxmin + CAT | 0 | `{"exploration_fraction": 0.4}` | 80.0 % | 20.0 % | 50.0 % |' in report
+    assert '| **SAC** | **0** | **`{"ent_coef": "auto"}`** | **90.0 %** | **10.0 %** | **50.0 %** |' in report
+    # --allow-mixed reports runs off the selection with a warning, and the section says so
+    mixed = analyse(write_dataset(tmp_path / "d2", exploration=0.1, hyperparams=selected), path, tuning=table,
+                    allow_mixed=True)  # fmt: skip
+    assert mixed.notes[0].startswith("**Warning: 20 evaluation run(s) did not run")
+    assert "some evaluation runs did not run it" in comparison.markdown(mixed, "cmd")
+    # a selection file that is not the rule's on this dataset is refused
+    selection = Path(registration.selection_path)
+    selection.write_text(selection.read_text().replace("setting: 1", "setting: 0", 1))
+    with pytest.raises(ValueError, match=r"but the registered rule on .* selects"):
+        comparison.tuning_table(registration, tuning_folder)
 
 
 def test_refuses_runs_not_of_the_tuning_commit(tmp_path: Path, registration_path: str) -> None:

@@ -43,7 +43,12 @@ cell of its statistic, else it reads :data:`TOO_FEW`: a departure from the regis
 any k), merged after the registration and before any evaluation run; it withholds verdicts where k < 3,
 or where method failures, which have no Q values, leave H4's cells with fewer runs.
 
-Writes ``README.md`` (the report), ``cells.csv``, ``pairs.csv``, ``slopes.csv``, ``hypotheses.csv`` and the
+A tuned registration's report also prints its tuning phase (:func:`tuning_table`: every tuning run's score and the
+setting the rule selects, derived again from ``--tuning-dataset`` and checked against the selection file the
+evaluation ran on), and refuses evaluation runs that did not run their method's selected setting.
+
+Writes ``README.md`` (the report), ``cells.csv``, ``pairs.csv``, ``slopes.csv``, ``hypotheses.csv`` (and
+``tuning.csv``) and the
 figure ``qtopt_minus_sac.png`` under ``--out``; with ``--write-docs`` it also replaces (or adds) the
 generated block ``<!-- begin generated: when-qtopt -->`` ... ``<!-- end generated: when-qtopt -->`` of the
 README and ``docs/results.md`` with the "which algorithm when" paragraph.
@@ -110,6 +115,7 @@ METRICS = {
     "last_q_return": "discounted return",
 }
 BLOCK = "when-qtopt"
+SETTING_NOT_RUN = "did not run their method's selected tuning setting"
 FIGURE = "qtopt_minus_sac.png"
 
 
@@ -400,6 +406,8 @@ class Comparison:
     left_out: list[str] = field(default_factory=list)
     #: the lead declared the sweep stopped (the compute is spent): a report with k < 5 is then final
     stopped: bool = False
+    #: the tuning phase as the rule read it (:func:`tuning_table`); None: not given
+    tuning: pd.DataFrame | None = None
 
     @property
     def interim(self) -> bool:
@@ -583,6 +591,73 @@ def check_tuning_commit(used: Sequence[Any], tuning_commits: set[str], allow_mix
     return [f"**Warning: {message}.** Reported with --allow-mixed; not the registered comparison."]
 
 
+def tuning_table(registration: Registration, tuning_dataset: str) -> pd.DataFrame:
+    """The tuning phase as the report prints it: one row per tuning run (method, setting, its overrides, level,
+    seed, its score on the selection rule's metric) and whether the rule selects its setting.
+
+    The selection is derived again from the tuning phase's dataset by the registration's own rule
+    (:func:`~sb3_qtopt.experiments.registration.select`) and must equal the selection file the evaluation phase
+    ran on (``<registration>.selected.yml``): a report never prints a selection that its runs did not use.
+
+    :raises ValueError: the registration has no tuning phase, a tuning run is missing, or the selection file is
+        missing or selects another setting than the rule does on this dataset.
+    """
+    import yaml
+
+    from sb3_qtopt.experiments import registration as registering
+
+    if registration.tuning is None:
+        raise ValueError(f"{registration.path} has no tuning phase")
+    try:
+        derived = registering.select(registration, tuning_dataset)
+        metrics = registering.dataset_metrics(tuning_dataset)
+    except registering.RegistrationError as error:
+        raise ValueError(str(error)) from None
+    path = registration.selection_path
+    if not os.path.exists(path):
+        raise ValueError(f"{path} not found: the evaluation phase's selection, which the report checks")
+    with open(path) as file:
+        committed = {name: entry["setting"] for name, entry in yaml.safe_load(file)["selected"].items()}
+    chosen = {name: entry["setting"] for name, entry in derived["selected"].items()}
+    if committed != chosen:
+        raise ValueError(
+            f"{path} selects {committed}, but the registered rule on {tuning_dataset} selects {chosen}: "
+            "the evaluation did not run the rule's selection"
+        )
+    metric = registration.tuning.selection_rule.metric
+    rows = []
+    for spec in registration.trials("tuning"):
+        assert spec.setting is not None
+        rows.append({
+            "method": spec.method, "setting": spec.setting,
+            "hyperparams": json.dumps(registration.tuning.settings[spec.method][spec.setting], sort_keys=True),
+            "level": spec.env_id, "seed": spec.seed, "metric": metric, "score": metrics[spec.run_id][metric],
+            "selected": spec.setting == chosen[spec.method],
+        })  # fmt: skip
+    return pd.DataFrame(rows)
+
+
+def check_selected_settings(data: dataset.Dataset, tuning: pd.DataFrame, allow_mixed: bool) -> list[str]:
+    """Refuse (``ValueError``) complete evaluation runs whose hyperparameters lack their method's selected tuning
+    setting (:func:`tuning_table`); with ``allow_mixed``, a loud warning instead."""
+    selected = {row.method: json.loads(row.hyperparams) for row in tuning[tuning.selected].itertuples()}
+    wrong = []
+    table = data.run_table
+    for row in table[table.status == "complete"].itertuples():
+        spec = json.loads(row.spec) if row.spec else {}
+        if spec.get("phase", "evaluation") != "evaluation" or row.method not in selected:
+            continue
+        used = spec.get("hyperparams", {})
+        if any(key not in used or used[key] != value for key, value in selected[row.method].items()):
+            wrong.append(f"{row.run_id} ({ {key: used.get(key) for key in selected[row.method]} })")
+    if not wrong:
+        return []
+    message = f"{len(wrong)} evaluation run(s) {SETTING_NOT_RUN}: {', '.join(wrong[:5])}"
+    if not allow_mixed:
+        raise ValueError(f"Refusing to report: {message}. Rerun them, or pass --allow-mixed")
+    return [f"**Warning: {message}.** Reported with --allow-mixed; not the registered comparison."]
+
+
 def analyse(
     data: dataset.Dataset,
     registration: Registration,
@@ -593,6 +668,7 @@ def analyse(
     random_scores: dict[str, dict[str, float]] | None = None,
     simulation: dict[str, float] | None = None,
     stopped: bool = False,
+    tuning: pd.DataFrame | None = None,
 ) -> Comparison:
     """Apply the registered reading rule to a dataset.
 
@@ -606,8 +682,10 @@ def analyse(
     :param method_failures: see :func:`run_scores`.
     :param simulation: :func:`simulate_rule`'s result, to print (None: not simulated).
     :param stopped: the sweep is declared stopped (the compute is spent), so a reading of k < 5 seeds is final.
+    :param tuning: the tuning phase (:func:`tuning_table`), printed and checked against the evaluation runs'
+        hyperparameters (:func:`check_selected_settings`); None: neither.
     :raises ValueError: the registration is not this rule's, the runs mix code versions or CPU types or are
-        not of the tuning phase's commit, or a run's final evaluation is not the registered one.
+        not of the tuning phase's commit or setting, or a run's final evaluation is not the registered one.
     """
     check_registration(registration)
     if reps < 1:
@@ -619,6 +697,8 @@ def analyse(
     header, warnings_ = comparison_provenance(used, allow_mixed)
     if tuning_commits is not None:
         warnings_ += check_tuning_commit(used, tuning_commits, allow_mixed)
+    if tuning is not None:
+        warnings_ += check_selected_settings(data, tuning, allow_mixed)
     notes = [*warnings_, *notes]
     cells = _cells(scores, registration, reps)
     label = lambda method: registration.methods[method].label  # noqa: E731
@@ -673,7 +753,7 @@ def analyse(
         default["exploration_fraction"] = _exploration_fraction(data, scores, default["method"])
     return Comparison(
         registration, scores, cells, pair_table, slopes, hypotheses, differences, floors, default, notes, header,
-        simulation or {}, seeds_read, left_out, stopped,
+        simulation or {}, seeds_read, left_out, stopped, tuning,
     )  # fmt: skip
 
 
@@ -781,6 +861,41 @@ def _table(header: list[str], rows: list[list[str]]) -> list[str]:
     return ["| " + " | ".join(header) + " |", "|" + "---|" * len(header), *("| " + " | ".join(r) + " |" for r in rows)]
 
 
+def _tuning_section(comparison: Comparison) -> list[str]:
+    """The report's tuning section: every tuning run's score, per method and setting, the selected one in bold."""
+    tuning, reg = comparison.tuning, comparison.registration
+    if tuning is None or reg.tuning is None:
+        return []
+    rule = reg.tuning.selection_rule
+    percent = any(name in rule.metric for name in ("task_progress", "success_rate"))
+    show = (lambda v: f"{100 * v:.1f} %") if percent else (lambda v: f"{v:.3f}")
+    levels, seeds = list(reg.tuning.levels), list(reg.tuning.seeds)
+    unselected = any(SETTING_NOT_RUN in note for note in comparison.notes)  # --allow-mixed's warning
+    ran = ("some evaluation runs did not run it (the warning above)" if unselected
+           else "every evaluation run ran its method's selected setting")  # fmt: skip
+    out = ["## Tuning", "", f"The registered selection rule: per method, the setting with the highest {rule.aggregate} of "
+           f"`{rule.metric}` over its tuning runs (levels {', '.join(f'`{lv}`' for lv in levels)}; seeds {seeds}, "
+           f"disjoint from the evaluation seeds {list(reg.seeds)}); ties go to the setting listed first. The selection "
+           "is derived again here from the tuning phase's dataset and equals the selection file the evaluation ran "
+           f"on; {ran}. Every method had the same budget (the registration's check): "
+           f"{len(next(iter(reg.tuning.settings.values())))} settings x {len(levels) * len(seeds)} runs. With one run "
+           "per setting and level, these scores rank the settings by the rule and support no other reading "
+           "(exploratory).", ""]  # fmt: skip
+    aggregate = np.mean if rule.aggregate == "mean" else np.median
+    rows = []
+    for method in reg.tuning.settings:
+        mine = tuning[tuning.method == method]
+        for setting, runs in mine.groupby("setting", sort=True):
+            by_level = [", ".join(show(v) for v in runs[runs.level == level].sort_values("seed").score) for level in levels]
+            cells = [comparison.label(method), str(setting), f"`{runs.hyperparams.iloc[0]}`", *by_level,
+                     show(float(aggregate(runs.score)))]  # fmt: skip
+            if bool(runs.selected.iloc[0]):
+                cells = [f"**{cell}**" for cell in cells]
+            rows.append(cells)
+    out += _table(["method", "setting", "overrides", *(f"`{lv}`" for lv in levels), rule.aggregate], rows)
+    return [*out, ""]
+
+
 def markdown(comparison: Comparison, command: str) -> str:
     """The full report."""
     reg = comparison.registration
@@ -822,6 +937,7 @@ def markdown(comparison: Comparison, command: str) -> str:
             "from the registered rule, which reads any k (merged after the registration, before any evaluation run); "
             "it withholds verdicts where k < 3, or where method failures, which have no Q values, leave a cell of H4 "
             "with fewer runs.", ""]  # fmt: skip
+    out += _tuning_section(comparison)
     out += ["## Which algorithm when", "", f"P(QtOpt > SAC) with its {100 * WHICH_WHEN_CONFIDENCE:.3f} % interval "
             "(the rule's 99.4 %: 95 % Bonferroni-corrected over these 8 verdicts); IQMs with 95 % intervals.", ""]  # fmt: skip
     out += [*which_when(comparison), ""]
@@ -965,6 +1081,8 @@ def write(comparison: Comparison, out: str, command: str) -> list[str]:
     written = []
     tables = {"cells.csv": comparison.cells, "pairs.csv": comparison.pairs, "slopes.csv": comparison.slopes,
               "hypotheses.csv": comparison.hypotheses, "differences.csv": comparison.differences}  # fmt: skip
+    if comparison.tuning is not None:
+        tables["tuning.csv"] = comparison.tuning
     for name, table in tables.items():
         table.to_csv(os.path.join(out, name), index=False)
         written.append(os.path.join(out, name))
@@ -1019,6 +1137,7 @@ def main(argv: list[str] | None = None) -> int:
         comparison = analyse(
             data, registration, args.bootstrap_reps, args.allow_mixed, tuning_code_commits(tuning),
             args.method_failure, simulation=simulate_rule(), stopped=args.stopped,
+            tuning=tuning_table(registration, tuning) if registration.tuning is not None else None,
         )  # fmt: skip
     command = "python -m sb3_qtopt.experiments.comparison " + " ".join(argv if argv is not None else sys.argv[1:])
     written = write(comparison, args.out, command)
