@@ -231,8 +231,8 @@ def export_comparison(
     ``--allow-mixed`` here too, or QtOpt's default may differ from the report's.
 
     :param reps: bootstrap resamples of the rule (None: the registered number).
-    :param tuning_dataset: the tuning phase's dataset whose code commit the runs must have (default
-        ``results/<name>-tuning``, as the report).
+    :param tuning_dataset: the tuning phase's dataset whose code commit and selection the runs must have
+        (default ``results/<name>-tuning``, as the report).
     :param command: the command line to record in each agent's record.
     :param stopped: as the report's ``--stopped``: without it, an interim reading (k < 5 seeds) is refused.
     :param reproduce_dir: a sweep folder in which to rerun the chosen runs whose folders are not on this
@@ -242,7 +242,6 @@ def export_comparison(
         reproduce its run.
     :raises FileNotFoundError: a chosen run's folder is not here, and no ``reproduce_dir``.
     """
-    import os
     import warnings
 
     from sb3_qtopt.experiments import comparison, dataset
@@ -250,12 +249,12 @@ def export_comparison(
 
     registration = load_registration(registration_path)
     data = dataset.load(dataset_folder)
-    tuning = tuning_dataset or os.path.join("results", f"{registration.name}-tuning")
+    commits, tuning = comparison.rule_inputs(registration, tuning_dataset)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", FutureWarning)
         result = comparison.analyse(
-            data, registration, comparison.REPS if reps is None else reps, allow_mixed,
-            comparison.tuning_code_commits(tuning), method_failures, stopped=stopped,
+            data, registration, comparison.REPS if reps is None else reps, allow_mixed, commits, method_failures,
+            stopped=stopped, tuning=tuning,
         )  # fmt: skip
     if result.interim:  # the agents follow the comparison's result, as the README does
         raise ValueError(

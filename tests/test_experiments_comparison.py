@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import re
 import warnings
 from pathlib import Path
 from typing import Any
@@ -69,10 +70,11 @@ def write_dataset(
     drop: set[tuple[str, str, int]] = frozenset(),  # type: ignore[assignment]
     exploration: float = 0.4,
     hyperparams: dict[str, dict[str, Any]] | None = None,
+    selection_commit: str = "",
 ) -> str:
     """A dataset with the schema of sb3_qtopt.experiments.dataset: every registered cell with 5 runs (unless
     dropped), scores given per (method, level) or the defaults (+- seed spread); ``hyperparams``: more of a
-    method's hyperparameters in its runs' specs."""
+    method's hyperparameters in its runs' specs, and ``selection_commit`` theirs."""
     spread = np.array([-2.0, -1.0, 0.0, 1.0, 2.0])
     runs, evaluations = [], []
     for method in ("qtopt_maxmin_cat", "qtopt_maxmin", "sac", "td3", "sac_shared_cnn"):
@@ -99,7 +101,7 @@ def write_dataset(
                              "wall_time_s": "100.0", "env_id": level, "cpu": "Test CPU", "cpu_types": "Test CPU",
                              "code_commit": "c0de", "registration": "when_qtopt",
                              "registration_path": "registrations/when_qtopt.yml", "registration_commit": "4e9",
-                             "spec": json.dumps(spec, sort_keys=True)})  # fmt: skip
+                             "selection_commit": selection_commit, "spec": json.dumps(spec, sort_keys=True)})  # fmt: skip
                 row = dict.fromkeys(SUMMARY_COLUMNS, 0.0)
                 tags = {"method": method, "seed": seed, "status": "complete", "trial": seed, "run_id": run_id}
                 periodic = {**row, "timesteps": N_STEPS, "n_episodes": 10, "q_estimate": 5.0 + qg[seed],
@@ -515,8 +517,10 @@ TUNING_SCORES = {
     ("td3", 0): (4.0, 4.0), ("td3", 1): (78.0, 5.0),
     ("sac_shared_cnn", 0): (85.0, 20.0), ("sac_shared_cnn", 1): (88.0, 20.0),
 }  # fmt: skip
-SELECTED = {"qtopt_maxmin_cat": {"exploration_fraction": 0.1}, "qtopt_maxmin": {"exploration_fraction": 0.4},
-            "sac": {"ent_coef": "auto"}, "td3": {"noise_std": 0.2}, "sac_shared_cnn": {"ent_coef": "auto_0.1"}}  # fmt: skip
+SELECTED: dict[str, dict[str, Any]] = {
+    "qtopt_maxmin_cat": {"exploration_fraction": 0.1}, "qtopt_maxmin": {"exploration_fraction": 0.4},
+    "sac": {"ent_coef": "auto"}, "td3": {"noise_std": 0.2}, "sac_shared_cnn": {"ent_coef": "auto_0.1"},
+}  # fmt: skip
 
 
 def tuned_registration(tmp_path: Path) -> tuple[str, str]:
@@ -557,50 +561,93 @@ def tuned_registration(tmp_path: Path) -> tuple[str, str]:
     return str(path), str(folder)
 
 
+def committed_selection(path: str, tuning_folder: str) -> str:
+    """The registered rule's selection on ``tuning_folder``, written and committed beside ``path``; its commit."""
+    from test_experiments_git import run_git as git
+
+    from sb3_qtopt.experiments import registration as registering
+
+    assert registering.main(["select", path, tuning_folder]) == 0
+    repo = Path(path).parent
+    git(repo, "add", "when_qtopt.selected.yml")
+    git(repo, "commit", "-q", "-m", "select")
+    return git(repo, "rev-parse", "HEAD")
+
+
 def test_the_report_prints_the_tuning_phase_and_refuses_runs_off_its_selection(tmp_path: Path) -> None:
+    from test_experiments_git import run_git as git
+
     from sb3_qtopt.experiments import registration as registering
 
     path, tuning_folder = tuned_registration(tmp_path)
     registration = load_registration(path)
     with pytest.raises(ValueError, match=r"selected\.yml not found"):
-        comparison.tuning_table(registration, tuning_folder)
+        comparison.read_tuning(registration, tuning_folder)
     assert registering.main(["select", path, tuning_folder]) == 0
-    table = comparison.tuning_table(registration, tuning_folder)
+    with pytest.raises(ValueError, match="is not committed"):  # not necessarily what the evaluation ran on
+        comparison.read_tuning(registration, tuning_folder)
+    commit = committed_selection(path, tuning_folder)
+    tuning = comparison.read_tuning(registration, tuning_folder)
+    assert tuning.selected == SELECTED and tuning.selection_commit == commit
+    table = tuning.table
     assert len(table) == 20 and set(table.level) == {"Excavation-v0", "ExcavationOrder-v1"}
-    chosen = {row.method: json.loads(row.hyperparams) for row in table[table.selected].itertuples()}
-    assert chosen == SELECTED and len(table[table.selected]) == 10  # both levels' runs of each selected setting
-    cat = table[(table.method == "qtopt_maxmin_cat") & (table.setting == 1)].set_index("level").score
+    assert len(table[table.selected]) == 10  # both levels' runs of each selected setting
+    cat = table[(table.method == "qtopt_maxmin_cat") & (table.setting == 1)].set_index("level").final_task_progress
     assert (cat["Excavation-v0"], cat["ExcavationOrder-v1"]) == (0.7, 0.4)
     # the evaluation ran the selection: the report prints every tuning run's score, the selected setting in bold
-    selected = {method: SELECTED[method] for method in ("sac", "td3", "sac_shared_cnn")}
-    data = write_dataset(tmp_path / "d", exploration=0.1, hyperparams=selected)  # maxmin's selection is 0.4
-    with pytest.raises(ValueError, match=r"20 evaluation run\(s\) did not run their method's selected tuning setting: "
-                       r"Excavation-v0/qtopt_maxmin/seed0 \({'exploration_fraction': 0.1}\)"):  # fmt: skip
-        analyse(data, path, tuning=table)
-    data = write_dataset(
-        tmp_path / "ok", hyperparams={**selected, "qtopt_maxmin_cat": SELECTED["qtopt_maxmin_cat"],
-                                      "qtopt_maxmin": SELECTED["qtopt_maxmin"]},
-    )  # fmt: skip
-    result = analyse(data, path, tuning=table)
-    assert result.notes == []
+    result = analyse(write_dataset(tmp_path / "ok", hyperparams=SELECTED, selection_commit=commit), path, tuning=tuning)
+    assert result.notes == [] and result.off_selection == []
     report = comparison.markdown(result, "cmd")
     assert "## Tuning" in report and "every evaluation run ran its method's selected setting" in report
+    assert f"equals the committed selection file (commit `{commit[:7]}`)" in report
+    assert "With 1 run(s) per setting and level" in report
     assert (
         '| **QtOpt + maxmin + CAT** | **1** | **`{"exploration_fraction": 0.1}`** | **70.0 %** | **40.0 %** | **55.0 %** |'
         in report
     )
     assert '| QtOpt + maxmin + CAT | 0 | `{"exploration_fraction": 0.4}` | 80.0 % | 20.0 % | 50.0 % |' in report
     assert '| **SAC** | **0** | **`{"ent_coef": "auto"}`** | **90.0 %** | **10.0 %** | **50.0 %** |' in report
-    # --allow-mixed reports runs off the selection with a warning, and the section says so
-    mixed = analyse(write_dataset(tmp_path / "d2", exploration=0.1, hyperparams=selected), path, tuning=table,
-                    allow_mixed=True)  # fmt: skip
-    assert mixed.notes[0].startswith("**Warning: 20 evaluation run(s) did not run")
-    assert "some evaluation runs did not run it" in comparison.markdown(mixed, "cmd")
-    # a selection file that is not the rule's on this dataset is refused
+    # runs of another setting, runs without the setting's key, runs of another selection commit: refused
+    for folder, hyperparams, selection_commit, why in (
+        ("other", {**SELECTED, "qtopt_maxmin": {"exploration_fraction": 0.1}}, commit,
+         "Excavation-v0/qtopt_maxmin/seed0: ran {'exploration_fraction': 0.1}, selected {'exploration_fraction': 0.4}"),
+        ("unset", {m: h for m, h in SELECTED.items() if m != "sac"}, commit,
+         "Excavation-v0/sac/seed0: ran {'ent_coef': None}, selected {'ent_coef': 'auto'}"),
+        ("commit", SELECTED, "beef",
+         f"Excavation-v0/qtopt_maxmin/seed0: selection commit beef, the selection file's {commit}"),
+    ):  # fmt: skip
+        data = write_dataset(tmp_path / folder, hyperparams=hyperparams, selection_commit=selection_commit)
+        n = 70 if folder == "commit" else 20
+        with pytest.raises(ValueError, match=re.escape(f"{n} evaluation run(s) did not run their method's selected")):
+            analyse(data, path, tuning=tuning)
+        assert any(why in line for line in analyse(data, path, tuning=tuning, allow_mixed=True).off_selection)
+    # --allow-mixed reports them with a warning, and the section says so
+    mixed = analyse(data, path, tuning=tuning, allow_mixed=True)
+    assert mixed.notes[0].startswith("**Warning: 70 evaluation run(s) did not run")
+    assert "70 evaluation run(s) did not run it (the warning above)" in comparison.markdown(mixed, "cmd")
+    # a committed selection file that is not the rule's on this dataset is refused
     selection = Path(registration.selection_path)
-    selection.write_text(selection.read_text().replace("setting: 1", "setting: 0", 1))
+    selection.write_text(selection.read_text().replace("exploration_fraction: 0.1", "exploration_fraction: 0.4", 1))
+    git(Path(path).parent, "commit", "-q", "-am", "another selection")
     with pytest.raises(ValueError, match=r"but the registered rule on .* selects"):
-        comparison.tuning_table(registration, tuning_folder)
+        comparison.read_tuning(registration, tuning_folder)
+
+
+def test_the_command_writes_the_tuning_phase(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    path, tuning_folder = tuned_registration(tmp_path)
+    commit = committed_selection(path, tuning_folder)
+    folder = write_dataset(tmp_path / "d", hyperparams=SELECTED, selection_commit=commit)
+    out = tmp_path / "out"
+    argv = [folder, "--registration", path, "--out", str(out), "--bootstrap-reps", str(REPS),
+            "--tuning-dataset", tuning_folder]  # fmt: skip
+    assert comparison.main(argv) == 0
+    assert "## Tuning" in (out / "README.md").read_text()
+    written = pd.read_csv(out / "tuning.csv")
+    assert len(written) == 20 and written.selected.sum() == 10
+    # the tuning phase's dataset is read by default from results/<name>-tuning, missing here
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(ValueError, match=r"results/when_qtopt-tuning/runs\.csv not found"):
+        comparison.main(argv[:-2])
 
 
 def test_refuses_runs_not_of_the_tuning_commit(tmp_path: Path, registration_path: str) -> None:

@@ -184,6 +184,13 @@ def _complete_tuning_run(sweep_dir: Path, spec: Any, last_progress: float) -> No
     layout.write_record(RunRecord(spec=spec, trial=7, wall_time_s=1.0, final_return=1.0, machine={"cpu": "x"}))
 
 
+def test_the_selection_rule_aggregates_by_its_mean_or_median() -> None:
+    scores = {0: [1.0, 2.0, 10.0], 1: [3.0, 3.0, 3.0]}  # mean: 4.33 against 3; median: 2 against 3
+    assert registration.SelectionRule("m", "mean").select(scores) == 0
+    assert registration.SelectionRule("m", "median").select(scores) == 1
+    assert registration.SelectionRule("m", "median").aggregate_of(scores[0]) == 2.0
+
+
 def test_selection_applies_the_registered_rule_to_the_tuning_runs(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     path = committed_registration(tmp_path)
     reg = load_registration(str(path))

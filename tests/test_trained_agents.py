@@ -19,7 +19,14 @@ import pytest
 import torch as th
 import yaml
 from PIL import Image
-from test_experiments_comparison import LEVELS, write_dataset, write_registration  # tests/ is on sys.path
+from test_experiments_comparison import (  # tests/ is on sys.path
+    LEVELS,
+    SELECTED,
+    committed_selection,
+    tuned_registration,
+    write_dataset,
+    write_registration,
+)
 from test_experiments_comparison import analyse as analyse_synthetic
 
 from sb3_qtopt import QtOpt
@@ -161,6 +168,16 @@ def test_a_gif_of_the_exported_agent_on_its_own_image_size(exported: tuple[Path,
         saved["env_kwargs"] = value
         (copy / ENV / name).write_text(yaml.dump(saved))
     assert animation.trained_agent("qtopt", folder=tmp_path / "agents")[1] == {"image_size": (36, 44)}
+
+
+def test_the_agents_follow_the_tuning_selection_as_the_report_does(tmp_path: Path) -> None:
+    path, tuning_folder = tuned_registration(tmp_path)
+    commit = committed_selection(path, tuning_folder)
+    off = {**SELECTED, "qtopt_maxmin": {"exploration_fraction": 0.1}}  # its selection is 0.4
+    data = write_dataset(tmp_path / "d", hyperparams=off, selection_commit=commit)
+    with pytest.raises(ValueError, match="20 evaluation run\\(s\\) did not run their method's selected tuning setting"):
+        export_comparison(data, path, tmp_path / "agents", reps=50, tuning_dataset=tuning_folder)
+    assert not (tmp_path / "agents").exists()
 
 
 @pytest.fixture

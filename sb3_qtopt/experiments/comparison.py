@@ -43,9 +43,9 @@ cell of its statistic, else it reads :data:`TOO_FEW`: a departure from the regis
 any k), merged after the registration and before any evaluation run; it withholds verdicts where k < 3,
 or where method failures, which have no Q values, leave H4's cells with fewer runs.
 
-A tuned registration's report also prints its tuning phase (:func:`tuning_table`: every tuning run's score and the
-setting the rule selects, derived again from ``--tuning-dataset`` and checked against the selection file the
-evaluation ran on), and refuses evaluation runs that did not run their method's selected setting.
+A tuned registration's report also prints its tuning phase (:func:`read_tuning`: every tuning run's score and the
+setting the rule selects, derived again from ``--tuning-dataset`` and checked against the committed selection
+file), and refuses evaluation runs that did not run their method's selected setting (:func:`runs_off_selection`).
 
 Writes ``README.md`` (the report), ``cells.csv``, ``pairs.csv``, ``slopes.csv``, ``hypotheses.csv`` (and
 ``tuning.csv``) and the
@@ -115,7 +115,6 @@ METRICS = {
     "last_q_return": "discounted return",
 }
 BLOCK = "when-qtopt"
-SETTING_NOT_RUN = "did not run their method's selected tuning setting"
 FIGURE = "qtopt_minus_sac.png"
 
 
@@ -406,8 +405,10 @@ class Comparison:
     left_out: list[str] = field(default_factory=list)
     #: the lead declared the sweep stopped (the compute is spent): a report with k < 5 is then final
     stopped: bool = False
-    #: the tuning phase as the rule read it (:func:`tuning_table`); None: not given
-    tuning: pd.DataFrame | None = None
+    #: the tuning phase as the rule read it (:func:`read_tuning`); None: not given
+    tuning: TuningReading | None = None
+    #: the scored runs that did not run their method's selected setting (reported only with --allow-mixed)
+    off_selection: list[str] = field(default_factory=list)
 
     @property
     def interim(self) -> bool:
@@ -591,38 +592,48 @@ def check_tuning_commit(used: Sequence[Any], tuning_commits: set[str], allow_mix
     return [f"**Warning: {message}.** Reported with --allow-mixed; not the registered comparison."]
 
 
-def tuning_table(registration: Registration, tuning_dataset: str) -> pd.DataFrame:
-    """The tuning phase as the report prints it: one row per tuning run (method, setting, its overrides, level,
-    seed, its score on the selection rule's metric) and whether the rule selects its setting.
+@dataclass(frozen=True)
+class TuningReading:
+    """A tuned registration's tuning phase as the report reads it (:func:`read_tuning`)."""
 
-    The selection is derived again from the tuning phase's dataset by the registration's own rule
-    (:func:`~sb3_qtopt.experiments.registration.select`) and must equal the selection file the evaluation phase
-    ran on (``<registration>.selected.yml``): a report never prints a selection that its runs did not use.
+    #: one row per tuning run: method, setting, its overrides (JSON), level, seed, the rule's metric (the
+    #: dataset's value) and whether the rule selects its setting
+    table: pd.DataFrame
+    #: per method, the selected setting's overrides
+    selected: dict[str, dict[str, Any]]
+    #: the commit of the selection file the evaluation ran on (each evaluation run's ``selection_commit``)
+    selection_commit: str
 
-    :raises ValueError: the registration has no tuning phase, a tuning run is missing, or the selection file is
-        missing or selects another setting than the rule does on this dataset.
+
+def read_tuning(registration: Registration, tuning_dataset: str) -> TuningReading:
+    """The tuning phase of ``registration`` from its dataset, with the selection the evaluation ran on.
+
+    The selection is derived again from the dataset by the registration's own rule
+    (:func:`~sb3_qtopt.experiments.registration.select`) and must equal the committed selection file
+    (:func:`~sb3_qtopt.experiments.registration.load_selection`): a report never prints a selection that its
+    runs did not use.
+
+    :raises ValueError: the registration has no tuning phase, a tuning run is missing, the selection file is
+        missing, uncommitted or of another registration commit, or it selects other settings than the rule does
+        on this dataset.
     """
-    import yaml
-
     from sb3_qtopt.experiments import registration as registering
 
     if registration.tuning is None:
         raise ValueError(f"{registration.path} has no tuning phase")
+    settings = registration.tuning.settings
     try:
         derived = registering.select(registration, tuning_dataset)
         metrics = registering.dataset_metrics(tuning_dataset)
+        committed, commit = registering.load_selection(registration)
     except registering.RegistrationError as error:
         raise ValueError(str(error)) from None
-    path = registration.selection_path
-    if not os.path.exists(path):
-        raise ValueError(f"{path} not found: the evaluation phase's selection, which the report checks")
-    with open(path) as file:
-        committed = {name: entry["setting"] for name, entry in yaml.safe_load(file)["selected"].items()}
-    chosen = {name: entry["setting"] for name, entry in derived["selected"].items()}
-    if committed != chosen:
+    chosen = {name: int(entry["setting"]) for name, entry in derived["selected"].items()}
+    selected = {name: settings[name][index] for name, index in chosen.items()}
+    if committed != selected:
         raise ValueError(
-            f"{path} selects {committed}, but the registered rule on {tuning_dataset} selects {chosen}: "
-            "the evaluation did not run the rule's selection"
+            f"{registration.selection_path} selects {committed}, but the registered rule on {tuning_dataset} selects "
+            f"{selected}: the evaluation did not run the rule's selection"
         )
     metric = registration.tuning.selection_rule.metric
     rows = []
@@ -630,32 +641,37 @@ def tuning_table(registration: Registration, tuning_dataset: str) -> pd.DataFram
         assert spec.setting is not None
         rows.append({
             "method": spec.method, "setting": spec.setting,
-            "hyperparams": json.dumps(registration.tuning.settings[spec.method][spec.setting], sort_keys=True),
-            "level": spec.env_id, "seed": spec.seed, "metric": metric, "score": metrics[spec.run_id][metric],
+            "hyperparams": json.dumps(settings[spec.method][spec.setting], sort_keys=True),
+            "level": spec.env_id, "seed": spec.seed, metric: metrics[spec.run_id][metric],
             "selected": spec.setting == chosen[spec.method],
         })  # fmt: skip
-    return pd.DataFrame(rows)
+    return TuningReading(pd.DataFrame(rows), selected, commit)
 
 
-def check_selected_settings(data: dataset.Dataset, tuning: pd.DataFrame, allow_mixed: bool) -> list[str]:
-    """Refuse (``ValueError``) complete evaluation runs whose hyperparameters lack their method's selected tuning
-    setting (:func:`tuning_table`); with ``allow_mixed``, a loud warning instead."""
-    selected = {row.method: json.loads(row.hyperparams) for row in tuning[tuning.selected].itertuples()}
-    wrong = []
-    table = data.run_table
-    for row in table[table.status == "complete"].itertuples():
-        spec = json.loads(row.spec) if row.spec else {}
-        if spec.get("phase", "evaluation") != "evaluation" or row.method not in selected:
-            continue
-        used = spec.get("hyperparams", {})
-        if any(key not in used or used[key] != value for key, value in selected[row.method].items()):
-            wrong.append(f"{row.run_id} ({ {key: used.get(key) for key in selected[row.method]} })")
-    if not wrong:
-        return []
-    message = f"{len(wrong)} evaluation run(s) {SETTING_NOT_RUN}: {', '.join(wrong[:5])}"
-    if not allow_mixed:
-        raise ValueError(f"Refusing to report: {message}. Rerun them, or pass --allow-mixed")
-    return [f"**Warning: {message}.** Reported with --allow-mixed; not the registered comparison."]
+def runs_off_selection(runs: Sequence[Any], tuning: TuningReading) -> list[str]:
+    """The scored evaluation runs that did not run their method's selected setting: whose hyperparameters the
+    setting would change (as the sweep applies it, :func:`~sb3_qtopt.experiments.trial.merge`), or whose
+    selection commit is not the selection file's. Each as ``"<run>: <why>"``."""
+    from sb3_qtopt.experiments.trial import merge
+
+    off = []
+    for run in runs:
+        name = f"{run.spec.get('env_id')}/{run.method}/seed{run.seed}"
+        used = run.spec.get("hyperparams", {})
+        overrides = tuning.selected.get(run.method, {})
+        if merge(used, overrides) != used:
+            off.append(f"{name}: ran { {key: used.get(key) for key in overrides} }, selected {overrides}")
+        elif (commit := run.provenance.get("selection_commit", "")) != tuning.selection_commit:
+            off.append(f"{name}: selection commit {commit or 'none'}, the selection file's {tuning.selection_commit}")
+    return off
+
+
+def rule_inputs(registration: Registration, tuning_dataset: str | None) -> tuple[set[str], TuningReading | None]:
+    """What :func:`analyse` checks the evaluation runs against, from the tuning phase's dataset (default
+    ``results/<name>-tuning``): its code commits, and for a tuned registration its reading (:func:`read_tuning`).
+    The report and ``python -m sb3_qtopt.trained_agents --comparison`` apply the rule with the same inputs."""
+    folder = tuning_dataset or os.path.join("results", f"{registration.name}-tuning")
+    return tuning_code_commits(folder), read_tuning(registration, folder) if registration.tuning is not None else None
 
 
 def analyse(
@@ -668,7 +684,7 @@ def analyse(
     random_scores: dict[str, dict[str, float]] | None = None,
     simulation: dict[str, float] | None = None,
     stopped: bool = False,
-    tuning: pd.DataFrame | None = None,
+    tuning: TuningReading | None = None,
 ) -> Comparison:
     """Apply the registered reading rule to a dataset.
 
@@ -682,8 +698,8 @@ def analyse(
     :param method_failures: see :func:`run_scores`.
     :param simulation: :func:`simulate_rule`'s result, to print (None: not simulated).
     :param stopped: the sweep is declared stopped (the compute is spent), so a reading of k < 5 seeds is final.
-    :param tuning: the tuning phase (:func:`tuning_table`), printed and checked against the evaluation runs'
-        hyperparameters (:func:`check_selected_settings`); None: neither.
+    :param tuning: the tuning phase (:func:`read_tuning`), printed, with the scored runs checked against its
+        selection (:func:`runs_off_selection`); None: neither.
     :raises ValueError: the registration is not this rule's, the runs mix code versions or CPU types or are
         not of the tuning phase's commit or setting, or a run's final evaluation is not the registered one.
     """
@@ -697,8 +713,17 @@ def analyse(
     header, warnings_ = comparison_provenance(used, allow_mixed)
     if tuning_commits is not None:
         warnings_ += check_tuning_commit(used, tuning_commits, allow_mixed)
+    off_selection: list[str] = []
     if tuning is not None:
-        warnings_ += check_selected_settings(data, tuning, allow_mixed)
+        failed_runs = [run for run in data.runs if run.provenance.get("run_id") in set(method_failures)]
+        off_selection = runs_off_selection([*used, *failed_runs], tuning)
+    if off_selection:
+        message = f"{len(off_selection)} evaluation run(s) did not run their method's selected tuning setting: " + "; ".join(
+            off_selection[:3]
+        )
+        if not allow_mixed:
+            raise ValueError(f"Refusing to report: {message}. Rerun them, or pass --allow-mixed")
+        warnings_.append(f"**Warning: {message}.** Reported with --allow-mixed; not the registered comparison.")
     notes = [*warnings_, *notes]
     cells = _cells(scores, registration, reps)
     label = lambda method: registration.methods[method].label  # noqa: E731
@@ -753,7 +778,7 @@ def analyse(
         default["exploration_fraction"] = _exploration_fraction(data, scores, default["method"])
     return Comparison(
         registration, scores, cells, pair_table, slopes, hypotheses, differences, floors, default, notes, header,
-        simulation or {}, seeds_read, left_out, stopped, tuning,
+        simulation or {}, seeds_read, left_out, stopped, tuning, off_selection,
     )  # fmt: skip
 
 
@@ -870,25 +895,27 @@ def _tuning_section(comparison: Comparison) -> list[str]:
     percent = any(name in rule.metric for name in ("task_progress", "success_rate"))
     show = (lambda v: f"{100 * v:.1f} %") if percent else (lambda v: f"{v:.3f}")
     levels, seeds = list(reg.tuning.levels), list(reg.tuning.seeds)
-    unselected = any(SETTING_NOT_RUN in note for note in comparison.notes)  # --allow-mixed's warning
-    ran = ("some evaluation runs did not run it (the warning above)" if unselected
-           else "every evaluation run ran its method's selected setting")  # fmt: skip
+    ran = (
+        f"{len(comparison.off_selection)} evaluation run(s) did not run it (the warning above)"
+        if comparison.off_selection else "every evaluation run ran its method's selected setting"
+    )  # fmt: skip
+    n_settings = len(next(iter(reg.tuning.settings.values())))
     out = ["## Tuning", "", f"The registered selection rule: per method, the setting with the highest {rule.aggregate} of "
            f"`{rule.metric}` over its tuning runs (levels {', '.join(f'`{lv}`' for lv in levels)}; seeds {seeds}, "
            f"disjoint from the evaluation seeds {list(reg.seeds)}); ties go to the setting listed first. The selection "
-           "is derived again here from the tuning phase's dataset and equals the selection file the evaluation ran "
-           f"on; {ran}. Every method had the same budget (the registration's check): "
-           f"{len(next(iter(reg.tuning.settings.values())))} settings x {len(levels) * len(seeds)} runs. With one run "
-           "per setting and level, these scores rank the settings by the rule and support no other reading "
-           "(exploratory).", ""]  # fmt: skip
-    aggregate = np.mean if rule.aggregate == "mean" else np.median
+           "is derived again here from the tuning phase's dataset and equals the committed selection file "
+           f"(commit `{tuning.selection_commit[:7]}`); {ran}. Every method had the same budget: {n_settings} settings x "
+           f"{len(levels) * len(seeds)} runs. With {len(seeds)} run(s) per setting and level, these scores rank the "
+           "settings by the rule and support no other reading (exploratory).", ""]  # fmt: skip
     rows = []
+    table = tuning.table
     for method in reg.tuning.settings:
-        mine = tuning[tuning.method == method]
-        for setting, runs in mine.groupby("setting", sort=True):
-            by_level = [", ".join(show(v) for v in runs[runs.level == level].sort_values("seed").score) for level in levels]
+        for setting, runs in table[table.method == method].groupby("setting", sort=True):
+            by_level = [
+                ", ".join(show(v) for v in runs[runs.level == level].sort_values("seed")[rule.metric]) for level in levels
+            ]
             cells = [comparison.label(method), str(setting), f"`{runs.hyperparams.iloc[0]}`", *by_level,
-                     show(float(aggregate(runs.score)))]  # fmt: skip
+                     show(rule.aggregate_of(list(runs[rule.metric])))]  # fmt: skip
             if bool(runs.selected.iloc[0]):
                 cells = [f"**{cell}**" for cell in cells]
             rows.append(cells)
@@ -1082,7 +1109,7 @@ def write(comparison: Comparison, out: str, command: str) -> list[str]:
     tables = {"cells.csv": comparison.cells, "pairs.csv": comparison.pairs, "slopes.csv": comparison.slopes,
               "hypotheses.csv": comparison.hypotheses, "differences.csv": comparison.differences}  # fmt: skip
     if comparison.tuning is not None:
-        tables["tuning.csv"] = comparison.tuning
+        tables["tuning.csv"] = comparison.tuning.table
     for name, table in tables.items():
         table.to_csv(os.path.join(out, name), index=False)
         written.append(os.path.join(out, name))
@@ -1101,10 +1128,12 @@ def add_rule_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--allow-mixed",
         action="store_true",
-        help="report (with a loud warning) runs of several code versions or CPU types, or not of the tuning phase's commit",
+        help="report (with a loud warning) runs of several code versions or CPU types, not of the tuning phase's commit, "
+        "or not of their method's selected tuning setting",
     )
     parser.add_argument(
-        "--tuning-dataset", default=None, help="the tuning phase's dataset, whose code commit the runs must have "
+        "--tuning-dataset", default=None, help="the tuning phase's dataset, whose code commit the runs must have, "
+        "and whose selection by the registered rule they must have run; the report prints it "
         "(default results/<name>-tuning)",
     )  # fmt: skip
     parser.add_argument(
@@ -1133,11 +1162,10 @@ def main(argv: list[str] | None = None) -> int:
     data = dataset.load(args.dataset)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", FutureWarning)
-        tuning = args.tuning_dataset or os.path.join("results", f"{registration.name}-tuning")
+        commits, tuning = rule_inputs(registration, args.tuning_dataset)
         comparison = analyse(
-            data, registration, args.bootstrap_reps, args.allow_mixed, tuning_code_commits(tuning),
-            args.method_failure, simulation=simulate_rule(), stopped=args.stopped,
-            tuning=tuning_table(registration, tuning) if registration.tuning is not None else None,
+            data, registration, args.bootstrap_reps, args.allow_mixed, commits, args.method_failure,
+            simulation=simulate_rule(), stopped=args.stopped, tuning=tuning,
         )  # fmt: skip
     command = "python -m sb3_qtopt.experiments.comparison " + " ".join(argv if argv is not None else sys.argv[1:])
     written = write(comparison, args.out, command)

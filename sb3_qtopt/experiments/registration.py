@@ -60,6 +60,7 @@ import argparse
 import difflib
 import os
 import sys
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -160,10 +161,13 @@ class SelectionRule:
     metric: str
     aggregate: str = "mean"
 
+    def aggregate_of(self, values: Sequence[float]) -> float:
+        """The rule's aggregate (mean or median) of one setting's scores."""
+        return float(np.mean(values) if self.aggregate == "mean" else np.median(values))
+
     def select(self, scores: dict[int, list[float]]) -> int:
         """The setting index with the highest aggregate score; ties go to the smallest index."""
-        function = np.mean if self.aggregate == "mean" else np.median
-        values = {index: float(function(values)) for index, values in sorted(scores.items())}
+        values = {index: self.aggregate_of(values) for index, values in sorted(scores.items())}
         best = max(values.values())
         return next(index for index, value in values.items() if value == best)
 
