@@ -110,3 +110,7 @@ def test_an_agent_is_titled_by_its_configuration(algo: str, kwargs: dict[str, An
 
     model = {"qtopt": QtOpt, "sac": SAC}[algo]("MlpPolicy", "Pendulum-v1", buffer_size=10, seed=0, **kwargs)
     assert agent_label(model) == label
+    for char in set(label) - {" "}:  # the title's bitmap font draws every character (unknown ones are blank)
+        strip = np.zeros((TITLE, 20, 3), dtype=np.uint8)
+        draw_text(strip, char, 0, 0)
+        assert strip.any(), f"{char!r} is drawn as a blank"
