@@ -715,7 +715,8 @@ def analyse(
         warnings_ += check_tuning_commit(used, tuning_commits, allow_mixed)
     off_selection: list[str] = []
     if tuning is not None:
-        failed_runs = [run for run in data.runs if run.provenance.get("run_id") in set(method_failures)]
+        failures = set(method_failures)  # scored as the random policy, but they ran the setting too
+        failed_runs = [run for run in data.runs if run.provenance.get("run_id") in failures]
         off_selection = runs_off_selection([*used, *failed_runs], tuning)
     if off_selection:
         message = f"{len(off_selection)} evaluation run(s) did not run their method's selected tuning setting: " + "; ".join(
